@@ -1,0 +1,218 @@
+"""The batched UAV-BS env: API, dynamics, telemetry, seeding and the statistics it produces."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import uavbs  # noqa: F401  (registers the env)
+from uavbs.config import ConfigError
+from uavbs.env import TELEMETRY_PER_USER, TELEMETRY_SCALARS, UAVBSEnv, UAVBSVectorEnv
+from uavbs.radio import RadioParams, antenna_gain, free_space_loss, los_probability, shadowing_std
+
+HOVER = np.array([-1.0, 0.0, 0.0])  # speed v_min = 0
+
+
+def test_registered_with_both_entry_points_and_kwargs():
+    env = gym.make("uavbs/UAVBS-v0", radio="suburban", reward="r2", num_users=4)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (4,)
+    vec = gym.make_vec("uavbs/UAVBS-v0", num_envs=3, vectorization_mode="vector_entry_point",
+                       history=2, observe_position=True)  # fmt: skip
+    assert isinstance(vec.unwrapped, UAVBSVectorEnv)
+    obs, _ = vec.reset(seed=0)
+    assert obs.shape == (3, 2 * 10 + 3 + 3)
+
+
+def test_check_env_passes():
+    check_env(UAVBSEnv(), skip_render_check=True)
+
+
+def test_info_has_spec_telemetry():
+    env = UAVBSVectorEnv(5)
+    env.reset(seed=1)
+    _, reward, term, trunc, info = env.step(np.zeros((5, 3)))
+    for key in TELEMETRY_SCALARS:
+        assert info[key].shape == (5,), key
+    for key in TELEMETRY_PER_USER:
+        assert info[key].shape == (5, 10), key
+    np.testing.assert_array_equal(info["reward"], reward)
+    np.testing.assert_allclose(info["sum_rate"], info["rate"].sum(1))
+    assert not term.any() and not trunc.any()
+
+
+def test_time_limit_is_truncation_with_same_step_autoreset():
+    env = UAVBSVectorEnv(2, max_steps=3)
+    env.reset(seed=0)
+    for t in range(1, 4):
+        obs, _, term, trunc, info = env.step(np.zeros((2, 3)))
+        assert not term.any()
+        assert trunc.all() == (t == 3)
+    assert info["_final_obs"].all()
+    assert not np.array_equal(info["final_obs"], obs)  # obs is already the next episode's
+    assert (env.state.t == 0).all()
+
+
+def test_vector_env_equals_single_envs_with_same_seeds():
+    b, steps = 4, 520  # crosses one truncation (T = 500) and the autoreset
+    vec = UAVBSVectorEnv(b)
+    singles = [UAVBSEnv() for _ in range(b)]
+    vobs, _ = vec.reset(seed=7)
+    sobs = np.stack([e.reset(seed=7 + i)[0] for i, e in enumerate(singles)])
+    np.testing.assert_array_equal(vobs, sobs)
+    rng = np.random.default_rng(0)
+    for _ in range(steps):
+        a = rng.uniform(-1.2, 1.2, (b, 3))
+        vobs, vrew, _, vtrunc, vinfo = vec.step(a)
+        for i, e in enumerate(singles):
+            o, r, _, tr, info = e.step(a[i])
+            assert r == vrew[i] and tr == vtrunc[i]
+            assert info["delta_r"] == vinfo["delta_r"][i]
+            if tr:
+                np.testing.assert_array_equal(o, vinfo["final_obs"][i])
+                o, _ = e.reset()
+            np.testing.assert_array_equal(o, vobs[i])
+
+
+def test_same_seed_same_trajectory_and_envs_independent():
+    def run(seed):
+        env = UAVBSVectorEnv(3)
+        env.reset(seed=seed)
+        return np.stack([env.step(np.full((3, 3), 0.3))[1] for _ in range(50)])
+
+    a, b = run(5), run(5)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, run(6))
+    assert not np.array_equal(a[:, 0], a[:, 1])  # env 0 and env 1 draw different streams
+
+
+def test_never_leaves_area_or_altitude_band():
+    env = UAVBSVectorEnv(64, max_steps=100)
+    env.reset(seed=3)
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        _, _, _, _, info = env.step(rng.uniform(-3, 3, (64, 3)))
+        assert np.all(np.abs(info["x"]) <= 2000) and np.all(np.abs(info["y"]) <= 2000)
+        assert np.all((info["h"] >= 40) & (info["h"] <= 150))
+        assert np.all(np.hypot(env.state.users[..., 0] - 1500, env.state.users[..., 1] - 1500) <= 100 + 1e-9)
+
+
+def test_action_mapping_and_penalties():
+    env = UAVBSVectorEnv(1, start=(0.0, 0.0, 100.0), reward="r2")
+    env.reset(seed=0)
+    # speed a0 = 0 -> 50 m/s, azimuth a1 = -0.5 -> π/2 (+y), polar a2 = 0 -> π/2 (horizontal)
+    _, _, _, _, info = env.step(np.array([[0.0, -0.5, 0.0]]))
+    assert info["speed"][0] == pytest.approx(50.0)
+    assert (info["x"][0], info["y"][0], info["h"][0]) == pytest.approx((0.0, 50.0, 100.0), abs=1e-9)
+    # overshoot: |1.5| − 1 on speed; 0.2 + 0.3 on the angles; straight up (polar 0) from h = 100
+    _, reward, _, _, info = env.step(np.array([[1.5, -1.2, -1.3]]))
+    assert info["speed_violation"][0] == pytest.approx(0.5)
+    assert info["angle_violation"][0] == pytest.approx(0.5)
+    assert info["h"][0] == 150.0  # 100 m/s up, clipped at H_max after 50 m
+    assert info["boundary_violation"][0] == pytest.approx(50.0 / 100.0)
+    s = info["sum_rate"][0] + 0.01 * (info["rss_dbm"][0] + 170.0).sum()
+    assert reward[0] == pytest.approx(s - 5 * (0.5 + 0.5 + 0.5))
+
+
+def test_r1_scales_only_when_violating():
+    env = UAVBSVectorEnv(2, start=(0.0, 0.0, 100.0), reward="r1")
+    env.reset(seed=0)
+    _, reward, _, _, info = env.step(np.array([[0.0, 0.0, 0.0], [1.4, 0.0, 0.0]]))
+    s = info["sum_rate"] + 0.01 * (info["rss_dbm"] + 170.0).sum(1)
+    assert reward[0] == pytest.approx(s[0])
+    assert reward[1] == pytest.approx(0.1 * s[1] - 5 * 0.4)
+
+
+def test_observation_is_normalised_snr_db():
+    env = UAVBSVectorEnv(2)
+    env.reset(seed=0)
+    obs, _, _, _, info = env.step(np.zeros((2, 3)))
+    np.testing.assert_allclose(obs, ((info["rss_dbm"] + 170.0) - 100.0) / 30.0, atol=1e-5)
+
+
+def test_delta_r_is_one_at_the_heuristic_point():
+    users = np.array([[1500 + 60 * math.cos(a), 1500 + 60 * math.sin(a)] for a in np.linspace(0, 6, 10)])
+    h = 60 * math.tan(math.pi / 3)  # max_k r_k · tan(π/2 − w/2) = 103.9 m, inside the band
+    env = UAVBSVectorEnv(8, user_speed=0.0)
+    env.reset(seed=0, options={"uav_position": [1500.0, 1500.0, h], "user_positions": users})
+    for _ in range(20):
+        _, _, _, _, info = env.step(np.tile(HOVER, (8, 1)))
+        np.testing.assert_array_equal(info["delta_r"], 1.0)
+        np.testing.assert_allclose(info["h"], h)
+
+
+def test_reset_options_place_exactly_and_validate():
+    env = UAVBSVectorEnv(2, user_speed=0.0, num_users=3)
+    users = np.array([[[1450.0, 1500.0], [1500.0, 1550.0], [1500.0, 1500.0]]] * 2)
+    env.reset(seed=0, options={"uav_position": [[0, 0, 50], [10, 10, 60]], "user_positions": users})
+    np.testing.assert_array_equal(env.state.uav, [[0, 0, 50], [10, 10, 60]])
+    np.testing.assert_array_equal(env.state.users, users)
+    with pytest.raises(ValueError, match="uav_position"):
+        env.reset(options={"uav_position": [0, 0]})
+    with pytest.raises(ValueError, match="user_positions"):
+        env.reset(options={"user_positions": np.zeros((4, 2))})
+    with pytest.raises(ValueError, match="uav_position"):
+        env.reset(options={"uav_position": [0, 0, 500]})
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"radio": "rural"}, "radio"),
+        ({"h_min": 200.0}, "h_min"),
+        ({"cluster_center": (1950.0, 0.0)}, "cluster_center"),
+        ({"num_users": 0}, "num_users"),
+        ({"user_speed": -1.0}, "user_speed"),
+        ({"v_max": -5.0}, "v_max"),
+        ({"raido": "urban"}, "did you mean 'radio'"),
+    ],
+)
+def test_bad_arguments_name_the_field(kwargs, field):
+    with pytest.raises(ConfigError, match=field):
+        UAVBSVectorEnv(2, **kwargs)
+
+
+def _stats_env(radio, n_envs=500):
+    users = np.array([[1500.0 + 40.0 * i, 1500.0] for i in range(-2, 3)])  # r = 0, 40, 80 m from (1500,1500)
+    env = UAVBSVectorEnv(n_envs, radio=radio, num_users=5, user_speed=0.0)
+    env.reset(seed=11, options={"uav_position": [1420.0, 1500.0, 60.0], "user_positions": users})
+    return env, users
+
+
+@pytest.mark.parametrize("radio", ["high-rise", "suburban"])
+def test_los_frequency_and_rss_statistics_match_the_model(radio):
+    env, users = _stats_env(radio)
+    los, rss = [], []
+    for _ in range(20):
+        _, _, _, _, info = env.step(np.tile(HOVER, (env.num_envs, 1)))
+        los.append(info["los"])
+        rss.append(info["rss_dbm"])
+    los, rss = np.concatenate(los), np.concatenate(rss)  # 10 000 draws per user
+    n = los.shape[0]
+    p = RadioParams.from_name(radio)
+    h, r = np.array(60.0), np.abs(users[:, 0] - 1420.0)
+    theta = np.degrees(np.arctan2(h, r))
+    p_l = los_probability(theta, p.phi, p.psi)
+    freq = los.mean(0)
+    assert np.all(np.abs(freq - p_l) <= 4.5 * np.sqrt(p_l * (1 - p_l) / n) + 1e-9), (freq, p_l)
+    base_db = 10 * np.log10(antenna_gain(h, r, p) / free_space_loss(np.hypot(h, r), p.carrier_frequency)) + 30
+    # E[10·log10 h] is 10/ln10·(ψ(m) − ln m) for Gamma(m)/m and −10/ln10·γ for Exp(1);
+    # the variances are (10/ln10)²·ψ'(m) and (10/ln10)²·π²/6.
+    c = 10 / math.log(10)
+    m = p.nakagami_m
+    digamma_m = sum(1 / j for j in range(1, int(m))) - 0.5772156649
+    trigamma_m = math.pi**2 / 6 - sum(1 / j**2 for j in range(1, int(m)))
+    for k in range(len(users)):
+        for is_los, mu, a, cc, fmean, fvar in (
+            (True, p.mu_los, p.a_los, p.c_los, c * (digamma_m - math.log(m)), c * c * trigamma_m),
+            (False, p.mu_nlos, p.a_nlos, p.c_nlos, -c * 0.5772156649, c * c * math.pi**2 / 6),
+        ):
+            sel = rss[los[:, k] == is_los, k]
+            if sel.size < 200:
+                continue
+            sd = math.sqrt(shadowing_std(theta[k], a, cc) ** 2 + fvar)
+            expect = base_db[k] - mu + fmean
+            assert abs(sel.mean() - expect) < 4.5 * sd / math.sqrt(sel.size), (radio, k, is_los)
+            assert sel.std() == pytest.approx(sd, rel=0.1)

@@ -1,0 +1,312 @@
+"""Every configurable fact of uavbs, with its default, in one place.
+
+The sections mirror `SPEC.md`: `EnvConfig` (§1-§3), `TRPOConfig` (§5), `RolloutConfig`,
+`EvalConfig`, `CheckpointConfig` (§6) and `ExperimentConfig`, which is one YAML file of
+`configs/`. Every model forbids unknown keys and is frozen, so a config that validated
+once cannot drift. `ConfigError` turns pydantic's report into one message that names
+the source (file or argument) and the dotted field path, with a did-you-mean for typos.
+"""
+
+from __future__ import annotations
+
+import difflib
+import itertools
+import math
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+RADIO_NAMES = ("high-rise", "dense-urban", "urban", "suburban")
+
+
+class ConfigError(ValueError):
+    """A configuration problem, already phrased for the user (source + field path)."""
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+class EnvConfig(_Frozen):
+    """The UAV-BS scenario, radio model and decision problem (SPEC §1-§3)."""
+
+    # --- scenario (SPEC §1) ---
+    area_half_width: float = Field(2000.0, gt=0, description="search square is [-L, L]^2 (m)")
+    h_min: float = Field(40.0, ge=0, description="lowest allowed altitude H_min (m)")
+    h_max: float = Field(150.0, gt=0, description="highest allowed altitude H_max (m)")
+    v_min: float = Field(0.0, ge=0, description="lowest UAV speed v_min (m/s)")
+    v_max: float = Field(100.0, gt=0, description="highest UAV speed v_max (m/s)")
+    dt: float = Field(1.0, gt=0, description="slot length Δt (s)")
+    max_steps: int = Field(500, ge=1, description="episode length T (slots); a truncation")
+    cluster_center: tuple[float, float] = Field((1500.0, 1500.0), description="cluster centre (m)")
+    cluster_radius: float = Field(100.0, gt=0, description="cluster disk radius (m)")
+    num_users: int = Field(10, ge=1, description="users K, uniform in the disk at reset")
+    user_speed: float = Field(1.5, ge=0, description="user speed ~ U[0, u_max] (m/s)")
+    start: Literal["random"] | tuple[float, float, float] = Field(
+        "random", description="UAV start: 'random' (uniform) or a fixed [x, y, h]"
+    )
+    # --- radio model (SPEC §2) ---
+    radio: Literal["high-rise", "dense-urban", "urban", "suburban"] = Field(
+        "high-rise", description="row of the Al-Hourani table (paper env=0 is high-rise)"
+    )
+    beamwidth: float = Field(math.pi / 3, gt=0, lt=math.pi, description="antenna beam-width w (rad)")
+    main_lobe_const: float = Field(2.6, gt=0, description="G = const / w^2")
+    side_lobe_ratio: float = Field(100.0, ge=1, description="g = G / ratio")
+    carrier_frequency: float = Field(2e9, gt=0, description="f_c for free-space loss (Hz)")
+    noise_dbm: float = Field(-170.0, description="noise power σ² (dBm)")
+    uav_power: float = Field(1.0, gt=0, description="UAV transmit power P (W)")
+    user_power: float = Field(1.0, gt=0, description="each user's uplink power (W)")
+    nakagami_m: float = Field(10.0, ge=0.5, description="Nakagami-m shape under LoS")
+    # --- decision problem (SPEC §3) ---
+    reward: Literal["r1", "r2"] = Field("r1", description="r1 (scaled when violating) or r2")
+    rss_term: Literal["db", "linear"] = Field(
+        "db", description="reward's RSS term: snr in dB (default) or the paper's literal linear"
+    )
+    penalty_coef: float = Field(5.0, ge=0, description="weight of Δ_a in the reward")
+    r1_violation_scale: float = Field(0.1, ge=0, description="r1 scales S by this when Δ_a > 0")
+    snr_weight: float = Field(0.01, ge=0, description="weight of the SNR term in S")
+    history: int = Field(1, ge=1, description="RSS vectors stacked; n > 1 also adds the last action")
+    observe_position: bool = Field(False, description="append the UAV's normalised (x, y, h)")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> EnvConfig:
+        if self.h_min >= self.h_max:
+            raise ValueError(f"h_min ({self.h_min}) must be below h_max ({self.h_max})")
+        if self.v_min >= self.v_max:
+            raise ValueError(f"v_min ({self.v_min}) must be below v_max ({self.v_max})")
+        cx, cy = self.cluster_center
+        L = self.area_half_width
+        if max(abs(cx), abs(cy)) + self.cluster_radius > L:
+            raise ValueError(
+                f"cluster_center {self.cluster_center} with cluster_radius {self.cluster_radius} "
+                f"lies outside the search area [-{L}, {L}]^2"
+            )
+        if self.start != "random":
+            x, y, h = self.start
+            if max(abs(x), abs(y)) > L or not self.h_min <= h <= self.h_max:
+                raise ValueError(f"start {self.start} lies outside the search area or altitude band")
+        return self
+
+
+class TRPOConfig(_Frozen):
+    """TRPO and its networks (SPEC §5)."""
+
+    iterations: int = Field(4000, ge=1, description="outer iterations L")
+    batch_size: int = Field(10000, ge=2, description="transitions N per iteration")
+    max_kl: float = Field(0.02, gt=0, description="trust region δ (mean KL)")
+    gamma: float = Field(0.99, ge=0, le=1, description="discount γ")
+    gae_lambda: float = Field(0.94, ge=0, le=1, description="GAE λ")
+    bootstrap_truncation: bool = Field(
+        True, description="bootstrap V(s') at a time limit; false = the paper's treat-as-terminal"
+    )
+    normalize_advantages: bool = Field(True, description="standardise advantages per batch")
+    cg_iters: int = Field(10, ge=1, description="conjugate-gradient iterations")
+    cg_damping: float = Field(0.1, ge=0, description="damping added to F in CG")
+    cg_residual_tol: float = Field(1e-10, ge=0, description="CG stops when r·r falls below this")
+    backtrack_coef: float = Field(0.8, gt=0, lt=1, description="line-search factor α")
+    backtrack_iters: int = Field(10, ge=1, description="line-search steps at most")
+    fvp: Literal["analytic", "double_backprop"] = Field(
+        "analytic", description="Fisher-vector product: analytic JᵀMJv or double backprop"
+    )
+    fvp_fraction: float = Field(1.0, gt=0, le=1, description="fraction of the batch used for FVP")
+    hidden_sizes: tuple[int, ...] = Field((400, 300), min_length=1, description="trunk widths")
+    activation: Literal["tanh", "relu"] = Field("tanh", description="hidden activation")
+    log_std_min: float = Field(-20.0, description="log-std clamp, low")
+    log_std_max: float = Field(2.0, description="log-std clamp, high")
+    value_lr: float = Field(1e-3, gt=0, description="Adam learning rate of the value net")
+    value_epochs: int = Field(5, ge=1, description="value-fit epochs per iteration")
+    value_minibatch: int = Field(256, ge=1, description="value-fit minibatch")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> TRPOConfig:
+        if self.log_std_min >= self.log_std_max:
+            raise ValueError("log_std_min must be below log_std_max")
+        return self
+
+
+class RolloutConfig(_Frozen):
+    """Sampling: who steps the envs (SPEC §6)."""
+
+    env_id: str = Field("uavbs/UAVBS-v0", description="gymnasium id; any Box-action env works")
+    num_workers: int = Field(1, ge=0, description="Ray rollout actors; 0 = sample in the learner")
+    num_envs_per_worker: int = Field(20, ge=1, description="envs each worker steps as one batch")
+    sample_timeout_s: float = Field(300.0, gt=0, description="a worker slower than this is restarted")
+    max_worker_restarts: int = Field(3, ge=0, description="restarts per worker before the trial fails")
+
+
+class EvalConfig(_Frozen):
+    """Deterministic evaluation episodes (SPEC §6)."""
+
+    eval_every: int = Field(50, ge=0, description="iterations between evaluations; 0 = only at the end")
+    episodes: int = Field(2, ge=1, description="mean-action episodes per evaluation")
+    seed: int = Field(10_000, ge=0, description="held-out seed of the evaluation envs")
+
+
+class CheckpointConfig(_Frozen):
+    """Trial checkpoints (SPEC §6)."""
+
+    checkpoint_every: int = Field(25, ge=1, description="iterations between checkpoints")
+
+
+class TrialConfig(_Frozen):
+    """Everything one (config, seed) training run needs."""
+
+    seed: int = Field(0, ge=0, description="trial seed; every stream derives from it")
+    env: EnvConfig = Field(default_factory=EnvConfig)
+    trpo: TRPOConfig = Field(default_factory=TRPOConfig)
+    rollout: RolloutConfig = Field(default_factory=RolloutConfig)
+    evaluation: EvalConfig = Field(default_factory=EvalConfig)
+    checkpoint: CheckpointConfig = Field(default_factory=CheckpointConfig)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> TrialConfig:
+        workers = max(1, self.rollout.num_workers)
+        envs = workers * self.rollout.num_envs_per_worker
+        if self.trpo.batch_size < envs:
+            raise ValueError(
+                f"trpo.batch_size ({self.trpo.batch_size}) is smaller than the "
+                f"{envs} envs that step in parallel (rollout.num_workers × num_envs_per_worker)"
+            )
+        return self
+
+
+def format_validation_error(err: ValidationError, source: str, model: type[BaseModel]) -> str:
+    """One readable message per problem: `source: field.path: what is wrong`."""
+    lines = []
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"] if not str(p).startswith(("function-", "literal")))
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            parent = _model_at(model, e["loc"][:-1])
+            hint = difflib.get_close_matches(str(e["loc"][-1]), list(parent.model_fields), n=1)
+            msg = "unknown key" + (f" (did you mean '{hint[0]}'?)" if hint else "")
+            msg += f"; valid keys: {', '.join(parent.model_fields)}"
+        elif "input" in e and e["type"] not in ("missing",):
+            msg = f"{msg} (got {e['input']!r})"
+        lines.append(f"{source}: {loc or '<top>'}: {msg}")
+    return "\n".join(lines)
+
+
+def _model_at(model: type[BaseModel], loc: tuple[Any, ...]) -> type[BaseModel]:
+    for part in loc:
+        field = model.model_fields.get(str(part))
+        ann = getattr(field, "annotation", None)
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            model = ann
+    return model
+
+
+def build(model: type[BaseModel], data: dict[str, Any], source: str) -> Any:
+    """Validate `data` into `model`, raising `ConfigError` that names `source` and the field."""
+    try:
+        return model.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(format_validation_error(err, source, model)) from None
+
+
+def env_config(**kwargs: Any) -> EnvConfig:
+    """`EnvConfig` from keyword arguments (those of `gymnasium.make`)."""
+    return build(EnvConfig, kwargs, "env argument")
+
+
+# ---------------------------------------------------------------- experiments (YAML)
+
+
+class ExperimentConfig(_Frozen):
+    """One YAML file: a name, base trial settings and a grid of dotted-path overrides."""
+
+    name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$", description="experiment folder name")
+    seed: int = Field(0, ge=0, description="base seed (a grid over `seed` overrides it)")
+    env: EnvConfig = Field(default_factory=EnvConfig)
+    trpo: TRPOConfig = Field(default_factory=TRPOConfig)
+    rollout: RolloutConfig = Field(default_factory=RolloutConfig)
+    evaluation: EvalConfig = Field(default_factory=EvalConfig)
+    checkpoint: CheckpointConfig = Field(default_factory=CheckpointConfig)
+    grid: dict[str, list[Any]] = Field(default_factory=dict, description="dotted path -> values")
+    max_concurrent_trials: int = Field(0, ge=0, description="0 = as many as the CPUs allow")
+    trial_retries: int = Field(2, ge=0, description="Tune retries of a failed trial (from checkpoint)")
+
+    def base(self) -> dict[str, Any]:
+        return self.model_dump(include={"seed", "env", "trpo", "rollout", "evaluation", "checkpoint"})
+
+
+def set_dotted(data: dict[str, Any], path: str, value: Any) -> None:
+    node = data
+    parts = path.split(".")
+    for p in parts[:-1]:
+        node = node.setdefault(p, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"{path}: '{p}' is not a section")
+    node[parts[-1]] = value
+
+
+def _check_path(path: str, source: str) -> None:
+    model: type[BaseModel] = TrialConfig
+    for i, part in enumerate(path.split(".")):
+        if part not in model.model_fields:
+            hint = difflib.get_close_matches(part, list(model.model_fields), n=1)
+            where = ".".join(path.split(".")[:i]) or "<top>"
+            raise ConfigError(
+                f"{source}: grid.{path}: names no field ('{part}' is not in {where}"
+                + (f"; did you mean '{hint[0]}'?" if hint else "")
+                + ")"
+            )
+        ann = model.model_fields[part].annotation
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            model = ann
+
+
+def expand_grid(exp: ExperimentConfig, source: str) -> list[tuple[dict[str, Any], TrialConfig]]:
+    """The Cartesian product of the grid: [(grid point {path: value}, validated TrialConfig)]."""
+    keys = list(exp.grid)
+    for k in keys:
+        _check_path(k, source)
+        if not exp.grid[k]:
+            raise ConfigError(f"{source}: grid.{k}: empty list (give at least one value)")
+    trials = []
+    for values in itertools.product(*(exp.grid[k] for k in keys)) if keys else [()]:
+        point = dict(zip(keys, values, strict=True))
+        data = exp.base()
+        for k, v in point.items():
+            set_dotted(data, k, v)
+        label = ", ".join(f"{k}={v}" for k, v in point.items()) or "base"
+        trials.append((point, build(TrialConfig, data, f"{source} [trial {label}]")))
+    return trials
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """`key=value` from the command line; the value is read as YAML (numbers, lists, bools)."""
+    import yaml
+
+    if "=" not in text:
+        raise ConfigError(f"--set {text!r}: expected key=value")
+    key, raw = text.split("=", 1)
+    try:
+        return key.strip(), yaml.safe_load(raw)
+    except yaml.YAMLError as err:
+        raise ConfigError(f"--set {key}: value is not valid YAML: {err}") from None
+
+
+def load_experiment(path: str | Path, overrides: list[str] | None = None) -> ExperimentConfig:
+    """Read and validate one YAML experiment file (safe loader), applying `--set` overrides."""
+    import yaml
+
+    path = Path(path)
+    source = str(path)
+    if not path.is_file():
+        raise ConfigError(f"{source}: no such file")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{source}: not valid YAML: {err}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: expected a mapping at the top, got {type(data).__name__}")
+    for text in overrides or []:
+        key, value = parse_override(text)
+        if key.split(".")[0] not in ExperimentConfig.model_fields:
+            _check_path(key, f"{source} (--set)")
+        set_dotted(data, key, value)
+    exp = build(ExperimentConfig, data, source)
+    expand_grid(exp, source)  # every trial validates before anything runs
+    return exp

@@ -1,0 +1,120 @@
+"""Acting only: a batch of envs, a CPU copy of the policy, one record batch per call.
+
+`Sampler` is what a Ray rollout worker wraps; it is also used in-process (benchmarks,
+tests, `num_workers: 0`). It never computes values or advantages: that is the learner's.
+Episodes carry on across calls; the last row of each env in a batch is marked `cut`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pyarrow as pa
+import torch
+
+from uavbs import ENV_ID
+from uavbs import schema as S
+from uavbs.config import EnvConfig, TRPOConfig
+from uavbs.nets import GaussianPolicy, gaussian_log_prob
+
+
+def make_vector_env(env_id: str, env_cfg: EnvConfig, num_envs: int) -> gym.vector.VectorEnv:
+    """The natively batched uavbs env, or any registered Box-action env (sync, same-step reset)."""
+    if env_id == ENV_ID:
+        from uavbs.env import UAVBSVectorEnv
+
+        return UAVBSVectorEnv(num_envs, config=env_cfg)
+    return gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="sync",
+                        vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP})  # fmt: skip
+
+
+def env_dims(env: gym.vector.VectorEnv) -> tuple[int, int]:
+    obs_space, act_space = env.single_observation_space, env.single_action_space
+    if not isinstance(act_space, gym.spaces.Box):
+        raise ValueError(f"rollout.env_id: TRPO here needs a Box action space, got {act_space}")
+    return int(np.prod(obs_space.shape)), int(np.prod(act_space.shape))
+
+
+class Sampler:
+    """`num_envs` envs whose global ids are `env_offset … env_offset + num_envs − 1`."""
+
+    def __init__(self, env_id: str, env_cfg: EnvConfig, trpo_cfg: TRPOConfig, num_envs: int,
+                 seed: int, env_offset: int = 0):  # fmt: skip
+        torch.set_num_threads(1)
+        self.env = make_vector_env(env_id, env_cfg, num_envs)
+        self.obs_dim, self.act_dim = env_dims(self.env)
+        self.policy = GaussianPolicy(self.obs_dim, self.act_dim, trpo_cfg)
+        self.policy.requires_grad_(False)
+        self.version = -1
+        self.num_envs, self.env_offset = num_envs, env_offset
+        self.generator = torch.Generator().manual_seed(seed)
+        obs, _ = self.env.reset(seed=seed)
+        self.obs = np.asarray(obs, np.float32).reshape(num_envs, -1)
+        self.episode_ids = np.arange(num_envs, dtype=np.int64) + env_offset * 1_000_000
+        self._next_episode = self.episode_ids + 1
+        self.steps = np.zeros(num_envs, np.int32)
+        self.returns = np.zeros(num_envs)
+        self.env_steps = 0
+
+    def set_weights(self, state: dict[str, torch.Tensor], version: int) -> None:
+        if version > self.version:
+            self.policy.load_state_dict(state)
+            self.version = version
+
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        with torch.no_grad():
+            o = torch.from_numpy(obs)
+            mean, log_std = self.policy(o)
+            if deterministic:
+                return mean.numpy(), np.zeros(len(obs), np.float32)
+            a = mean + torch.exp(log_std) * torch.randn(mean.shape, generator=self.generator)
+            return a.numpy(), gaussian_log_prob(mean, log_std, a).numpy()
+
+    def sample(self, num_steps: int) -> pa.RecordBatch:
+        """Step every env `num_steps` times; rows are time-major (t0 e0, t0 e1, …)."""
+        b, T = self.num_envs, num_steps
+        cols: dict[str, Any] = {
+            S.OBS: np.empty((T, b, self.obs_dim), np.float32),
+            S.ACTION: np.empty((T, b, self.act_dim), np.float32),
+            S.NEXT_OBS: np.empty((T, b, self.obs_dim), np.float32),
+            S.LOG_PROB: np.empty((T, b), np.float32), S.REWARD: np.empty((T, b), np.float32),
+            S.TERMINATED: np.empty((T, b), bool), S.TRUNCATED: np.empty((T, b), bool),
+            S.EPISODE_ID: np.empty((T, b), np.int64), S.STEP: np.empty((T, b), np.int32),
+            S.EPISODE_RETURN: np.full((T, b), np.nan, np.float32),
+        }  # fmt: skip
+        tele: dict[str, np.ndarray] = {}
+        for t in range(T):
+            action, logp = self.act(self.obs)
+            obs, reward, term, trunc, info = self.env.step(action)
+            obs = np.asarray(obs, np.float32).reshape(b, -1)
+            next_obs = obs
+            if "final_obs" in info:
+                next_obs = obs.copy()
+                done = info["_final_obs"]
+                next_obs[done] = np.stack([np.asarray(x, np.float32).reshape(-1) for x in info["final_obs"][done]])
+            cols[S.OBS][t], cols[S.ACTION][t], cols[S.LOG_PROB][t] = self.obs, action, logp
+            cols[S.REWARD][t], cols[S.TERMINATED][t], cols[S.TRUNCATED][t] = reward, term, trunc
+            cols[S.NEXT_OBS][t], cols[S.EPISODE_ID][t], cols[S.STEP][t] = next_obs, self.episode_ids, self.steps
+            for name in S.TELEMETRY:
+                if name in info:
+                    tele.setdefault(name, np.empty((T, b), np.float32))[t] = info[name]
+            self.returns += reward
+            self.steps += 1
+            ended = term | trunc
+            if ended.any():
+                cols[S.EPISODE_RETURN][t, ended] = self.returns[ended]
+                self.returns[ended] = 0.0
+                self.steps[ended] = 0
+                self.episode_ids[ended] = self._next_episode[ended]
+                self._next_episode[ended] += b
+            self.obs = obs
+        self.env_steps += T * b
+        cut = np.zeros((T, b), bool)
+        cut[-1] = True
+        flat = {k: v.reshape(T * b, *v.shape[2:]) for k, v in {**cols, **tele}.items()}
+        flat[S.CUT] = cut.reshape(-1)
+        flat[S.ENV_INDEX] = np.tile(np.arange(b, dtype=np.int32) + self.env_offset, T)
+        flat[S.VERSION] = np.full(T * b, self.version, np.int32)
+        return S.to_record_batch(flat, self.obs_dim, self.act_dim)

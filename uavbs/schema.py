@@ -1,0 +1,117 @@
+"""The one definition of the trajectory record batch: column names, types and conversions.
+
+A rollout worker returns one `pyarrow.RecordBatch` per iteration with these columns;
+the learner turns it into a `trpo.Batch` without copying the float columns.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pyarrow as pa
+import torch
+
+from uavbs.trpo import Batch
+
+# SPEC §4 per-step scalars that the metrics need (present for uavbs envs, null otherwise).
+TELEMETRY = (
+    "x", "y", "h", "speed", "distance", "sum_rate", "heuristic_sum_rate", "delta_r",
+    "log_sum_snr", "speed_violation", "angle_violation", "boundary_violation",
+)  # fmt: skip
+
+OBS, ACTION, NEXT_OBS = "obs", "action", "next_obs"
+LOG_PROB, REWARD = "log_prob", "reward"
+TERMINATED, TRUNCATED, CUT = "terminated", "truncated", "cut"
+ENV_INDEX, EPISODE_ID, STEP, VERSION = "env_index", "episode_id", "step", "weights_version"
+EPISODE_RETURN = "episode_return"  # the finished episode's undiscounted return on its last row, else NaN
+
+
+def trajectory_schema(obs_dim: int, act_dim: int) -> pa.Schema:
+    f4 = pa.float32()
+    return pa.schema(
+        [
+            pa.field(OBS, pa.list_(f4, obs_dim), nullable=False),
+            pa.field(ACTION, pa.list_(f4, act_dim), nullable=False),
+            pa.field(LOG_PROB, f4, nullable=False),
+            pa.field(REWARD, f4, nullable=False),
+            pa.field(TERMINATED, pa.bool_(), nullable=False),
+            pa.field(TRUNCATED, pa.bool_(), nullable=False),
+            pa.field(CUT, pa.bool_(), nullable=False),
+            pa.field(NEXT_OBS, pa.list_(f4, obs_dim), nullable=False),
+            pa.field(ENV_INDEX, pa.int32(), nullable=False),
+            pa.field(EPISODE_ID, pa.int64(), nullable=False),
+            pa.field(STEP, pa.int32(), nullable=False),
+            pa.field(VERSION, pa.int32(), nullable=False),
+            pa.field(EPISODE_RETURN, f4, nullable=False),
+            *(pa.field(name, f4) for name in TELEMETRY),
+        ]
+    )
+
+
+def _fixed_list(values: np.ndarray) -> pa.FixedSizeListArray:
+    values = np.ascontiguousarray(values, dtype=np.float32)
+    return pa.FixedSizeListArray.from_arrays(pa.array(values.reshape(-1)), values.shape[1])
+
+
+def to_record_batch(columns: dict[str, np.ndarray], obs_dim: int, act_dim: int) -> pa.RecordBatch:
+    """Build the record batch from numpy columns keyed by the names above (telemetry optional)."""
+    schema = trajectory_schema(obs_dim, act_dim)
+    n = len(columns[REWARD])
+    arrays = []
+    for field in schema:
+        if field.name in (OBS, ACTION, NEXT_OBS):
+            arrays.append(_fixed_list(columns[field.name]))
+        elif field.name in columns:
+            arrays.append(pa.array(np.asarray(columns[field.name]), type=field.type))
+        else:
+            arrays.append(pa.nulls(n, field.type))
+    return pa.RecordBatch.from_arrays(arrays, schema=schema)
+
+
+def _np(col: pa.Array) -> np.ndarray:
+    if isinstance(col, pa.FixedSizeListArray):
+        flat = col.flatten().to_numpy(zero_copy_only=True)
+        return flat.reshape(len(col), col.type.list_size)
+    if pa.types.is_boolean(col.type):
+        return col.to_numpy(zero_copy_only=False)  # bits -> bytes: bools cannot be zero-copy
+    return col.to_numpy(zero_copy_only=True)
+
+
+def _t(a: np.ndarray) -> torch.Tensor:
+    with warnings.catch_warnings():  # Arrow buffers are read-only; torch only reads them here
+        warnings.simplefilter("ignore", UserWarning)
+        return torch.from_numpy(a)
+
+
+def to_batch(batches: list[pa.RecordBatch]) -> Batch:
+    """Concatenate workers' record batches into one `trpo.Batch` (float columns zero-copy
+    when a single batch is given)."""
+    table = pa.Table.from_batches(batches).combine_chunks()
+    col = {name: table.column(name).chunk(0) if table.column(name).num_chunks else table.column(name)
+           for name in table.column_names}  # fmt: skip
+    return Batch(
+        obs=_t(_np(col[OBS])),
+        actions=_t(_np(col[ACTION])),
+        log_probs=_t(_np(col[LOG_PROB])),
+        rewards=_t(_np(col[REWARD])),
+        terminated=_t(_np(col[TERMINATED])),
+        truncated=_t(_np(col[TRUNCATED])),
+        cut=_t(_np(col[CUT])),
+        next_obs=_t(_np(col[NEXT_OBS])),
+        env_ids=_t(_np(col[ENV_INDEX]).astype(np.int64)),
+    )
+
+
+def batch_means(batches: list[pa.RecordBatch]) -> dict[str, float]:
+    """SPEC §4 means over the batch, the reward mean and the finished episodes' mean return."""
+    table = pa.Table.from_batches(batches)
+    out: dict[str, float] = {"reward": float(np.mean(table.column(REWARD).to_numpy()))}
+    for name in TELEMETRY:
+        c = table.column(name)
+        out[name] = float(np.mean(c.to_numpy(zero_copy_only=False))) if c.null_count == 0 else float("nan")
+    rets = table.column(EPISODE_RETURN).to_numpy()
+    done = rets[~np.isnan(rets)]
+    out["episode_return"] = float(done.mean()) if done.size else float("nan")
+    out["episodes"] = float(done.size)
+    return out

@@ -1,0 +1,78 @@
+"""The trial loop without Ray: sample → update → load weights, one metrics row per iteration.
+
+Used by `num_workers: 0`, by the benchmarks (as the baseline Ray must not slow down) and by
+tests. The Ray trial (`uavbs.distributed`) runs the same `Sampler` and `TRPOLearner`.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import torch
+
+from uavbs import schema as S
+from uavbs.config import TrialConfig
+from uavbs.sampler import Sampler
+from uavbs.trpo import TRPOLearner
+
+
+def split_batch(batch_size: int, num_workers: int, envs_per_worker: int) -> list[int]:
+    """Steps per env for each worker so that Σ steps·envs covers `batch_size` exactly when it
+    divides, else by at most one step per env (rows beyond N are kept: never fewer than N)."""
+    total_envs = num_workers * envs_per_worker
+    steps = -(-batch_size // total_envs)
+    return [steps] * num_workers
+
+
+def iteration_row(iteration: int, batches: list[pa.RecordBatch], stats: dict[str, Any],
+                  env_steps: int, times: dict[str, float]) -> dict[str, Any]:  # fmt: skip
+    row: dict[str, Any] = {"iteration": iteration, "env_steps": env_steps}
+    row.update(S.batch_means(batches))
+    row.update({f"trpo_{k}": v for k, v in stats.items()})
+    row.update({f"time_{k}": v for k, v in times.items()})
+    return row
+
+
+class LocalTrainer:
+    """One trial in this process: `rollout.num_workers` samplers stepped one after another."""
+
+    def __init__(self, cfg: TrialConfig):
+        torch.set_num_threads(1)
+        self.cfg = cfg
+        n = max(1, cfg.rollout.num_workers)
+        e = cfg.rollout.num_envs_per_worker
+        self.samplers = [
+            Sampler(cfg.rollout.env_id, cfg.env, cfg.trpo, e, seed=_worker_seed(cfg.seed, w), env_offset=w * e)
+            for w in range(n)
+        ]
+        s0 = self.samplers[0]
+        self.learner = TRPOLearner(s0.obs_dim, s0.act_dim, cfg.trpo, seed=cfg.seed)
+        self.steps = split_batch(cfg.trpo.batch_size, n, e)
+        self.iteration = 0
+        self.version = 0
+        for s in self.samplers:
+            s.set_weights(self.learner.policy_state(), self.version)
+
+    def iterate(self) -> dict[str, Any]:
+        t0 = time.perf_counter()
+        batches = [s.sample(k) for s, k in zip(self.samplers, self.steps, strict=True)]
+        t1 = time.perf_counter()
+        stats = self.learner.update(S.to_batch(batches)).as_dict()
+        t2 = time.perf_counter()
+        self.version += 1
+        state = self.learner.policy_state()
+        for s in self.samplers:
+            s.set_weights(state, self.version)
+        t3 = time.perf_counter()
+        self.iteration += 1
+        env_steps = sum(s.env_steps for s in self.samplers)
+        times = {"sample": t1 - t0, "update": t2 - t1, "broadcast": t3 - t2, "iteration": t3 - t0}
+        return iteration_row(self.iteration, batches, stats, env_steps, times)
+
+
+def _worker_seed(seed: int, worker: int) -> int:
+    """Independent seeds per worker, derived from the trial seed."""
+    return int(np.random.SeedSequence([seed, worker]).generate_state(1)[0])

@@ -1,0 +1,368 @@
+"""TRPO (SPEC §5, the paper's Algorithm 1 corrected) as plain PyTorch: no Ray in here.
+
+The numerics are small pure functions, each stating its equation:
+`compute_gae`, `fisher_vector_product_analytic`, `fisher_vector_product_double_backprop`,
+`conjugate_gradient`, `trust_region_step`, `line_search`, `fit_value`. `TRPOLearner`
+composes them into `update(batch) -> UpdateStats`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from torch.func import functional_call, jvp
+
+from uavbs.config import TRPOConfig
+from uavbs.nets import GaussianPolicy, ValueNet, gaussian_entropy, gaussian_kl, gaussian_log_prob
+
+FVP = Callable[[torch.Tensor], torch.Tensor]
+
+
+class Batch(NamedTuple):
+    """One iteration's samples, flat over rows; rows of one env appear in time order."""
+
+    obs: torch.Tensor  # [N, obs_dim]
+    actions: torch.Tensor  # [N, act_dim], as sampled (before any env-side clipping)
+    log_probs: torch.Tensor  # [N] log π_old(a|s)
+    rewards: torch.Tensor  # [N]
+    terminated: torch.Tensor  # [N] bool: a true end, V(s') = 0
+    truncated: torch.Tensor  # [N] bool: a time limit, V(s') bootstrapped from next_obs
+    cut: torch.Tensor  # [N] bool: last row of its env in this batch, bootstrapped from next_obs
+    next_obs: torch.Tensor  # [N, obs_dim] the real s_{t+1} (the final obs where truncated)
+    env_ids: torch.Tensor  # [N] int, globally unique per env stream
+
+
+# ----------------------------------------------------------------------------- GAE
+
+
+def compute_gae(
+    rewards: np.ndarray,
+    values: np.ndarray,
+    next_values: np.ndarray,
+    terminated: np.ndarray,
+    truncated: np.ndarray,
+    cut: np.ndarray,
+    env_ids: np.ndarray,
+    gamma: float,
+    lam: float,
+    bootstrap_truncation: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Advantages Â (GAE) and rewards-to-go R̂ for many envs' interleaved rows.
+
+    Per row t of an env, with t+1 its next row and `next_values[t]` = V(s_{t+1}):
+        n_t = 0 if terminated (or truncated and not `bootstrap_truncation`), else 1
+        c_t = 0 if the episode or the batch ends at t (terminated | truncated | cut), else 1
+        δ_t = r_t + γ·n_t·V(s_{t+1}) − V(s_t)
+        Â_t = δ_t + γλ·c_t·Â_{t+1}
+        R̂_t = r_t + γ·(c_t·R̂_{t+1} + (1 − c_t)·n_t·V(s_{t+1}))
+    This is the paper's eq. (TD) with d_t = terminated, except that a time limit (and the
+    batch edge) is bootstrapped rather than treated as the end of the world. With λ = 1,
+    Â = R̂ − V.
+    """
+    n = len(rewards)
+    order = np.argsort(env_ids, kind="stable")  # each env's rows contiguous, in time order
+    e = env_ids[order]
+    last_of_env = np.ones(n, bool)
+    last_of_env[:-1] = e[1:] != e[:-1]  # an env's last row is a cut even if the caller forgot
+    term, trunc = terminated[order], truncated[order]
+    nonterm = ~term & (~trunc | bootstrap_truncation)
+    cont = ~(term | trunc | cut[order] | last_of_env)
+    nv = next_values[order]
+    delta = rewards[order] + gamma * nonterm * nv - values[order]
+    tail = gamma * nonterm * nv  # used where the run stops: R̂_t = r_t + γ·n_t·V(s_{t+1})
+    d, c, r, tl = delta.tolist(), cont.tolist(), rewards[order].tolist(), tail.tolist()
+    adv, ret = [0.0] * n, [0.0] * n
+    a_next = r_next = 0.0
+    gl = gamma * lam
+    for i in range(n - 1, -1, -1):
+        if c[i]:
+            a_next = d[i] + gl * a_next
+            r_next = r[i] + gamma * r_next
+        else:
+            a_next = d[i]
+            r_next = r[i] + tl[i]
+        adv[i], ret[i] = a_next, r_next
+    out_a, out_r = np.empty(n), np.empty(n)
+    out_a[order], out_r[order] = adv, ret
+    return out_a, out_r
+
+
+# ----------------------------------------------------------------------------- Fisher
+
+
+def flat_params(module: torch.nn.Module) -> torch.Tensor:
+    return torch.cat([p.detach().reshape(-1) for p in module.parameters()])
+
+
+def set_flat_params(module: torch.nn.Module, flat: torch.Tensor) -> None:
+    i = 0
+    with torch.no_grad():
+        for p in module.parameters():
+            p.copy_(flat[i : i + p.numel()].view_as(p))
+            i += p.numel()
+
+
+def fisher_vector_product_analytic(policy: GaussianPolicy, obs: torch.Tensor) -> FVP:
+    """v ↦ F v with F = (1/n)·Σ_s Jᵀ M J, the Fisher of a diagonal Gaussian in (μ, log σ).
+
+    J stacks the Jacobians of μ(s) and log σ(s) w.r.t. θ; M is diagonal, 1/σ² for the mean
+    and 2 for log σ. Jv by forward-mode AD, Jᵀ(M J v) by one backward pass through a
+    graph kept across CG iterations. This equals the Hessian of the mean KL at θ_old.
+    """
+    names = [k for k, _ in policy.named_parameters()]
+    params = tuple(p for _, p in policy.named_parameters())
+    mean, log_std = policy(obs)
+    w_mean = torch.exp(-2.0 * log_std).detach() / obs.shape[0]
+    w_ls = 2.0 / obs.shape[0]
+
+    def f(*ps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return functional_call(policy, dict(zip(names, ps, strict=True)), (obs,))
+
+    detached = tuple(p.detach() for p in params)
+    shapes = [p.shape for p in params]
+    sizes = [p.numel() for p in params]
+
+    def fvp(v: torch.Tensor) -> torch.Tensor:
+        tangents = tuple(t.view(s) for t, s in zip(torch.split(v, sizes), shapes, strict=True))
+        _, (jm, jl) = jvp(f, detached, tangents)
+        u = (mean * (w_mean * jm)).sum() + (log_std * (w_ls * jl)).sum()
+        grads = torch.autograd.grad(u, params, retain_graph=True)
+        return torch.cat([g.reshape(-1) for g in grads])
+
+    return fvp
+
+
+def fisher_vector_product_double_backprop(policy: GaussianPolicy, obs: torch.Tensor) -> FVP:
+    """v ↦ ∇_θ((∇_θ KL̄)·v), KL̄ = mean_s KL(π_old ‖ π_θ) at θ = θ_old (as sb3-contrib does)."""
+    params = list(policy.parameters())
+    mean, log_std = policy(obs)
+    kl = gaussian_kl(mean.detach(), log_std.detach(), mean, log_std).mean()
+    grads = torch.cat([g.reshape(-1) for g in torch.autograd.grad(kl, params, create_graph=True)])
+
+    def fvp(v: torch.Tensor) -> torch.Tensor:
+        hv = torch.autograd.grad(grads @ v, params, retain_graph=True)
+        return torch.cat([g.reshape(-1) for g in hv])
+
+    return fvp
+
+
+# ----------------------------------------------------------------------------- CG, step, search
+
+
+def conjugate_gradient(
+    fvp: FVP, b: torch.Tensor, iters: int = 10, damping: float = 0.1, residual_tol: float = 1e-10
+) -> torch.Tensor:
+    """Approximately solve (F + damping·I) x = b by conjugate gradients, from x = 0."""
+    x = torch.zeros_like(b)
+    r = b.clone()
+    p = b.clone()
+    rr = r @ r
+    for _ in range(iters):
+        if rr <= residual_tol:
+            break
+        ap = fvp(p) + damping * p
+        alpha = rr / (p @ ap)
+        x += alpha * p
+        r -= alpha * ap
+        rr_new = r @ r
+        p = r + (rr_new / rr) * p
+        rr = rr_new
+    return x
+
+
+def trust_region_step(x: torch.Tensor, fx: torch.Tensor, max_kl: float) -> torch.Tensor | None:
+    """Full step sqrt(2δ / xᵀFx)·x (the paper prints F⁻¹ in the denominator; xᵀFx = gᵀF⁻¹g).
+
+    None if xᵀFx is not a positive finite number (the step would be meaningless).
+    """
+    xfx = float(x @ fx)
+    if not math.isfinite(xfx) or xfx <= 0.0:
+        return None
+    return math.sqrt(2.0 * max_kl / xfx) * x
+
+
+class SearchResult(NamedTuple):
+    accepted: bool
+    steps: int  # backtracking steps tried
+    step_frac: float  # α^j of the accepted step (0 if none)
+    kl: float
+    surrogate_gain: float
+
+
+def line_search(
+    policy: torch.nn.Module,
+    old_params: torch.Tensor,
+    full_step: torch.Tensor,
+    evaluate: Callable[[], tuple[float, float]],
+    surrogate_old: float,
+    max_kl: float,
+    coef: float = 0.8,
+    max_steps: int = 10,
+) -> SearchResult:
+    """Try θ_old + α^j·step, j = 0, 1, …; accept the first with exact mean KL ≤ δ and a
+    positive, finite surrogate improvement; otherwise restore θ_old exactly.
+
+    `evaluate()` returns (surrogate, mean KL) at the policy's current parameters.
+    """
+    frac = 1.0
+    for j in range(1, max_steps + 1):
+        set_flat_params(policy, old_params + frac * full_step)
+        surrogate, kl = evaluate()
+        gain = surrogate - surrogate_old
+        if math.isfinite(surrogate) and math.isfinite(kl) and kl <= max_kl and gain > 0:
+            return SearchResult(True, j, frac, kl, gain)
+        frac *= coef
+    set_flat_params(policy, old_params)
+    return SearchResult(False, max_steps, 0.0, kl, gain)
+
+
+def fit_value(
+    value: ValueNet, optimizer: torch.optim.Optimizer, obs: torch.Tensor, targets: torch.Tensor,
+    epochs: int, minibatch: int, generator: torch.Generator,
+) -> tuple[float, float]:  # fmt: skip
+    """Minimise (1/N)·Σ (V(s_t) − R̂_t)² by Adam on shuffled minibatches; (loss before, after)."""
+    with torch.no_grad():
+        before = float(((value(obs) - targets) ** 2).mean())
+    n = obs.shape[0]
+    for _ in range(epochs):
+        perm = torch.randperm(n, generator=generator)
+        for start in range(0, n, minibatch):
+            idx = perm[start : start + minibatch]
+            loss = ((value(obs[idx]) - targets[idx]) ** 2).mean()
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+    with torch.no_grad():
+        after = float(((value(obs) - targets) ** 2).mean())
+    return before, after
+
+
+# ----------------------------------------------------------------------------- the update
+
+
+@dataclass
+class UpdateStats:
+    accepted: bool = False
+    rejected_reason: str = ""
+    kl: float = 0.0
+    expected_improvement: float = 0.0
+    actual_improvement: float = 0.0
+    line_search_steps: int = 0
+    step_frac: float = 0.0
+    entropy: float = 0.0
+    policy_std: float = 0.0
+    value_loss_before: float = 0.0
+    value_loss_after: float = 0.0
+    explained_variance: float = 0.0
+    grad_norm: float = 0.0
+    advantage_mean: float = 0.0
+    time_gae: float = 0.0
+    time_policy: float = 0.0
+    time_value: float = 0.0
+
+    def as_dict(self) -> dict[str, float | bool | str]:
+        return asdict(self)
+
+
+class TRPOLearner:
+    """Both nets, the value optimiser and `update(batch)`; CPU, one process, no Ray."""
+
+    def __init__(self, obs_dim: int, act_dim: int, cfg: TRPOConfig, seed: int = 0):
+        torch.manual_seed(seed)
+        self.cfg = cfg
+        self.policy = GaussianPolicy(obs_dim, act_dim, cfg)
+        self.value = ValueNet(obs_dim, cfg)
+        self.value_opt = torch.optim.Adam(self.value.parameters(), lr=cfg.value_lr)
+        self.generator = torch.Generator().manual_seed(seed + 1)
+
+    def update(self, batch: Batch) -> UpdateStats:
+        cfg, stats = self.cfg, UpdateStats()
+        t0 = time.perf_counter()
+        floats = (batch.obs, batch.actions, batch.log_probs, batch.rewards, batch.next_obs)
+        if not all(bool(torch.isfinite(x).all()) for x in floats):
+            stats.rejected_reason = "non-finite values in the batch"
+            return stats
+        with torch.no_grad():
+            values = self.value(batch.obs)
+            next_values = self.value(batch.next_obs)
+        adv_np, ret_np = compute_gae(
+            batch.rewards.double().numpy(), values.double().numpy(), next_values.double().numpy(),
+            batch.terminated.numpy(), batch.truncated.numpy(), batch.cut.numpy(), batch.env_ids.numpy(),
+            cfg.gamma, cfg.gae_lambda, cfg.bootstrap_truncation,
+        )  # fmt: skip
+        adv = torch.as_tensor(adv_np, dtype=torch.float32)
+        returns = torch.as_tensor(ret_np, dtype=torch.float32)
+        stats.advantage_mean = float(adv.mean())
+        if cfg.normalize_advantages and adv.numel() > 1:
+            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        if not (torch.isfinite(adv).all() and torch.isfinite(returns).all()):
+            stats.rejected_reason = "non-finite advantages or returns"
+            return stats
+        stats.time_gae = time.perf_counter() - t0
+
+        t1 = time.perf_counter()
+        self._policy_step(batch, adv, stats)
+        stats.time_policy = time.perf_counter() - t1
+
+        t2 = time.perf_counter()
+        stats.value_loss_before, stats.value_loss_after = fit_value(
+            self.value, self.value_opt, batch.obs, returns, cfg.value_epochs, cfg.value_minibatch,
+            self.generator,
+        )  # fmt: skip
+        var = float(returns.var())
+        stats.explained_variance = 1.0 - float((returns - values).var()) / var if var > 0 else 0.0
+        stats.time_value = time.perf_counter() - t2
+        return stats
+
+    def _policy_step(self, batch: Batch, adv: torch.Tensor, stats: UpdateStats) -> None:
+        cfg, policy = self.cfg, self.policy
+        params = list(policy.parameters())
+        old = flat_params(policy)
+        with torch.no_grad():
+            mu_old, ls_old = policy(batch.obs)
+        stats.entropy = float(gaussian_entropy(ls_old).mean())
+        stats.policy_std = float(torch.exp(ls_old).mean())
+
+        def surrogate_and_kl() -> tuple[float, float]:
+            with torch.no_grad():
+                mu, ls = policy(batch.obs)
+                ratio = torch.exp(gaussian_log_prob(mu, ls, batch.actions) - batch.log_probs)
+                return float((ratio * adv).mean()), float(gaussian_kl(mu_old, ls_old, mu, ls).mean())
+
+        mu, ls = policy(batch.obs)
+        surrogate = (torch.exp(gaussian_log_prob(mu, ls, batch.actions) - batch.log_probs) * adv).mean()
+        g = torch.cat([x.reshape(-1) for x in torch.autograd.grad(surrogate, params)])
+        stats.grad_norm = float(g.norm())
+        if not torch.isfinite(g).all():
+            stats.rejected_reason = "non-finite policy gradient"
+            return
+        fvp_obs = batch.obs
+        if cfg.fvp_fraction < 1.0:
+            k = max(1, int(cfg.fvp_fraction * batch.obs.shape[0]))
+            fvp_obs = batch.obs[torch.randperm(batch.obs.shape[0], generator=self.generator)[:k]]
+        make = fisher_vector_product_analytic if cfg.fvp == "analytic" else fisher_vector_product_double_backprop
+        fvp = make(policy, fvp_obs)
+        x = conjugate_gradient(fvp, g, cfg.cg_iters, cfg.cg_damping, cfg.cg_residual_tol)
+        step = trust_region_step(x, fvp(x) + cfg.cg_damping * x, cfg.max_kl)
+        if step is None or not torch.isfinite(step).all():
+            stats.rejected_reason = "xᵀFx not positive and finite"
+            return
+        stats.expected_improvement = float(g @ step)
+        result = line_search(policy, old, step, surrogate_and_kl, float(surrogate.detach()), cfg.max_kl,
+                             cfg.backtrack_coef, cfg.backtrack_iters)  # fmt: skip
+        stats.accepted, stats.line_search_steps, stats.step_frac = result.accepted, result.steps, result.step_frac
+        stats.expected_improvement *= result.step_frac
+        if result.accepted:
+            stats.kl, stats.actual_improvement = result.kl, result.surrogate_gain
+        else:
+            stats.rejected_reason = "line search found no step"
+
+    # -- weights for the samplers
+    def policy_state(self) -> dict[str, torch.Tensor]:
+        return {k: v.detach().clone() for k, v in self.policy.state_dict().items()}
