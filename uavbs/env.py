@@ -242,6 +242,20 @@ class UAVBSVectorEnv(VectorEnv):
             self._needs_reset = True
         return obs, reward.astype(np.float64), terminated, truncated, info
 
+    def state_dict(self) -> dict[str, Any]:
+        """The mutable state and the random streams, as tensors and plain values (for
+        `torch.load(weights_only=True)`); the frozen config is not part of it."""
+        import torch
+
+        st = {k: torch.from_numpy(np.array(v)) for k, v in vars(self.state).items()}
+        return {"state": st, "streams": self.streams.state_dict(), "needs_reset": self._needs_reset}
+
+    def load_state_dict(self, sd: dict[str, Any]) -> None:
+        for k, v in sd["state"].items():
+            setattr(self.state, k, v.numpy().copy())
+        self.streams.load_state_dict(sd["streams"])
+        self._needs_reset = bool(sd["needs_reset"])
+
     def _observe(self) -> np.ndarray:
         c, s = self.cfg, self.state
         parts = [s.rss_hist.reshape(self.num_envs, -1)]

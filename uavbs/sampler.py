@@ -48,6 +48,7 @@ class Sampler:
         self.policy = GaussianPolicy(self.obs_dim, self.act_dim, trpo_cfg)
         self.policy.requires_grad_(False)
         self.version = -1
+        self.env_id, self.env_cfg = env_id, env_cfg
         self.num_envs, self.env_offset = num_envs, env_offset
         self.generator = torch.Generator().manual_seed(seed)
         obs, _ = self.env.reset(seed=seed)
@@ -118,3 +119,54 @@ class Sampler:
         flat[S.ENV_INDEX] = np.tile(np.arange(b, dtype=np.int32) + self.env_offset, T)
         flat[S.VERSION] = np.full(T * b, self.version, np.int32)
         return S.to_record_batch(flat, self.obs_dim, self.act_dim)
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything to continue these streams exactly (uavbs envs); tensors and plain values."""
+        t = torch.from_numpy
+        sd: dict[str, Any] = {
+            "obs": t(self.obs.copy()), "episode_ids": t(self.episode_ids.copy()),
+            "next_episode": t(self._next_episode.copy()), "steps": t(self.steps.copy()),
+            "returns": t(self.returns.copy()), "generator": self.generator.get_state(),
+            "env_steps": self.env_steps, "version": self.version,
+        }  # fmt: skip
+        if hasattr(self.env, "state_dict"):
+            sd["env"] = self.env.state_dict()
+        return sd
+
+    def load_state_dict(self, sd: dict[str, Any]) -> None:
+        """Restore; an env without `state_dict` (a generic gymnasium env) keeps its fresh reset."""
+        self.obs, self.episode_ids = sd["obs"].numpy().copy(), sd["episode_ids"].numpy().copy()
+        self._next_episode, self.steps = sd["next_episode"].numpy().copy(), sd["steps"].numpy().copy()
+        self.returns, self.env_steps = sd["returns"].numpy().copy(), int(sd["env_steps"])
+        self.generator.set_state(sd["generator"])
+        if "env" in sd and hasattr(self.env, "load_state_dict"):
+            self.env.load_state_dict(sd["env"])
+        elif "env" not in sd:
+            self.returns[:] = 0.0  # episodes restart from the fresh reset
+
+    def evaluate(self, episodes: int, seed: int) -> pa.RecordBatch:
+        """`episodes` deterministic (mean-action) episodes in fresh envs seeded `seed …`,
+        one row per step with the SPEC §4 scalars (the trajectories for plotting)."""
+        env = make_vector_env(self.env_id, self.env_cfg, episodes)
+        obs, _ = env.reset(seed=seed)
+        obs = np.asarray(obs, np.float32).reshape(episodes, -1)
+        rows: dict[str, list[np.ndarray]] = {name: [] for name in S.EVAL_COLUMNS}
+        alive = np.ones(episodes, bool)
+        returns = np.zeros(episodes)
+        t = 0
+        while alive.any():
+            action, _ = self.act(obs, deterministic=True)
+            obs, reward, term, trunc, info = env.step(action)
+            obs = np.asarray(obs, np.float32).reshape(episodes, -1)
+            returns += reward * alive
+            idx = np.flatnonzero(alive)
+            rows[S.EVAL_EPISODE].append(idx)
+            rows[S.STEP].append(np.full(idx.size, t))
+            rows[S.REWARD].append(np.asarray(reward)[idx])
+            for name in S.TELEMETRY:
+                rows[name].append(np.asarray(info[name])[idx] if name in info else np.full(idx.size, np.nan))
+            alive &= ~(term | trunc)
+            t += 1
+        out = {k: np.concatenate(v) for k, v in rows.items()}
+        out[S.EVAL_RETURN] = returns[out[S.EVAL_EPISODE]]
+        return S.eval_record_batch(out)

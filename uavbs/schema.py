@@ -27,6 +27,23 @@ ENV_INDEX, EPISODE_ID, STEP, VERSION = "env_index", "episode_id", "step", "weigh
 EPISODE_RETURN = "episode_return"  # the finished episode's undiscounted return on its last row, else NaN
 
 
+EVAL_EPISODE, EVAL_RETURN = "episode", "episode_return"
+# Evaluation trajectories: one row per step of a deterministic episode.
+EVAL_COLUMNS = (EVAL_EPISODE, STEP, REWARD, *TELEMETRY)
+
+
+def eval_schema() -> pa.Schema:
+    return pa.schema(
+        [pa.field(EVAL_EPISODE, pa.int32()), pa.field(STEP, pa.int32()), pa.field(REWARD, pa.float32()),
+         pa.field(EVAL_RETURN, pa.float32()), *(pa.field(n, pa.float32()) for n in TELEMETRY)]
+    )  # fmt: skip
+
+
+def eval_record_batch(columns: dict[str, np.ndarray]) -> pa.RecordBatch:
+    schema = eval_schema()
+    return pa.RecordBatch.from_arrays([pa.array(columns[f.name], type=f.type) for f in schema], schema=schema)
+
+
 def trajectory_schema(obs_dim: int, act_dim: int) -> pa.Schema:
     f4 = pa.float32()
     return pa.schema(

@@ -56,6 +56,24 @@ class EnvStreams:
             if self._cursor < self.block:
                 self._fill(i, self._cursor)
 
+    def state_dict(self) -> dict:
+        """Generator states, the cached blocks and the cursor: enough to continue exactly."""
+        import torch
+
+        return {
+            "gens": [[g.bit_generator.state for g in gens] for gens in self._gens],
+            "blocks": [torch.from_numpy(x.copy()) for x in (self._uniform, self._normal, self._gamma, self._exp)],
+            "cursor": self._cursor,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        for gens, states in zip(self._gens, state["gens"], strict=True):
+            for g, st in zip(gens, states, strict=True):
+                g.bit_generator.state = st
+        for dst, src in zip((self._uniform, self._normal, self._gamma, self._exp), state["blocks"], strict=True):
+            dst[...] = src.numpy()
+        self._cursor = int(state["cursor"])
+
     def _fill(self, i: int, start: int) -> None:
         g = self._gens[i]
         f4 = np.float32

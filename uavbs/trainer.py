@@ -10,7 +10,6 @@ import time
 from typing import Any
 
 import numpy as np
-import pyarrow as pa
 import torch
 
 from uavbs import schema as S
@@ -27,10 +26,11 @@ def split_batch(batch_size: int, num_workers: int, envs_per_worker: int) -> list
     return [steps] * num_workers
 
 
-def iteration_row(iteration: int, batches: list[pa.RecordBatch], stats: dict[str, Any],
+def iteration_row(iteration: int, means: dict[str, float], stats: dict[str, Any],
                   env_steps: int, times: dict[str, float]) -> dict[str, Any]:  # fmt: skip
+    """One metrics row: batch means (SPEC §4), `trpo_*` stats and `time_*` seconds."""
     row: dict[str, Any] = {"iteration": iteration, "env_steps": env_steps}
-    row.update(S.batch_means(batches))
+    row.update(means)
     row.update({f"trpo_{k}": v for k, v in stats.items()})
     row.update({f"time_{k}": v for k, v in times.items()})
     return row
@@ -45,7 +45,7 @@ class LocalTrainer:
         n = max(1, cfg.rollout.num_workers)
         e = cfg.rollout.num_envs_per_worker
         self.samplers = [
-            Sampler(cfg.rollout.env_id, cfg.env, cfg.trpo, e, seed=_worker_seed(cfg.seed, w), env_offset=w * e)
+            Sampler(cfg.rollout.env_id, cfg.env, cfg.trpo, e, seed=worker_seed(cfg.seed, w), env_offset=w * e)
             for w in range(n)
         ]
         s0 = self.samplers[0]
@@ -62,17 +62,18 @@ class LocalTrainer:
         t1 = time.perf_counter()
         stats = self.learner.update(S.to_batch(batches)).as_dict()
         t2 = time.perf_counter()
-        self.version += 1
-        state = self.learner.policy_state()
-        for s in self.samplers:
-            s.set_weights(state, self.version)
+        if stats["accepted"]:  # as the learner actor: a new version only for a new policy
+            self.version += 1
+            state = self.learner.policy_state()
+            for s in self.samplers:
+                s.set_weights(state, self.version)
         t3 = time.perf_counter()
         self.iteration += 1
         env_steps = sum(s.env_steps for s in self.samplers)
         times = {"sample": t1 - t0, "update": t2 - t1, "broadcast": t3 - t2, "iteration": t3 - t0}
-        return iteration_row(self.iteration, batches, stats, env_steps, times)
+        return iteration_row(self.iteration, S.batch_means(batches), stats, env_steps, times)
 
 
-def _worker_seed(seed: int, worker: int) -> int:
+def worker_seed(seed: int, worker: int) -> int:
     """Independent seeds per worker, derived from the trial seed."""
     return int(np.random.SeedSequence([seed, worker]).generate_state(1)[0])

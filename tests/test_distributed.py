@@ -1,0 +1,161 @@
+"""One trial on a real local Ray: shape, determinism, checkpoints and worker faults."""
+
+import os
+
+import numpy as np
+import pyarrow as pa
+import pytest
+import ray
+import torch
+
+from uavbs import schema as S
+from uavbs.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
+from uavbs.config import TrialConfig
+from uavbs.distributed import RayTrial, TrialCallbacks
+from uavbs.faults import CrashingWorker, HangingWorker
+
+pytestmark = pytest.mark.ray
+
+
+@pytest.fixture(scope="module", autouse=True)
+def local_ray(tmp_path_factory):
+    fault_dir = tmp_path_factory.mktemp("faults")
+    os.environ["UAVBS_FAULT_DIR"] = str(fault_dir)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": {"UAVBS_FAULT_DIR": str(fault_dir), "RAY_DEDUP_LOGS": "0"}})  # fmt: skip
+    yield
+    ray.shutdown()
+
+
+def _cfg(workers=1, iterations=4, **rollout):
+    return TrialConfig.model_validate({
+        "seed": 3,
+        "env": {"max_steps": 30},
+        "rollout": {"num_workers": workers, "num_envs_per_worker": 8, **rollout},
+        "trpo": {"iterations": iterations, "batch_size": 160, "hidden_sizes": [32, 32], "value_minibatch": 64},
+        "evaluation": {"eval_every": 2, "episodes": 2},
+        "checkpoint": {"checkpoint_every": 2},
+    })  # fmt: skip
+
+
+def _strip(rows):
+    """Metrics without wall times (the only thing allowed to differ between runs)."""
+
+    def same(v):
+        return "NaN" if isinstance(v, float) and v != v else v
+
+    return [{k: same(v) for k, v in r.items() if not k.startswith(("time_", "trpo_time"))} for r in rows]
+
+
+def test_record_batch_schema_round_trip():
+    rng = np.random.default_rng(0)
+    n, od, ad = 12, 5, 3
+    cols = {
+        S.OBS: rng.normal(size=(n, od)), S.ACTION: rng.normal(size=(n, ad)), S.NEXT_OBS: rng.normal(size=(n, od)),
+        S.LOG_PROB: rng.normal(size=n), S.REWARD: rng.normal(size=n), S.TERMINATED: rng.random(n) < 0.2,
+        S.TRUNCATED: rng.random(n) < 0.2, S.CUT: rng.random(n) < 0.2, S.ENV_INDEX: np.arange(n) % 4,
+        S.EPISODE_ID: np.arange(n), S.STEP: np.arange(n), S.VERSION: np.zeros(n),
+        S.EPISODE_RETURN: np.full(n, np.nan), "delta_r": rng.random(n),
+    }  # fmt: skip
+    rb = S.to_record_batch(cols, od, ad)
+    assert rb.schema.equals(S.trajectory_schema(od, ad))
+    sink = pa.BufferOutputStream()  # through Arrow IPC, as Ray's object store carries it
+    with pa.ipc.new_stream(sink, rb.schema) as w:
+        w.write_batch(rb)
+    back = pa.ipc.open_stream(sink.getvalue()).read_next_batch()
+    b = S.to_batch([back])
+    torch.testing.assert_close(b.obs, torch.tensor(cols[S.OBS], dtype=torch.float32))
+    torch.testing.assert_close(b.actions, torch.tensor(cols[S.ACTION], dtype=torch.float32))
+    assert b.terminated.tolist() == cols[S.TERMINATED].tolist()
+    assert b.env_ids.tolist() == cols[S.ENV_INDEX].tolist()
+    assert back.column("x").null_count == n  # telemetry absent -> nulls
+    assert np.allclose(back.column("delta_r").to_numpy(), cols["delta_r"], atol=1e-7)
+
+
+def test_trial_shape_metrics_and_evaluation(tmp_path):
+    cfg = _cfg(workers=2, iterations=2)
+    evals, rows = [], []
+    trial = RayTrial(cfg, checkpoint_dir=str(tmp_path))
+    try:
+        trial.run(TrialCallbacks(on_row=rows.append, on_eval=lambda it, b: evals.append((it, b))))
+    finally:
+        trial.shutdown()
+    assert [r["iteration"] for r in rows] == [1, 2]
+    assert rows[-1]["env_steps"] == 2 * 160
+    for key in (
+        "reward",
+        "speed",
+        "h",
+        "distance",
+        "delta_r",
+        "log_sum_snr",
+        "speed_violation",
+        "boundary_violation",
+        "trpo_kl",
+        "trpo_accepted",
+        "time_sample",
+        "time_update",
+        "time_broadcast",
+    ):
+        assert key in rows[0] and rows[0][key] == rows[0][key], key  # present and not NaN
+    assert [it for it, _ in evals] == [2]
+    b = evals[0][1]
+    assert b.num_rows == 2 * 30 and set(b.column("episode").to_pylist()) == {0, 1}
+    assert latest_checkpoint(tmp_path).endswith("checkpoint_000002.pt")
+
+
+def test_same_seed_same_metrics_and_checkpoint_resume_is_exact(tmp_path):
+    cfg = _cfg(workers=1, iterations=4)
+    runs = []
+    for run in range(2):
+        trial = RayTrial(cfg, checkpoint_dir=str(tmp_path / f"run{run}"))
+        try:
+            runs.append(trial.run())
+        finally:
+            trial.shutdown()
+    assert _strip(runs[0]) == _strip(runs[1])
+    # resume from the iteration-2 checkpoint of run 0: same numbering, same numbers
+    ck = str(tmp_path / "run0" / "checkpoint_000002.pt")
+    trial = RayTrial(cfg, checkpoint_dir=str(tmp_path / "resumed"), resume_from=ck)
+    try:
+        resumed = trial.run()
+    finally:
+        trial.shutdown()
+    assert [r["iteration"] for r in resumed] == [3, 4]
+    assert _strip(resumed) == _strip(runs[0][2:])
+
+
+def test_killed_worker_is_restarted_and_no_row_is_lost(tmp_path):
+    cfg = _cfg(workers=2, iterations=3)
+    trial = RayTrial(cfg, worker_cls=CrashingWorker)
+    try:
+        rows = trial.run()
+    finally:
+        trial.shutdown()
+    assert [r["iteration"] for r in rows] == [1, 2, 3]
+    assert "worker 0 died" in rows[0]["events"] and rows[0]["worker_restarts"] == 1
+    assert rows[-1]["env_steps"] == 3 * 160
+    assert all(r["reward"] == r["reward"] for r in rows)
+
+
+def test_hung_worker_times_out_and_is_restarted():
+    cfg = _cfg(workers=2, iterations=2, sample_timeout_s=8.0)
+    trial = RayTrial(cfg, worker_cls=HangingWorker)
+    try:
+        rows = trial.run()
+    finally:
+        trial.shutdown()
+    assert [r["iteration"] for r in rows] == [1, 2]
+    assert "worker 1 timed out" in rows[0]["events"]
+
+
+def test_malformed_checkpoint_is_one_clear_error(tmp_path):
+    bad = tmp_path / "checkpoint_000001.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match=str(bad)):
+        load_checkpoint(bad)
+    with pytest.raises(CheckpointError, match="no such"):
+        load_checkpoint(tmp_path / "missing.pt")
+    torch.save({"iteration": 1}, bad)
+    with pytest.raises(CheckpointError, match="missing"):
+        load_checkpoint(bad)

@@ -1,0 +1,74 @@
+"""Trial checkpoints: written atomically, read with `torch.load(weights_only=True)`.
+
+A checkpoint is one file `checkpoint_<iteration>.pt` holding tensors and plain values
+only (nets, optimiser, RNG states, env streams, counters). It is written to a temporary
+name in the same folder and renamed, so a crash never leaves a half checkpoint, and the
+previous one stays until the new one is complete.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+_NAME = re.compile(r"^checkpoint_(\d{6})\.pt$")
+KEEP = 2  # checkpoints kept per trial (the newest ones)
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used, phrased with its path."""
+
+
+def save_checkpoint(directory: str | os.PathLike, iteration: int, state: dict[str, Any]) -> str:
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    final = d / f"checkpoint_{iteration:06d}.pt"
+    fd, tmp = tempfile.mkstemp(prefix=".checkpoint-", suffix=".tmp", dir=d)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(state, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, final)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    for old in list_checkpoints(d)[:-KEEP]:
+        old.unlink(missing_ok=True)
+    return str(final)
+
+
+def list_checkpoints(directory: str | os.PathLike) -> list[Path]:
+    d = Path(directory)
+    if not d.is_dir():
+        return []
+    return sorted(p for p in d.iterdir() if _NAME.match(p.name))
+
+
+def latest_checkpoint(directory: str | os.PathLike) -> str | None:
+    found = list_checkpoints(directory)
+    return str(found[-1]) if found else None
+
+
+def load_checkpoint(path: str | os.PathLike, expect_workers: int | None = None) -> dict[str, Any]:
+    p = Path(path)
+    if not p.is_file():
+        raise CheckpointError(f"{p}: no such checkpoint file")
+    try:
+        state = torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises several kinds for a truncated or foreign file
+        raise CheckpointError(f"{p}: not a readable uavbs checkpoint ({type(err).__name__}: {err})") from None
+    missing = {"iteration", "env_steps", "learner", "workers", "config"} - set(state if isinstance(state, dict) else {})
+    if missing:
+        raise CheckpointError(f"{p}: malformed checkpoint, missing {sorted(missing)}")
+    if expect_workers is not None and len(state["workers"]) != expect_workers:
+        raise CheckpointError(
+            f"{p}: holds {len(state['workers'])} workers' state but the config asks for {expect_workers} "
+            "(rollout.num_workers must match the checkpointed run)"
+        )
+    return state

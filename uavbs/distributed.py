@@ -1,0 +1,253 @@
+"""One trial on Ray (SPEC §6): rollout-worker actors, a learner actor, one weight object per
+iteration, and a driver loop that survives dead or hung workers.
+
+Data path: each worker returns one Arrow record batch; the driver passes the batches'
+object references straight to the learner (so the data goes worker → learner, never
+through the driver); the learner `ray.put`s its new weights once and that single
+reference goes to every worker. The driver only sees small metric dicts.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import pyarrow as pa
+import ray
+import torch
+from ray.exceptions import ActorUnavailableError, GetTimeoutError, RayActorError, RayTaskError
+
+from uavbs import schema as S
+from uavbs.checkpoint import load_checkpoint, save_checkpoint
+from uavbs.config import TrialConfig
+from uavbs.sampler import Sampler
+from uavbs.trainer import iteration_row, split_batch, worker_seed
+from uavbs.trpo import TRPOLearner
+
+
+class RolloutWorker:
+    """Acts only: a batch of envs and a CPU policy copy (wrapped by `ray.remote` on use)."""
+
+    def __init__(self, cfg_json: str, worker_index: int):
+        torch.set_num_threads(1)
+        cfg = TrialConfig.model_validate_json(cfg_json)
+        e = cfg.rollout.num_envs_per_worker
+        self.index = worker_index
+        self.sampler = Sampler(cfg.rollout.env_id, cfg.env, cfg.trpo, e,
+                               seed=worker_seed(cfg.seed, worker_index), env_offset=worker_index * e)  # fmt: skip
+
+    def dims(self) -> tuple[int, int]:
+        return self.sampler.obs_dim, self.sampler.act_dim
+
+    def pid(self) -> int:
+        return os.getpid()
+
+    def sample(self, weights: dict[str, torch.Tensor], version: int, num_steps: int) -> pa.RecordBatch:
+        self.sampler.set_weights(weights, version)
+        return self.sampler.sample(num_steps)
+
+    def evaluate(self, weights: dict[str, torch.Tensor], version: int, episodes: int, seed: int) -> pa.RecordBatch:
+        self.sampler.set_weights(weights, version)
+        return self.sampler.evaluate(episodes, seed)
+
+    def state_dict(self) -> dict[str, Any]:
+        return self.sampler.state_dict()
+
+    def load_state_dict(self, sd: dict[str, Any]) -> None:
+        self.sampler.load_state_dict(sd)
+
+
+class LearnerActor:
+    """Holds both nets and the optimiser; turns record batches into a TRPO update."""
+
+    def __init__(self, cfg_json: str, obs_dim: int, act_dim: int):
+        torch.set_num_threads(1)
+        cfg = TrialConfig.model_validate_json(cfg_json)
+        self.learner = TRPOLearner(obs_dim, act_dim, cfg.trpo, seed=cfg.seed)
+        self.version = 0
+        self._weights_ref: list[ray.ObjectRef] = [ray.put(self.learner.policy_state())]
+
+    def weights(self) -> tuple[int, list[ray.ObjectRef]]:
+        """(version, [the one object every worker reads]); the ref is nested so it is not resolved."""
+        return self.version, self._weights_ref
+
+    def update(self, *batches: pa.RecordBatch) -> tuple[dict[str, Any], dict[str, Any], float]:
+        """(batch means, TRPO stats, seconds to publish the new weights)."""
+        means = S.batch_means(list(batches))
+        stats = self.learner.update(S.to_batch(list(batches))).as_dict()
+        t0 = time.perf_counter()
+        if stats["accepted"]:
+            self.version += 1
+            self._weights_ref = [ray.put(self.learner.policy_state())]
+        return means, stats, time.perf_counter() - t0
+
+    def state_dict(self) -> dict[str, Any]:
+        lr = self.learner
+        return {"policy": lr.policy.state_dict(), "value": lr.value.state_dict(),
+                "value_opt": lr.value_opt.state_dict(), "generator": lr.generator.get_state(),
+                "version": self.version}  # fmt: skip
+
+    def load_state_dict(self, sd: dict[str, Any]) -> None:
+        lr = self.learner
+        lr.policy.load_state_dict(sd["policy"])
+        lr.value.load_state_dict(sd["value"])
+        lr.value_opt.load_state_dict(sd["value_opt"])
+        lr.generator.set_state(sd["generator"])
+        self.version = int(sd["version"])
+        self._weights_ref = [ray.put(lr.policy_state())]
+
+
+@dataclass
+class TrialCallbacks:
+    """What the driver hands out: a metrics row per iteration, evaluation batches, checkpoints."""
+
+    on_row: Callable[[dict[str, Any]], None] = lambda row: None
+    on_eval: Callable[[int, pa.RecordBatch], None] = lambda it, b: None
+    on_checkpoint: Callable[[int, str], None] = lambda it, path: None
+
+
+@dataclass
+class _Slot:
+    actor: Any
+    restarts: int = 0
+    events: list[str] = field(default_factory=list)
+
+
+class RayTrial:
+    """The driver of one trial: sample → update → broadcast, with worker fault handling.
+
+    `worker_cls` exists so tests can inject faults with a subclass of `RolloutWorker`.
+    """
+
+    def __init__(self, cfg: TrialConfig, checkpoint_dir: str | None = None, resume_from: str | None = None,
+                 worker_cls: type[RolloutWorker] = RolloutWorker, worker_cpus: float = 0.5,
+                 learner_cpus: float = 0.5):  # fmt: skip
+        self.cfg = cfg
+        self.checkpoint_dir = checkpoint_dir
+        cfg_json = cfg.model_dump_json()
+        n = max(1, cfg.rollout.num_workers)
+        remote_worker = ray.remote(num_cpus=worker_cpus, max_restarts=cfg.rollout.max_worker_restarts,
+                                   max_task_retries=0)(worker_cls)  # fmt: skip
+        self.slots = [_Slot(remote_worker.remote(cfg_json, w)) for w in range(n)]
+        obs_dim, act_dim = ray.get(self.slots[0].actor.dims.remote())
+        self.learner = ray.remote(num_cpus=learner_cpus)(LearnerActor).remote(cfg_json, obs_dim, act_dim)
+        self.steps = split_batch(cfg.trpo.batch_size, n, cfg.rollout.num_envs_per_worker)
+        self.iteration = 0
+        self.env_steps = 0
+        if resume_from:
+            self._restore(resume_from)
+
+    # ------------------------------------------------------------------ faults
+
+    def _call_all(self, method: str, make_args: Callable[[int], tuple], what: str) -> list[ray.ObjectRef]:
+        """Call `method` on every worker; a worker that dies or passes the timeout is killed,
+        restarted by Ray (its `max_restarts`) and asked again. Returns ready references."""
+        timeout = self.cfg.rollout.sample_timeout_s
+        refs = [getattr(s.actor, method).remote(*make_args(i)) for i, s in enumerate(self.slots)]
+        done: dict[int, ray.ObjectRef] = {}
+        while len(done) < len(refs):
+            pending = {i: r for i, r in enumerate(refs) if i not in done}
+            ready, _ = ray.wait(list(pending.values()), num_returns=len(pending), timeout=timeout)
+            for i, r in pending.items():
+                slot = self.slots[i]
+                reason = None
+                if r in ready:
+                    try:
+                        ray.get(r, timeout=0)  # raises if the task failed; data stays in the store
+                        done[i] = r
+                        continue
+                    except (RayActorError, RayTaskError, GetTimeoutError) as err:
+                        reason = f"died ({type(err).__name__})"
+                else:
+                    reason = f"timed out after {timeout:g}s"
+                    ray.kill(slot.actor, no_restart=False)
+                slot.restarts += 1
+                if slot.restarts > self.cfg.rollout.max_worker_restarts:
+                    raise RuntimeError(f"worker {i} failed {slot.restarts} times during {what}: {reason}")
+                self._await_restart(i, timeout)
+                slot.events.append(f"iteration {self.iteration + 1}: worker {i} {reason} during {what}; restarted")
+                refs[i] = getattr(slot.actor, method).remote(*make_args(i))
+        return refs
+
+    def _await_restart(self, i: int, timeout: float) -> None:
+        """Block until Ray has brought worker i back (it answers), so one failure is one restart."""
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                ray.get(self.slots[i].actor.pid.remote(), timeout=max(1.0, deadline - time.monotonic()))
+                return
+            except ActorUnavailableError:  # still restarting
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.2)
+
+    # ------------------------------------------------------------------ loop
+
+    def step(self, callbacks: TrialCallbacks | None = None) -> dict[str, Any]:
+        cb = callbacks or TrialCallbacks()
+        t0 = time.perf_counter()
+        version, (weights_ref,) = ray.get(self.learner.weights.remote())
+        batch_refs = self._call_all("sample", lambda i: (weights_ref, version, self.steps[i]), "sampling")
+        t1 = time.perf_counter()
+        means, stats, t_publish = ray.get(self.learner.update.remote(*batch_refs))
+        t2 = time.perf_counter()
+        self.iteration += 1
+        self.env_steps += sum(self.steps) * self.cfg.rollout.num_envs_per_worker
+        events = [e for s in self.slots for e in s.events]
+        for s in self.slots:
+            s.events.clear()
+        times = {"sample": t1 - t0, "update": t2 - t1, "broadcast": t_publish, "iteration": t2 - t0}
+        row = iteration_row(self.iteration, means, stats, self.env_steps, times)
+        row["events"] = "; ".join(events)
+        row["worker_restarts"] = sum(s.restarts for s in self.slots)
+        cb.on_row(row)
+        ev = self.cfg.evaluation
+        last = self.iteration == self.cfg.trpo.iterations
+        if last or (ev.eval_every and self.iteration % ev.eval_every == 0):
+            cb.on_eval(self.iteration, self.evaluate())
+        if self.checkpoint_dir and (last or self.iteration % self.cfg.checkpoint.checkpoint_every == 0):
+            cb.on_checkpoint(self.iteration, self.save(self.checkpoint_dir))
+        return row
+
+    def run(self, callbacks: TrialCallbacks | None = None) -> list[dict[str, Any]]:
+        rows = []
+        while self.iteration < self.cfg.trpo.iterations:
+            rows.append(self.step(callbacks))
+        return rows
+
+    def evaluate(self) -> pa.RecordBatch:
+        ev = self.cfg.evaluation
+        version, (weights_ref,) = ray.get(self.learner.weights.remote())
+        slot = self.slots[0]
+        for attempt in range(self.cfg.rollout.max_worker_restarts + 1):
+            try:
+                return ray.get(slot.actor.evaluate.remote(weights_ref, version, ev.episodes, ev.seed))
+            except RayActorError:
+                if attempt == self.cfg.rollout.max_worker_restarts:
+                    raise
+        raise AssertionError("unreachable")
+
+    # ------------------------------------------------------------------ checkpoints
+
+    def save(self, directory: str) -> str:
+        state = {
+            "iteration": self.iteration, "env_steps": self.env_steps,
+            "learner": ray.get(self.learner.state_dict.remote()),
+            "workers": ray.get([s.actor.state_dict.remote() for s in self.slots]),
+            "config": self.cfg.model_dump_json(),
+        }  # fmt: skip
+        return save_checkpoint(directory, self.iteration, state)
+
+    def _restore(self, path: str) -> None:
+        state = load_checkpoint(path, expect_workers=len(self.slots))
+        self.iteration, self.env_steps = int(state["iteration"]), int(state["env_steps"])
+        ray.get(self.learner.load_state_dict.remote(state["learner"]))
+        ray.get([s.actor.load_state_dict.remote(w) for s, w in zip(self.slots, state["workers"], strict=True)])
+
+    def shutdown(self) -> None:
+        for s in self.slots:
+            ray.kill(s.actor)
+        ray.kill(self.learner)

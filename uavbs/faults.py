@@ -1,0 +1,42 @@
+"""Fault injection for the trial's fault handling (used by the tests; handy for chaos drills).
+
+Each worker misbehaves once per (marker folder, worker index): the first `sample` call
+leaves a marker file and then dies or hangs; the restarted process finds the marker and
+behaves. The folder comes from `UAVBS_FAULT_DIR`, set before Ray starts its workers.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from uavbs.distributed import RolloutWorker
+
+
+def _first_time(kind: str, index: int) -> bool:
+    marker = Path(os.environ.get("UAVBS_FAULT_DIR", "/tmp")) / f"{kind}-worker-{index}"
+    if marker.exists():
+        return False
+    marker.touch()
+    return True
+
+
+class CrashingWorker(RolloutWorker):
+    """Worker 0 kills its own process in the middle of its first sample (`os._exit`)."""
+
+    def sample(self, weights: dict[str, Any], version: int, num_steps: int) -> Any:
+        if self.index == 0 and _first_time("crash", self.index):
+            self.sampler.sample(max(1, num_steps // 2))  # mid-iteration
+            os._exit(1)
+        return super().sample(weights, version, num_steps)
+
+
+class HangingWorker(RolloutWorker):
+    """The last worker sleeps through its first sample, far past any sane timeout."""
+
+    def sample(self, weights: dict[str, Any], version: int, num_steps: int) -> Any:
+        if self.index > 0 and _first_time("hang", self.index):
+            time.sleep(3600)
+        return super().sample(weights, version, num_steps)
