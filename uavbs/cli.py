@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from typing import Any
 
+from uavbs.checkpoint import CheckpointError
 from uavbs.config import ConfigError
 
 
@@ -44,9 +47,133 @@ def _cmd_oracle(args: argparse.Namespace) -> int:
     return 0
 
 
+DEFAULT_STORAGE = os.environ.get("UAVBS_STORAGE", "results")
+DEFAULT_JOBS_ADDRESS = "http://127.0.0.1:8265"
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from uavbs.config import load_experiment
+
+    exp = load_experiment(args.config, args.set)  # every trial validates before Ray starts
+    from uavbs.experiment import ensure_ray, run_experiment
+
+    ensure_ray()
+    trials = run_experiment(exp, args.config, args.storage, resume=args.resume)
+    failed = [t for t, rec in trials.items() if rec.get("status") != "TERMINATED"]
+    root = args.storage if "://" in args.storage else os.path.abspath(args.storage)
+    print(f"{len(trials) - len(failed)}/{len(trials)} trials finished; results in {root}/{exp.name}")
+    for t in failed:
+        print(f"  not finished: {t} ({trials[t].get('status')}) {trials[t].get('error', '')[:300]}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+def _jobs(address: str | None) -> Any:
+    from ray.job_submission import JobSubmissionClient
+
+    addr = address or os.environ.get("RAY_JOBS_ADDRESS") or DEFAULT_JOBS_ADDRESS
+    return JobSubmissionClient(addr)
+
+
+def _cmd_submit(args: argparse.Namespace) -> int:
+    import shlex
+    import shutil
+    import tempfile
+
+    from uavbs.config import load_experiment
+
+    exp = load_experiment(args.config, args.set)  # refuse a bad config before anything is sent
+    storage = args.storage if "://" in args.storage else os.path.abspath(args.storage)
+    work = tempfile.mkdtemp(prefix="uavbs-job-")
+    shutil.copy(args.config, os.path.join(work, "experiment.yaml"))
+    cmd = ["uavbs", "train", "experiment.yaml", "--storage", storage]
+    for item in args.set:
+        cmd += ["--set", item]
+    if args.resume:
+        cmd.append("--resume")
+    job = _jobs(args.address).submit_job(
+        entrypoint=shlex.join(cmd), runtime_env={"working_dir": work},
+        metadata={"experiment": exp.name, "storage": storage},
+    )  # fmt: skip
+    shutil.rmtree(work, ignore_errors=True)
+    print(job)
+    print(f"submitted experiment '{exp.name}' as job {job}; results in {storage}/{exp.name}", file=sys.stderr)
+    return 0
+
+
+def _cmd_status(args: argparse.Namespace) -> int:
+    client = _jobs(args.address)
+    if args.job:
+        info = client.get_job_info(args.job)
+        print(f"{args.job}\t{info.status}\t{info.message or ''}")
+        return 0
+    for j in client.list_jobs():
+        print(f"{j.submission_id}\t{j.status}\t{(j.metadata or {}).get('experiment', '')}\t{j.entrypoint}")
+    return 0
+
+
+def _cmd_logs(args: argparse.Namespace) -> int:
+    client = _jobs(args.address)
+    if not args.follow:
+        print(client.get_job_logs(args.job), end="")
+        return 0
+    import asyncio
+
+    async def tail() -> None:
+        async for lines in client.tail_job_logs(args.job):
+            print(lines, end="", flush=True)
+
+    asyncio.run(tail())
+    return 0
+
+
+def _cmd_stop(args: argparse.Namespace) -> int:
+    stopped = _jobs(args.address).stop_job(args.job)
+    print(f"{args.job}: {'stop requested' if stopped else 'not running'}")
+    return 0
+
+
+def _cmd_fetch(args: argparse.Namespace) -> int:
+    from uavbs.results import fetch_experiment
+
+    n = fetch_experiment(args.storage, args.experiment, args.to)
+    print(f"fetched {n} files of '{args.experiment}' into {os.path.join(args.to, args.experiment)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="uavbs", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
+
+    t = sub.add_parser("train", help="run an experiment grid (on RAY_ADDRESS, else an embedded local Ray)")
+    t.add_argument("config", help="experiment YAML (see configs/)")
+    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a field")
+    t.add_argument("--storage", default=DEFAULT_STORAGE, help="results folder or pyarrow URI (default: results)")
+    t.add_argument("--resume", action="store_true", help="continue an interrupted experiment")
+    t.set_defaults(func=_cmd_train)
+
+    s = sub.add_parser("submit", help="validate locally, then submit the experiment as a Ray Job")
+    s.add_argument("config")
+    s.add_argument("--address", help=f"Ray Jobs address (default: RAY_JOBS_ADDRESS or {DEFAULT_JOBS_ADDRESS})")
+    s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    s.add_argument("--storage", default=DEFAULT_STORAGE, help="results location as the cluster sees it")
+    s.add_argument("--resume", action="store_true")
+    s.set_defaults(func=_cmd_submit)
+
+    for name, func, helptext in (("status", _cmd_status, "job status (all jobs without JOB)"),
+                                 ("logs", _cmd_logs, "a job's logs"), ("stop", _cmd_stop, "stop a job")):  # fmt: skip
+        p = sub.add_parser(name, help=helptext)
+        p.add_argument("job", nargs="?" if name == "status" else None)
+        p.add_argument("--address")
+        if name == "logs":
+            p.add_argument("--follow", action="store_true", help="keep printing until the job ends")
+        p.set_defaults(func=func)
+
+    f = sub.add_parser("fetch", help="copy an experiment's parquet from storage to a local folder")
+    f.add_argument("experiment")
+    f.add_argument("--to", required=True, help="local folder; the experiment lands in <to>/<experiment>")
+    f.add_argument("--storage", default=DEFAULT_STORAGE)
+    f.set_defaults(func=_cmd_fetch)
+
     b = sub.add_parser("bench", help="speed benchmarks (ratios within one run)")
     b.add_argument("what", choices=["env"], help="what to benchmark")
     b.add_argument("--seconds", type=float, default=1.0, help="time budget per measurement")
@@ -63,6 +190,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except CheckpointError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
 

@@ -130,9 +130,13 @@ class RolloutConfig(_Frozen):
 
     env_id: str = Field("uavbs/UAVBS-v0", description="gymnasium id; any Box-action env works")
     num_workers: int = Field(1, ge=0, description="Ray rollout actors; 0 = sample in the learner")
-    num_envs_per_worker: int = Field(20, ge=1, description="envs each worker steps as one batch")
+    num_envs_per_worker: int = Field(100, ge=1, description="envs each worker steps as one batch")
     sample_timeout_s: float = Field(300.0, gt=0, description="a worker slower than this is restarted")
     max_worker_restarts: int = Field(3, ge=0, description="restarts per worker before the trial fails")
+    # Sampling and learning alternate within a trial, so half a CPU each keeps one trial
+    # on one core and lets two trials share a 2-core laptop.
+    worker_cpus: float = Field(0.5, gt=0, description="Ray CPUs reserved per rollout worker")
+    learner_cpus: float = Field(0.5, gt=0, description="Ray CPUs reserved for the learner (and trial driver)")
 
 
 class EvalConfig(_Frozen):

@@ -27,6 +27,12 @@ from uavbs.sampler import Sampler
 from uavbs.trainer import iteration_row, split_batch, worker_seed
 from uavbs.trpo import TRPOLearner
 
+DRIVER_CPUS = 0.01  # the trial's driver loop; taken out of the learner's `learner_cpus`
+
+
+def learner_actor_cpus(cfg: TrialConfig) -> float:
+    return max(cfg.rollout.learner_cpus - DRIVER_CPUS, DRIVER_CPUS)
+
 
 class RolloutWorker:
     """Acts only: a batch of envs and a CPU policy copy (wrapped by `ray.remote` on use)."""
@@ -123,17 +129,16 @@ class RayTrial:
     """
 
     def __init__(self, cfg: TrialConfig, checkpoint_dir: str | None = None, resume_from: str | None = None,
-                 worker_cls: type[RolloutWorker] = RolloutWorker, worker_cpus: float = 0.5,
-                 learner_cpus: float = 0.5):  # fmt: skip
+                 worker_cls: type[RolloutWorker] = RolloutWorker):  # fmt: skip
         self.cfg = cfg
         self.checkpoint_dir = checkpoint_dir
         cfg_json = cfg.model_dump_json()
         n = max(1, cfg.rollout.num_workers)
-        remote_worker = ray.remote(num_cpus=worker_cpus, max_restarts=cfg.rollout.max_worker_restarts,
+        remote_worker = ray.remote(num_cpus=cfg.rollout.worker_cpus, max_restarts=cfg.rollout.max_worker_restarts,
                                    max_task_retries=0)(worker_cls)  # fmt: skip
         self.slots = [_Slot(remote_worker.remote(cfg_json, w)) for w in range(n)]
         obs_dim, act_dim = ray.get(self.slots[0].actor.dims.remote())
-        self.learner = ray.remote(num_cpus=learner_cpus)(LearnerActor).remote(cfg_json, obs_dim, act_dim)
+        self.learner = ray.remote(num_cpus=learner_actor_cpus(cfg))(LearnerActor).remote(cfg_json, obs_dim, act_dim)
         self.steps = split_batch(cfg.trpo.batch_size, n, cfg.rollout.num_envs_per_worker)
         self.iteration = 0
         self.env_steps = 0

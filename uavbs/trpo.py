@@ -16,7 +16,6 @@ from typing import NamedTuple
 
 import numpy as np
 import torch
-from torch.func import functional_call, jvp
 
 from uavbs.config import TRPOConfig
 from uavbs.nets import GaussianPolicy, ValueNet, gaussian_entropy, gaussian_kl, gaussian_log_prob
@@ -112,28 +111,54 @@ def fisher_vector_product_analytic(policy: GaussianPolicy, obs: torch.Tensor) ->
     """v ↦ F v with F = (1/n)·Σ_s Jᵀ M J, the Fisher of a diagonal Gaussian in (μ, log σ).
 
     J stacks the Jacobians of μ(s) and log σ(s) w.r.t. θ; M is diagonal, 1/σ² for the mean
-    and 2 for log σ. Jv by forward-mode AD, Jᵀ(M J v) by one backward pass through a
-    graph kept across CG iterations. This equals the Hessian of the mean KL at θ_old.
+    and 2 for log σ (0 where the log-σ clamp is active). This equals the Hessian of the
+    mean KL at θ_old. Jv is propagated forward through the cached activations and Jᵀu
+    backward, by hand: four large matmuls per hidden layer and no autograd graph.
     """
-    names = [k for k, _ in policy.named_parameters()]
-    params = tuple(p for _, p in policy.named_parameters())
-    mean, log_std = policy(obs)
-    w_mean = torch.exp(-2.0 * log_std).detach() / obs.shape[0]
-    w_ls = 2.0 / obs.shape[0]
-
-    def f(*ps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return functional_call(policy, dict(zip(names, ps, strict=True)), (obs,))
-
-    detached = tuple(p.detach() for p in params)
-    shapes = [p.shape for p in params]
+    linears = [m for m in policy.trunk if isinstance(m, torch.nn.Linear)]
+    act = next(m for m in policy.trunk if not isinstance(m, torch.nn.Linear))
+    tanh = isinstance(act, torch.nn.Tanh)
+    n = obs.shape[0]
+    with torch.no_grad():
+        hs = [obs]  # layer inputs h_0 … h_L
+        for lin in linears:
+            hs.append(act(lin(hs[-1])))
+        deriv = [(1.0 - h * h) if tanh else (h > 0).to(h.dtype) for h in hs[1:]]  # σ'(z) from outputs
+        raw_ls = policy.log_std(hs[-1])
+        ls = raw_ls.clamp(policy.log_std_min, policy.log_std_max)
+        free = ((raw_ls > policy.log_std_min) & (raw_ls < policy.log_std_max)).to(obs.dtype)
+        w_mean = torch.exp(-2.0 * ls) / n
+        w_ls = 2.0 * free / n
+    params = list(policy.parameters())
     sizes = [p.numel() for p in params]
+    heads = (policy.mean, policy.log_std)
 
     def fvp(v: torch.Tensor) -> torch.Tensor:
-        tangents = tuple(t.view(s) for t, s in zip(torch.split(v, sizes), shapes, strict=True))
-        _, (jm, jl) = jvp(f, detached, tangents)
-        u = (mean * (w_mean * jm)).sum() + (log_std * (w_ls * jl)).sum()
-        grads = torch.autograd.grad(u, params, retain_graph=True)
-        return torch.cat([g.reshape(-1) for g in grads])
+        with torch.no_grad():
+            parts = iter(t.view_as(p) for t, p in zip(torch.split(v, sizes), params, strict=True))
+            tang = {id(p): next(parts) for p in params}
+            # forward: the tangent of each layer's output
+            dh = None  # the observation's tangent is zero
+            for lin, h, dv in zip(linears, hs[:-1], deriv, strict=True):
+                dz = h @ tang[id(lin.weight)].T + tang[id(lin.bias)]
+                if dh is not None:
+                    dz = dz + dh @ lin.weight.T
+                dh = dv * dz
+            h = hs[-1]
+            outs = [h @ tang[id(m.weight)].T + tang[id(m.bias)] + dh @ m.weight.T for m in heads]
+            u = [w_mean * outs[0], w_ls * outs[1]]
+            # backward: Jᵀ u
+            grads: dict[int, torch.Tensor] = {}
+            g_h = torch.zeros_like(h)
+            for m, um in zip(heads, u, strict=True):
+                grads[id(m.weight)], grads[id(m.bias)] = um.T @ h, um.sum(0)
+                g_h = g_h + um @ m.weight
+            for i in range(len(linears) - 1, -1, -1):
+                lin, g_z = linears[i], g_h * deriv[i]
+                grads[id(lin.weight)], grads[id(lin.bias)] = g_z.T @ hs[i], g_z.sum(0)
+                if i:
+                    g_h = g_z @ lin.weight
+            return torch.cat([grads[id(p)].reshape(-1) for p in params])
 
     return fvp
 
@@ -278,7 +303,7 @@ class TRPOLearner:
         self.cfg = cfg
         self.policy = GaussianPolicy(obs_dim, act_dim, cfg)
         self.value = ValueNet(obs_dim, cfg)
-        self.value_opt = torch.optim.Adam(self.value.parameters(), lr=cfg.value_lr)
+        self.value_opt = torch.optim.Adam(self.value.parameters(), lr=cfg.value_lr, fused=True)
         self.generator = torch.Generator().manual_seed(seed + 1)
 
     def update(self, batch: Batch) -> UpdateStats:

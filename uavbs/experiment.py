@@ -1,0 +1,232 @@
+"""Experiment grids on Ray Tune: one Tune trial per (config, seed) grid point.
+
+Tune provides what a scheduler must not get wrong: a placement group per trial (so the
+trial's learner and workers are reserved together), retries that resume from the trial's
+last checkpoint (`FailureConfig`), and experiment restore (`--resume`: finished trials
+are not rerun, unfinished ones continue from their checkpoints). Hand-written here: the
+parquet results (`uavbs.results`), the one-line-per-trial progress log, and the
+`trials` table.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import ray
+import yaml
+from ray import tune
+
+from uavbs.config import ExperimentConfig, TrialConfig, expand_grid
+from uavbs.results import CONFIG, TRIALS, TrialWriter, filesystem, rows_to_table, write_atomic
+
+TUNE_DIR = "tune"
+PROGRESS_EVERY_S = 10.0  # a progress line per trial at most this often (and on every finish)
+# Metrics reported to Tune (and shown in the progress log); the full rows go to parquet.
+REPORTED = ("iteration", "env_steps", "reward", "delta_r", "distance", "h", "episode_return", "time_iteration")
+
+
+def trial_id(index: int, point: dict[str, Any]) -> str:
+    """Stable, readable id: the grid index and its values (`t003_radio=suburban_seed=2`)."""
+    parts = [f"{k.split('.')[-1]}={v}" for k, v in point.items()]
+    text = "_".join([f"t{index:03d}", *parts])
+    return re.sub(r"[^A-Za-z0-9_.=-]", "-", text)[:120]
+
+
+def trial_columns(tid: str, point: dict[str, Any], cfg: TrialConfig) -> dict[str, Any]:
+    """Columns added to every row: trial id, the main config facts, every grid key (typed)."""
+    dumped = cfg.model_dump()
+    cols: dict[str, Any] = {"trial_id": tid, "seed": cfg.seed, "radio": cfg.env.radio, "reward_fn": cfg.env.reward}
+    for key in point:
+        node: Any = dumped
+        for part in key.split("."):
+            node = node[part]
+        cols[key] = list(node) if isinstance(node, tuple) else node
+    return cols
+
+
+def _latest_file(ckpt_dir: str) -> str | None:
+    files = sorted(Path(ckpt_dir).glob("checkpoint_*.pt"))
+    return str(files[-1]) if files else None
+
+
+def run_trial(config: dict[str, Any]) -> None:
+    """The Tune function trainable: one RayTrial, its parquet writer and Tune reports."""
+    import torch
+    from ray.tune import Checkpoint
+
+    from uavbs.checkpoint import load_checkpoint
+    from uavbs.distributed import RayTrial, TrialCallbacks
+
+    torch.set_num_threads(1)
+    config = config["trial"]  # the grid point Tune chose (see `run_experiment`)
+    cfg = TrialConfig.model_validate_json(config["trial_json"])
+    writer = TrialWriter(config["storage"], config["experiment"], config["trial_id"], config["columns"])
+    resume_from = None
+    ckpt = tune.get_checkpoint()
+    if ckpt is not None:
+        local = ckpt.to_directory()
+        resume_from = _latest_file(local)
+    if resume_from:
+        writer.truncate_after(int(load_checkpoint(resume_from)["iteration"]))
+    else:
+        writer.clear()  # a trial that restarts from scratch leaves no stale rows behind
+    work = tempfile.mkdtemp(prefix="uavbs-ckpt-")
+    trial = RayTrial(cfg, checkpoint_dir=work, resume_from=resume_from)
+    pending: dict[str, Any] = {}
+
+    def on_checkpoint(it: int, path: str) -> None:
+        writer.flush()  # rows first, then the checkpoint that vouches for them
+        out = tempfile.mkdtemp(prefix="uavbs-report-")
+        shutil.copy(path, out)
+        pending["checkpoint"] = Checkpoint.from_directory(out)
+
+    callbacks = TrialCallbacks(on_row=writer.add_row, on_eval=writer.add_eval, on_checkpoint=on_checkpoint)
+    try:
+        while trial.iteration < cfg.trpo.iterations:
+            row = trial.step(callbacks)
+            metrics = {k: row[k] for k in REPORTED if k in row}
+            metrics["iterations_total"] = cfg.trpo.iterations
+            tune.report(metrics, checkpoint=pending.pop("checkpoint", None))
+    finally:
+        trial.shutdown()
+        shutil.rmtree(work, ignore_errors=True)
+
+
+class ProgressLog(tune.Callback):
+    """One line per trial: iteration / total, latest delta_r and reward, ETA; and the trials table."""
+
+    def __init__(self, exp: ExperimentConfig, storage: str, trials: dict[str, dict[str, Any]]):
+        self.exp, self.storage, self.trials = exp, storage, trials
+        self.last_print: dict[str, float] = {}
+        self.started: dict[str, float] = {}
+
+    def _tid(self, trial: Any) -> str:
+        return trial.config["trial"]["trial_id"]
+
+    def on_trial_start(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        self.started.setdefault(self._tid(trial), time.time())
+
+    def on_trial_result(self, iteration: int, trials: list, trial: Any, result: dict, **info: Any) -> None:
+        tid = self._tid(trial)
+        rec = self.trials[tid]
+        rec.update({k: result.get(k) for k in REPORTED if k in result})
+        rec["status"] = "RUNNING"
+        now = time.time()
+        total = result.get("iterations_total", 0)
+        if now - self.last_print.get(tid, 0.0) >= PROGRESS_EVERY_S or result.get("iteration") == total:
+            self.last_print[tid] = now
+            it = result.get("iteration", 0)
+            eta = (total - it) * float(result.get("time_iteration") or 0.0)
+            print(f"[{time.strftime('%H:%M:%S')}] {tid}: iteration {it}/{total} "
+                  f"delta_r={result.get('delta_r', float('nan')):.3f} reward={result.get('reward', float('nan')):.3f} "
+                  f"ETA {eta / 60:.1f} min", flush=True)  # fmt: skip
+
+    def _finish(self, trial: Any, status: str, error: str = "") -> None:
+        tid = self._tid(trial)
+        rec = self.trials[tid]
+        rec["status"], rec["error"] = status, error
+        rec["wall_time_s"] = time.time() - self.started.get(tid, time.time())
+        write_trials(self.storage, self.exp.name, self.trials)
+        print(f"[{time.strftime('%H:%M:%S')}] {tid}: {status}" + (f" ({error.splitlines()[0]})" if error else ""),
+              flush=True)  # fmt: skip
+
+    def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        self._finish(trial, "TERMINATED")
+
+    def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        err = getattr(trial, "error_message", None) or "error"
+        self._finish(trial, "ERROR", str(err)[-2000:])
+
+
+def _dirname(trial: Any) -> str:
+    return trial.config["trial"]["trial_id"]
+
+
+def write_trials(storage: str, experiment: str, trials: dict[str, dict[str, Any]]) -> None:
+    fs, root = filesystem(storage)
+    rows = [{"trial_id": tid, **{k: v for k, v in rec.items() if k != "columns"}} for tid, rec in trials.items()]
+    write_atomic(fs, f"{root}/{experiment}/{TRIALS}", rows_to_table(rows))
+
+
+def _resources(cfg: TrialConfig) -> tune.PlacementGroupFactory:
+    """Bundle 0 runs the trial driver (Tune's trainable), bundle 1 the learner, then one per worker;
+    in all `learner_cpus + num_workers·worker_cpus` CPUs (1 by default)."""
+    from uavbs.distributed import DRIVER_CPUS, learner_actor_cpus
+
+    r = cfg.rollout
+    bundles = [{"CPU": DRIVER_CPUS}, {"CPU": learner_actor_cpus(cfg)}] + [{"CPU": r.worker_cpus}] * max(
+        1, r.num_workers
+    )
+    return tune.PlacementGroupFactory(bundles)
+
+
+def run_experiment(exp: ExperimentConfig, source: str, storage: str, resume: bool = False) -> dict[str, dict]:
+    """Run (or `resume`) every trial of `exp`; results under `<storage>/<exp.name>/`."""
+    points = expand_grid(exp, source)
+    fs, root = filesystem(storage)
+    exp_dir = f"{root}/{exp.name}"
+    tune_path = f"{exp_dir}/{TUNE_DIR}"
+    tune_storage = storage if "://" in storage else os.path.abspath(storage)
+    tune_storage = f"{tune_storage.rstrip('/')}/{exp.name}"
+    exists = fs.get_file_info(tune_path).type != pa.fs.FileType.NotFound
+    if exists and not resume:
+        raise SystemExit(f"error: {exp_dir} already holds experiment '{exp.name}': pass --resume to continue it, "
+                         "or choose another name / --storage (nothing was changed)")  # fmt: skip
+    write_atomic(fs, f"{exp_dir}/{CONFIG}", yaml.safe_dump(json.loads(exp.model_dump_json()), sort_keys=False).encode())
+    trials: dict[str, dict[str, Any]] = {}
+    configs = []
+    for i, (point, cfg) in enumerate(points):
+        tid = trial_id(i, point)
+        cols = trial_columns(tid, point, cfg)
+        trials[tid] = {**{k: v for k, v in cols.items() if k != "trial_id"}, "status": "PENDING",
+                       "config": cfg.model_dump_json()}  # fmt: skip
+        configs.append({"trial_id": tid, "trial_json": cfg.model_dump_json(), "columns": cols,
+                        "storage": storage, "experiment": exp.name})  # fmt: skip
+    write_trials(storage, exp.name, trials)
+    resources = _resources(points[0][1])
+    trainable = tune.with_resources(run_trial, resources)
+    log = ProgressLog(exp, storage, trials)
+    if exists and resume and tune.Tuner.can_restore(tune_path):
+        tuner = tune.Tuner.restore(tune_path, trainable=trainable, resume_unfinished=True, resume_errored=True,
+                                   param_space={"trial": tune.grid_search(configs)})  # fmt: skip
+        # Tuner.restore keeps the pickled RunConfig of the original run: attach this run's log.
+        tuner._local_tuner.get_run_config().callbacks = [log]
+    else:
+        tuner = tune.Tuner(
+            trainable,
+            param_space={"trial": tune.grid_search(configs)},
+            tune_config=tune.TuneConfig(max_concurrent_trials=exp.max_concurrent_trials or None,
+                                        trial_dirname_creator=_dirname),
+            run_config=tune.RunConfig(name=TUNE_DIR, storage_path=tune_storage, verbose=0, callbacks=[log],
+                                      failure_config=tune.FailureConfig(max_failures=exp.trial_retries),
+                                      checkpoint_config=tune.CheckpointConfig(num_to_keep=2)),
+        )  # fmt: skip
+    results = tuner.fit()
+    for res in results:
+        tid = res.config.get("trial", {}).get("trial_id")
+        if tid and tid in trials:
+            trials[tid]["status"] = "ERROR" if res.error else "TERMINATED"
+            trials[tid]["error"] = str(res.error)[-2000:] if res.error else ""
+            trials[tid].update({k: res.metrics.get(k) for k in REPORTED if k in (res.metrics or {})})
+    write_trials(storage, exp.name, trials)
+    return trials
+
+
+def ensure_ray() -> None:
+    """Connect to `RAY_ADDRESS` if set, else start an embedded local Ray on this machine's CPUs."""
+    if ray.is_initialized():
+        return
+    if os.environ.get("RAY_ADDRESS"):
+        ray.init(address=os.environ["RAY_ADDRESS"], log_to_driver=True)
+    else:
+        ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
+    print(f"ray: {ray.cluster_resources().get('CPU', 0):g} CPUs", file=sys.stderr)

@@ -1,0 +1,152 @@
+"""Experiment results as parquet, on a local folder or any pyarrow filesystem URI.
+
+Layout under `<storage>/<experiment>/`:
+    metrics/<trial>-<first>-<last>.parquet   one row per (trial, iteration)
+    trajectories/<trial>-<iteration>.parquet evaluation episodes, one row per step
+    trials.parquet                           one row per trial: config, status, final metrics
+    config.yaml                              the resolved experiment config
+    tune/                                    Ray Tune's own state (restore, checkpoints)
+
+Every file is written under a hidden temporary name (readers skip names starting with
+'.') and renamed, so `pandas.read_parquet(<dir>/metrics)` never sees a half file, even of
+a running or crashed experiment. On an object store a PUT is already atomic.
+Metric files are flushed exactly at checkpoints, before the checkpoint is written; a
+trial resumed from checkpoint k deletes any later file, so no row is ever duplicated.
+"""
+
+from __future__ import annotations
+
+import re
+import uuid
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.fs as pafs
+import pyarrow.parquet as pq
+
+METRICS, TRAJECTORIES, TRIALS, CONFIG = "metrics", "trajectories", "trials.parquet", "config.yaml"
+_CHUNK = re.compile(r"^(?P<trial>.+)-(?P<first>\d{6})-(?P<last>\d{6})\.parquet$")
+_EVAL = re.compile(r"^(?P<trial>.+)-(?P<first>\d{6})\.parquet$")  # `first`: the evaluation's iteration
+
+
+def filesystem(storage: str) -> tuple[pafs.FileSystem, str]:
+    """(filesystem, root path) for a local folder or a URI such as `s3://bucket/prefix`."""
+    if "://" in storage:
+        return pafs.FileSystem.from_uri(storage)
+    import os
+
+    return pafs.LocalFileSystem(), os.path.abspath(storage)
+
+
+def _is_local(fs: pafs.FileSystem) -> bool:
+    return isinstance(fs, pafs.LocalFileSystem)
+
+
+def write_atomic(fs: pafs.FileSystem, path: str, data: pa.Table | bytes) -> None:
+    """Write `data` (a table as parquet, or raw bytes) to `path` via a hidden temp name."""
+    parent, name = path.rsplit("/", 1)
+    fs.create_dir(parent, recursive=True)
+    tmp = f"{parent}/.{name}.{uuid.uuid4().hex[:8]}.tmp" if _is_local(fs) else path
+    if isinstance(data, pa.Table):
+        pq.write_table(data, tmp, filesystem=fs)
+    else:
+        with fs.open_output_stream(tmp) as f:
+            f.write(data)
+    if tmp != path:
+        fs.move(tmp, path)
+
+
+def rows_to_table(rows: list[dict[str, Any]]) -> pa.Table:
+    return pa.Table.from_pylist(rows)
+
+
+class TrialWriter:
+    """Buffers one trial's metric rows and evaluation batches; flushes them atomically."""
+
+    def __init__(self, storage: str, experiment: str, trial_id: str, columns: dict[str, Any]):
+        self.fs, root = filesystem(storage)
+        self.dir = f"{root}/{experiment}"
+        self.trial_id = trial_id
+        self.columns = columns  # grid keys, trial id and config facts added to every row
+        self.rows: list[dict[str, Any]] = []
+        self.evals: list[tuple[int, pa.RecordBatch]] = []
+
+    def add_row(self, row: dict[str, Any]) -> None:
+        self.rows.append({**self.columns, **row})
+
+    def add_eval(self, iteration: int, batch: pa.RecordBatch) -> None:
+        self.evals.append((iteration, batch))
+
+    def flush(self) -> None:
+        if self.rows:
+            first, last = self.rows[0]["iteration"], self.rows[-1]["iteration"]
+            path = f"{self.dir}/{METRICS}/{self.trial_id}-{first:06d}-{last:06d}.parquet"
+            write_atomic(self.fs, path, rows_to_table(self.rows))
+            self.rows = []
+        for it, batch in self.evals:
+            table = pa.Table.from_batches([batch])
+            for name, value in reversed(list(self.columns.items())):
+                table = table.add_column(0, name, pa.array([value] * table.num_rows))
+            table = table.add_column(0, "iteration", pa.array([it] * table.num_rows, pa.int32()))
+            write_atomic(self.fs, f"{self.dir}/{TRAJECTORIES}/{self.trial_id}-{it:06d}.parquet", table)
+        self.evals = []
+
+    def truncate_after(self, iteration: int) -> None:
+        """Delete this trial's files beyond `iteration` (a resume from that checkpoint)."""
+        for sub, pattern in ((METRICS, _CHUNK), (TRAJECTORIES, _EVAL)):
+            for info in _list(self.fs, f"{self.dir}/{sub}"):
+                m = pattern.match(info.base_name)
+                if m and m["trial"] == self.trial_id and int(m["first"]) > iteration:
+                    self.fs.delete_file(info.path)
+
+    def clear(self) -> None:
+        """Delete all of this trial's files (a restart from scratch)."""
+        self.truncate_after(0)
+
+
+def _list(fs: pafs.FileSystem, path: str) -> list[pafs.FileInfo]:
+    info = fs.get_file_info(path)
+    if info.type != pafs.FileType.Directory:
+        return []
+    return fs.get_file_info(pafs.FileSelector(path, recursive=False))
+
+
+def read_table(storage: str, experiment: str, what: str) -> pa.Table:
+    """The whole `metrics` / `trajectories` table (or `trials.parquet`) of an experiment."""
+    import pyarrow.dataset as ds
+
+    fs, root = filesystem(storage)
+    path = f"{root}/{experiment}/{what}"
+    if fs.get_file_info(path).type == pafs.FileType.NotFound:
+        return pa.table({})
+    return ds.dataset(path, filesystem=fs, format="parquet").to_table()
+
+
+def fetch_experiment(storage: str, experiment: str, to: str) -> int:
+    """Copy the experiment's finished files (not Tune's state) to `<to>/<experiment>`.
+
+    Works on a running experiment: only complete files exist under visible names, and
+    each lands locally under a temporary name first. Returns the number of files copied.
+    """
+    fs, root = filesystem(storage)
+    src = f"{root}/{experiment}"
+    if fs.get_file_info(src).type != pafs.FileType.Directory:
+        raise FileNotFoundError(f"{src}: no experiment '{experiment}' in storage {storage}")
+    local = pafs.LocalFileSystem()
+    import os
+
+    dst = os.path.abspath(os.path.join(to, experiment))
+    count = 0
+    for info in fs.get_file_info(pafs.FileSelector(src, recursive=True)):
+        rel = info.path[len(src) + 1 :]
+        if (
+            info.type != pafs.FileType.File
+            or rel.startswith("tune/")
+            or any(part.startswith(".") for part in rel.split("/"))
+        ):
+            continue
+        with fs.open_input_stream(info.path) as f:
+            data = f.read()
+        write_atomic(local, f"{dst}/{rel}", data)
+        count += 1
+    return count
