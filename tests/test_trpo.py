@@ -223,3 +223,16 @@ def test_learning_smoke_pendulum_via_trainer():
     trainer = LocalTrainer(cfg)
     rewards = [trainer.iterate()["reward"] for _ in range(25)]
     assert np.mean(rewards[-4:]) > np.mean(rewards[:4]) + 0.8, rewards
+
+
+def test_value_normalization_rescale_keeps_v_exactly():
+    from uavbs.nets import ValueNet
+
+    torch.manual_seed(0)
+    value = ValueNet(3, TRPOConfig(hidden_sizes=(8,))).double()
+    obs = torch.randn(50, 3, dtype=torch.float64)
+    value.update_stats(torch.randn(200, dtype=torch.float64) * 300 + 500)  # first batch: set
+    before = value(obs)
+    value.update_stats(torch.randn(200, dtype=torch.float64) * 50 - 20)  # moves μ_R and σ_R
+    torch.testing.assert_close(value(obs), before, rtol=1e-12, atol=1e-9)
+    assert value.ret_mean != 0 and value.ret_std != 1

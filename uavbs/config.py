@@ -117,6 +117,10 @@ class TRPOConfig(_Frozen):
     value_lr: float = Field(1e-3, gt=0, description="Adam learning rate of the value net")
     value_epochs: int = Field(5, ge=1, description="value-fit epochs per iteration")
     value_minibatch: int = Field(256, ge=1, description="value-fit minibatch")
+    value_normalization: bool = Field(
+        True, description="fit V on running-standardised returns, PopArt-preserved (false: the paper's raw fit)"
+    )
+    value_norm_rate: float = Field(0.1, gt=0, le=1, description="per-batch rate of the running return stats")
 
     @model_validator(mode="after")
     def _consistent(self) -> TRPOConfig:

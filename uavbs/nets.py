@@ -40,15 +40,49 @@ class GaussianPolicy(nn.Module):
 
 
 class ValueNet(nn.Module):
-    """V(s): the same trunk shape and a scalar head."""
+    """V(s) = μ_R + σ_R·f(s): the trunk shape and a scalar head on normalised returns.
+
+    Returns of this task are ~10² – 10³; regressing them directly with Adam (lr 1e-3)
+    saturates the tanh units and V collapses to a constant (measured: explained variance
+    0.00 over 100 iterations). So the head predicts standardised returns, and when the
+    running (μ_R, σ_R) move, the head is rescaled so that V itself is unchanged (PopArt,
+    van Hasselt et al. 2016). With `normalize=False`, μ_R = 0 and σ_R = 1 stay fixed.
+    """
 
     def __init__(self, obs_dim: int, cfg: TRPOConfig):
         super().__init__()
-        self.body = nn.Sequential(mlp([obs_dim, *cfg.hidden_sizes], cfg.activation),
-                                  nn.Linear(cfg.hidden_sizes[-1], 1))  # fmt: skip
+        self.trunk = mlp([obs_dim, *cfg.hidden_sizes], cfg.activation)
+        self.head = nn.Linear(cfg.hidden_sizes[-1], 1)
+        self.normalize, self.rate = cfg.value_normalization, cfg.value_norm_rate
+        self.register_buffer("ret_mean", torch.zeros(()))
+        self.register_buffer("ret_sq", torch.ones(()))  # running E[R²]
+        self.register_buffer("ready", torch.zeros((), dtype=torch.bool))
+
+    @property
+    def ret_std(self) -> torch.Tensor:
+        return (self.ret_sq - self.ret_mean**2).clamp_min(1e-8).sqrt()
+
+    def normalized(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.head(self.trunk(obs)).squeeze(-1)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.body(obs).squeeze(-1)
+        return self.ret_mean + self.ret_std * self.normalized(obs)
+
+    @torch.no_grad()
+    def update_stats(self, targets: torch.Tensor) -> None:
+        """Move (μ_R, E[R²]) towards the batch's, by `rate` (the first batch sets them), and
+        rescale the head: w ← w·σ/σ', b ← (σ·b + μ − μ')/σ' keeps V(s) exactly."""
+        if not self.normalize:
+            return
+        m, sq = targets.mean(), (targets**2).mean()
+        r = 1.0 if not bool(self.ready) else self.rate
+        old_mean, old_std = self.ret_mean.clone(), self.ret_std.clone()
+        self.ret_mean.mul_(1 - r).add_(r * m)
+        self.ret_sq.mul_(1 - r).add_(r * sq)
+        self.ready.fill_(True)
+        new_std = self.ret_std
+        self.head.weight.mul_(old_std / new_std)
+        self.head.bias.mul_(old_std).add_(old_mean - self.ret_mean).div_(new_std)
 
 
 def gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:

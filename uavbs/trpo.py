@@ -251,15 +251,18 @@ def fit_value(
     value: ValueNet, optimizer: torch.optim.Optimizer, obs: torch.Tensor, targets: torch.Tensor,
     epochs: int, minibatch: int, generator: torch.Generator,
 ) -> tuple[float, float]:  # fmt: skip
-    """Minimise (1/N)·Σ (V(s_t) − R̂_t)² by Adam on shuffled minibatches; (loss before, after)."""
+    """Minimise (1/N)·Σ (V(s_t) − R̂_t)² by Adam on shuffled minibatches, in the value net's
+    normalised units ((V − μ_R)/σ_R against (R̂ − μ_R)/σ_R: the same minimiser, a sane
+    scale); returns the MSE before and after in the units of R̂."""
     with torch.no_grad():
         before = float(((value(obs) - targets) ** 2).mean())
+        scaled = (targets - value.ret_mean) / value.ret_std
     n = obs.shape[0]
     for _ in range(epochs):
         perm = torch.randperm(n, generator=generator)
         for start in range(0, n, minibatch):
             idx = perm[start : start + minibatch]
-            loss = ((value(obs[idx]) - targets[idx]) ** 2).mean()
+            loss = ((value.normalized(obs[idx]) - scaled[idx]) ** 2).mean()
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
@@ -336,6 +339,7 @@ class TRPOLearner:
         stats.time_policy = time.perf_counter() - t1
 
         t2 = time.perf_counter()
+        self.value.update_stats(returns)
         stats.value_loss_before, stats.value_loss_after = fit_value(
             self.value, self.value_opt, batch.obs, returns, cfg.value_epochs, cfg.value_minibatch,
             self.generator,

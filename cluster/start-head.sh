@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# Start a Ray head on this machine, bound to 127.0.0.1, with Ray's token authentication on.
+#   cluster/start-head.sh            # 2 CPUs, GCS :6379, dashboard/jobs :8265
+#   NUM_CPUS=8 RAY_PORT=6380 DASHBOARD_PORT=8266 cluster/start-head.sh
+# Then, in any shell that submits or fetches:  source ~/.uavbs-cluster/client.env
+set -euo pipefail
+dir="${UAVBS_CLUSTER_DIR:-$HOME/.uavbs-cluster}"
+mkdir -p "$dir" && chmod 700 "$dir"
+token="$dir/auth_token"
+if [ ! -s "$token" ]; then  # 256 random bits, the format `ray` itself generates
+  (umask 077 && python3 -c 'import secrets; print(secrets.token_hex(32))' > "$token")
+fi
+export RAY_AUTH_MODE=token RAY_AUTH_TOKEN_PATH="$token"
+ray start --head --node-ip-address 127.0.0.1 --port "${RAY_PORT:-6379}" \
+  --num-cpus "${NUM_CPUS:-2}" --dashboard-host 127.0.0.1 --dashboard-port "${DASHBOARD_PORT:-8265}" \
+  --disable-usage-stats "$@"
+cat > "$dir/client.env" <<ENV
+# source this file before \`uavbs submit | status | logs | stop\` (and \`uavbs train\` on the cluster)
+export RAY_AUTH_MODE=token
+export RAY_AUTH_TOKEN_PATH="$token"
+export RAY_JOBS_ADDRESS="http://127.0.0.1:${DASHBOARD_PORT:-8265}"
+export RAY_ADDRESS="127.0.0.1:${RAY_PORT:-6379}"
+ENV
+echo "head started; client settings in $dir/client.env"

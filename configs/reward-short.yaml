@@ -1,0 +1,21 @@
+# Shorter variant of configs/reward.yaml with the same shape: 120 iterations (1.2 M steps per trial)
+# and the Fisher-vector product on 20% of each batch (as OpenAI Baselines' TRPO does), so
+# the 12 trials fit in about half an hour on 2 cores.
+name: reward-short
+env:
+  radio: high-rise
+trpo:
+  iterations: 120
+  fvp_fraction: 0.2
+  batch_size: 10000
+rollout:
+  num_workers: 1
+  num_envs_per_worker: 100
+evaluation:
+  eval_every: 40
+  episodes: 2
+checkpoint:
+  checkpoint_every: 20
+grid:
+  env.reward: [r1, r2]
+  seed: [0, 1, 2, 3, 4, 5]

@@ -1,0 +1,97 @@
+"""Experiment YAML: validation errors name the file and the field, before anything runs."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from uavbs.config import ConfigError, expand_grid, load_experiment
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+
+def _write(tmp_path, text, name="exp.yaml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize("path", sorted(CONFIGS.glob("*.yaml")), ids=lambda p: p.name)
+def test_shipped_configs_validate(path):
+    exp = load_experiment(path)
+    assert expand_grid(exp, str(path))
+
+
+def test_paper_configs_have_the_paper_shape():
+    reward = load_experiment(CONFIGS / "reward.yaml")
+    assert reward.trpo.iterations == 4000 and reward.trpo.batch_size == 10000
+    assert reward.grid == {"env.reward": ["r1", "r2"], "seed": [0, 1, 2, 3, 4, 5]}
+    assert reward.env.radio == "high-rise"
+    radio = load_experiment(CONFIGS / "radio.yaml")
+    assert radio.grid == {"env.radio": ["high-rise", "suburban"], "seed": [0, 1, 2, 3, 4, 5]}
+    assert radio.env.reward == "r1" and radio.trpo.iterations == 4000
+
+
+def test_grid_is_the_cartesian_product_with_typed_values(tmp_path):
+    p = _write(
+        tmp_path, "name: g\ngrid:\n  env.radio: [urban, suburban]\n  seed: [1, 2, 3]\n  trpo.max_kl: [0.01, 1]\n"
+    )
+    trials = expand_grid(load_experiment(p), str(p))
+    assert len(trials) == 12
+    points = [pt for pt, _ in trials]
+    assert points[0] == {"env.radio": "urban", "seed": 1, "trpo.max_kl": 0.01}
+    assert {cfg.trpo.max_kl for _, cfg in trials} == {0.01, 1.0}
+    assert {cfg.seed for _, cfg in trials} == {1, 2, 3}
+
+
+@pytest.mark.parametrize(
+    ("text", "needles"),
+    [
+        ("name: x\nenv:\n  raido: urban\n", ["exp.yaml", "env.raido", "did you mean 'radio'"]),
+        ("name: x\nenv:\n  radio: rural\n", ["env.radio", "rural"]),
+        ("name: x\ntrpo:\n  max_kl: fast\n", ["trpo.max_kl", "fast"]),
+        ("name: x\ntrpo:\n  gamma: 1.5\n", ["trpo.gamma", "less than or equal to 1"]),
+        ("name: x\nenv:\n  h_min: 300\n", ["env", "h_min"]),
+        ("name: x\ngrid:\n  env.radoi: [urban]\n", ["grid.env.radoi", "did you mean 'radio'"]),
+        ("name: x\ngrid:\n  seed: []\n", ["grid.seed", "empty"]),
+        ("name: x\ngrid:\n  env.reward: [r1, r3]\n", ["env.reward", "r3"]),
+        ("name: x\nrollout:\n  num_envs_per_worker: 100\ntrpo:\n  batch_size: 50\n", ["batch_size"]),
+        ("- just\n- a list\n", ["expected a mapping"]),
+        ("name: [unclosed\n", ["not valid YAML"]),
+        ("env: {}\n", ["name", "Field required"]),
+    ],
+)
+def test_bad_config_is_one_clear_error(tmp_path, text, needles):
+    p = _write(tmp_path, text)
+    with pytest.raises(ConfigError) as info:
+        load_experiment(p)
+    for needle in needles:
+        assert needle in str(info.value), str(info.value)
+
+
+def test_missing_file_and_bad_override(tmp_path):
+    with pytest.raises(ConfigError, match="no such file"):
+        load_experiment(tmp_path / "nope.yaml")
+    p = _write(tmp_path, "name: x\n")
+    with pytest.raises(ConfigError, match="key=value"):
+        load_experiment(p, ["trpo.max_kl"])
+    with pytest.raises(ConfigError, match="did you mean 'max_kl'"):
+        load_experiment(p, ["trpo.max_k=0.1"])
+    assert load_experiment(p, ["trpo.max_kl=0.05", "env.radio=urban"]).trpo.max_kl == 0.05
+
+
+def test_yaml_is_read_with_a_safe_loader(tmp_path):
+    p = _write(tmp_path, "name: !!python/object/apply:os.system ['echo hacked']\n")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_experiment(p)
+
+
+def test_cli_reports_the_error_without_traceback_and_writes_nothing(tmp_path):
+    p = _write(tmp_path, "name: bad\nenv:\n  raido: urban\n")
+    storage = tmp_path / "results"
+    proc = subprocess.run([sys.executable, "-m", "uavbs.cli", "train", str(p), "--storage", str(storage)],
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert proc.returncode == 2
+    assert "env.raido" in proc.stderr and "Traceback" not in proc.stderr
+    assert not storage.exists()

@@ -1,0 +1,107 @@
+"""Grids through `uavbs train` on an embedded Ray: parquet results, refusal to clobber, resume."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+pytestmark = pytest.mark.ray
+
+TINY = """
+name: {name}
+env:
+  max_steps: 20
+trpo:
+  iterations: {iterations}
+  batch_size: 80
+  hidden_sizes: [16, 16]
+  value_minibatch: 40
+rollout:
+  num_envs_per_worker: 8
+evaluation:
+  eval_every: 2
+  episodes: 1
+checkpoint:
+  checkpoint_every: 2
+grid:
+  env.radio: [high-rise, suburban]
+  seed: [0, 1]
+"""
+
+
+def _train(cfg: Path, storage: Path, *extra: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    env = {**os.environ, "RAY_ADDRESS": "", "PYTHONUNBUFFERED": "1"}
+    return subprocess.run([sys.executable, "-m", "uavbs.cli", "train", str(cfg), "--storage", str(storage), *extra],
+                          capture_output=True, text=True, timeout=timeout, env=env)  # fmt: skip
+
+
+def test_grid_writes_tidy_parquet_and_refuses_to_clobber(tmp_path):
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(TINY.format(name="tiny", iterations=3))
+    proc = _train(cfg, tmp_path / "res")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "4/4 trials finished" in proc.stdout
+    assert "iteration 3/3" in proc.stdout  # the progress log, one line per trial
+    exp = tmp_path / "res" / "tiny"
+    m = pd.read_parquet(exp / "metrics")
+    assert len(m) == 4 * 3
+    assert sorted(m.groupby("trial_id").iteration.apply(list).tolist()) == [[1, 2, 3]] * 4
+    for col in (
+        "trial_id",
+        "env.radio",
+        "seed",
+        "reward",
+        "delta_r",
+        "distance",
+        "h",
+        "speed",
+        "log_sum_snr",
+        "speed_violation",
+        "boundary_violation",
+        "episode_return",
+        "trpo_kl",
+        "env_steps",
+        "time_sample",
+    ):
+        assert col in m.columns, col
+    assert set(m["env.radio"]) == {"high-rise", "suburban"} and set(m["seed"]) == {0, 1}
+    traj = pd.read_parquet(exp / "trajectories")
+    assert {"x", "y", "h", "delta_r", "iteration", "trial_id", "step"} <= set(traj.columns)
+    assert set(traj.iteration) == {2, 3}
+    trials = pd.read_parquet(exp / "trials.parquet")
+    assert len(trials) == 4 and set(trials.status) == {"TERMINATED"}
+    assert (exp / "config.yaml").is_file()
+    before = {p: p.stat().st_mtime_ns for p in (exp / "metrics").iterdir()}
+    again = _train(cfg, tmp_path / "res")
+    assert again.returncode != 0 and "--resume" in again.stderr
+    assert before == {p: p.stat().st_mtime_ns for p in (exp / "metrics").iterdir()}  # untouched
+
+
+def test_interrupted_experiment_resumes_without_lost_or_duplicated_rows(tmp_path):
+    cfg = tmp_path / "long.yaml"
+    cfg.write_text(TINY.format(name="long", iterations=12))
+    storage = tmp_path / "res"
+    env = {**os.environ, "RAY_ADDRESS": "", "PYTHONUNBUFFERED": "1"}
+    cmd = [sys.executable, "-m", "uavbs.cli", "train", str(cfg), "--storage", str(storage)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+    metrics = storage / "long" / "metrics"
+    deadline = time.time() + 300
+    while time.time() < deadline:  # wait until some trial has flushed rows, then pull the plug
+        if metrics.is_dir() and any(p.suffix == ".parquet" and not p.name.startswith(".") for p in metrics.iterdir()):
+            break
+        time.sleep(0.5)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    partial = pd.read_parquet(metrics)  # a crash leaves consistent files
+    assert 0 < len(partial) < 4 * 12
+    resumed = _train(cfg, storage, "--resume")
+    assert resumed.returncode == 0, resumed.stdout[-2000:] + resumed.stderr[-3000:]
+    m = pd.read_parquet(metrics)
+    counts = m.groupby(["trial_id", "iteration"]).size()
+    assert (counts == 1).all(), counts[counts != 1]
+    assert sorted(m.groupby("trial_id").iteration.apply(list).tolist()) == [list(range(1, 13))] * 4
