@@ -195,6 +195,15 @@ def main(argv: list[str] | None = None) -> int:
     except CheckpointError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except FileNotFoundError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except (ConnectionError, RuntimeError, ValueError) as err:
+        if args.command not in ("submit", "status", "logs", "stop"):
+            raise
+        # the Jobs API answers refusals (e.g. a missing or wrong auth token) with these
+        print(f"error: {args.command}: {err}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -51,6 +51,9 @@ class RolloutWorker:
     def pid(self) -> int:
         return os.getpid()
 
+    def node_id(self) -> str:
+        return ray.get_runtime_context().get_node_id()
+
     def sample(self, weights: dict[str, torch.Tensor], version: int, num_steps: int) -> pa.RecordBatch:
         self.sampler.set_weights(weights, version)
         return self.sampler.sample(num_steps)

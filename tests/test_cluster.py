@@ -1,0 +1,176 @@
+"""A real `ray start --head` on loopback with token auth: submit, status, logs, fetch; refusal
+without the token; and a two-node cluster on which one trial's workers use both nodes."""
+
+import os
+import secrets
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+pytestmark = pytest.mark.ray
+
+BIN = Path(sys.executable).parent
+TINY = """
+name: tinyjob
+env:
+  max_steps: 20
+trpo:
+  iterations: 3
+  batch_size: 80
+  hidden_sizes: [16, 16]
+  value_minibatch: 40
+rollout:
+  num_envs_per_worker: 8
+evaluation:
+  eval_every: 0
+  episodes: 1
+checkpoint:
+  checkpoint_every: 2
+grid:
+  env.radio: [high-rise, suburban]
+"""
+
+
+def _free_ports(n):
+    socks, ports = [], []
+    for _ in range(n):
+        s = socket.socket()
+        s.bind(("127.0.0.1", 0))
+        socks.append(s)
+        ports.append(s.getsockname()[1])
+    for s in socks:
+        s.close()
+    return ports
+
+
+def _base_env():
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
+    env["PATH"] = f"{BIN}:{env.get('PATH', '')}"
+    return env
+
+
+@pytest.fixture(scope="module")
+def head():
+    """Our own head: its own temp dir, ports and token; stopped by killing only its process group."""
+    tmp = Path(tempfile.mkdtemp(prefix="uh", dir="/tmp"))  # short: Ray's unix sockets live here
+    token = tmp / "auth_token"
+    token.write_text(secrets.token_hex(32))
+    gcs, dash, node, obj, agent_http, agent_grpc, metrics, rtenv, client = _free_ports(9)
+    lo, hi = _free_ports(1)[0], None
+    lo = 20000 + (lo % 20000)
+    hi = lo + 200
+    env = {**_base_env(), "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN_PATH": str(token)}
+    cmd = [str(BIN / "ray"), "start", "--head", "--block", "--node-ip-address", "127.0.0.1", "--port", str(gcs),
+           "--num-cpus", "2", "--dashboard-host", "127.0.0.1", "--dashboard-port", str(dash),
+           "--node-manager-port", str(node), "--object-manager-port", str(obj),
+           "--dashboard-agent-listen-port", str(agent_http), "--dashboard-agent-grpc-port", str(agent_grpc),
+           "--metrics-export-port", str(metrics), "--runtime-env-agent-port", str(rtenv),
+           "--ray-client-server-port", str(client), "--min-worker-port", str(lo), "--max-worker-port", str(hi),
+           "--temp-dir", str(tmp / "ray"), "--disable-usage-stats"]  # fmt: skip
+    log = open(tmp / "head.log", "w")  # noqa: SIM115
+    proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    address = f"http://127.0.0.1:{dash}"
+    client_env = {**env, "RAY_JOBS_ADDRESS": address}
+    deadline = time.time() + 120
+    while time.time() < deadline:  # the jobs API answers once the dashboard is up
+        r = subprocess.run([str(BIN / "uavbs"), "status"], env=client_env, capture_output=True, text=True)
+        if r.returncode == 0:
+            break
+        time.sleep(1)
+    else:
+        raise RuntimeError("ray head did not come up:\n" + (tmp / "head.log").read_text()[-3000:])
+    yield {"address": address, "env": client_env, "tmp": tmp}
+    os.killpg(proc.pid, signal.SIGTERM)
+    try:
+        proc.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    subprocess.run(["pkill", "-9", "-f", str(tmp / "ray")], check=False)  # stragglers of *this* head only
+    log.close()
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _uavbs(args, env, timeout=120):
+    return subprocess.run([str(BIN / "uavbs"), *args], env=env, capture_output=True, text=True, timeout=timeout)
+
+
+def test_submit_status_logs_and_fetch(head, tmp_path):
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(TINY)
+    storage = tmp_path / "storage"
+    sub = _uavbs(["submit", str(cfg), "--storage", str(storage)], head["env"])
+    assert sub.returncode == 0, sub.stderr
+    job = sub.stdout.strip().splitlines()[-1]
+    deadline, status = time.time() + 400, ""
+    while time.time() < deadline:
+        status = _uavbs(["status", job], head["env"]).stdout
+        if any(s in status for s in ("SUCCEEDED", "FAILED", "STOPPED")):
+            break
+        time.sleep(2)
+    logs = _uavbs(["logs", job], head["env"]).stdout
+    assert "SUCCEEDED" in status, status + logs[-3000:]
+    assert "2/2 trials finished" in logs
+    local = tmp_path / "local"
+    fetched = _uavbs(["fetch", "tinyjob", "--to", str(local), "--storage", str(storage)], head["env"])
+    assert fetched.returncode == 0, fetched.stderr
+    m = pd.read_parquet(local / "tinyjob" / "metrics")
+    assert len(m) == 2 * 3 and set(m["env.radio"]) == {"high-rise", "suburban"}
+    assert {"trial_id", "iteration", "reward", "delta_r"} <= set(m.columns)
+    assert not (local / "tinyjob" / "tune").exists()  # Tune's state stays on the cluster
+    listing = _uavbs(["status"], head["env"]).stdout
+    assert job in listing
+
+
+def test_job_without_the_token_is_refused(head, tmp_path):
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(TINY)
+    home = tmp_path / "home"  # no ~/.ray/auth_token either
+    home.mkdir()
+    env = {**_base_env(), "HOME": str(home), "RAY_JOBS_ADDRESS": head["address"]}
+    r = _uavbs(["submit", str(cfg)], env)
+    assert r.returncode != 0
+    assert "auth" in (r.stderr + r.stdout).lower()
+    wrong = {**env, "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": secrets.token_hex(32)}
+    r = _uavbs(["submit", str(cfg)], wrong)
+    assert r.returncode != 0
+
+
+def test_two_node_cluster_trial_uses_both_nodes():
+    import ray
+    from ray.cluster_utils import Cluster
+
+    from uavbs.config import TrialConfig
+    from uavbs.distributed import RayTrial
+
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
+    cluster.add_node(num_cpus=1)
+    cluster.wait_for_nodes()
+    ray.init(address=cluster.address)
+    try:
+        # two workers of 0.6 CPU cannot share a 1-CPU node: they must land on both
+        cfg = TrialConfig.model_validate({
+            "env": {"max_steps": 20},
+            "rollout": {"num_workers": 2, "num_envs_per_worker": 8, "worker_cpus": 0.6, "learner_cpus": 0.3},
+            "trpo": {"iterations": 2, "batch_size": 160, "hidden_sizes": [16, 16], "value_minibatch": 40},
+            "evaluation": {"eval_every": 0, "episodes": 1},
+        })  # fmt: skip
+        trial = RayTrial(cfg)
+        try:
+            nodes = ray.get([s.actor.node_id.remote() for s in trial.slots])
+            rows = trial.run()
+        finally:
+            trial.shutdown()
+        assert len(set(nodes)) == 2
+        assert [r["iteration"] for r in rows] == [1, 2]
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
