@@ -140,6 +140,15 @@ def _cmd_fetch(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_report(args: argparse.Namespace) -> int:
+    from uavbs.report import write_report
+
+    path = write_report(args.results, args.out, smooth=args.smooth, oracle_draws=args.oracle_draws)
+    print(path.read_text())
+    print(f"figures and summary in {path.parent}", file=sys.stderr)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="uavbs", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -173,6 +182,13 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--to", required=True, help="local folder; the experiment lands in <to>/<experiment>")
     f.add_argument("--storage", default=DEFAULT_STORAGE)
     f.set_defaults(func=_cmd_fetch)
+
+    r = sub.add_parser("report", help="the paper's figures, a summary and the claims table from parquet")
+    r.add_argument("results", nargs="+", help="experiment folder(s) (with metrics/) or storage folder(s)")
+    r.add_argument("--out", default="report", help="output folder (default: report)")
+    r.add_argument("--smooth", type=int, default=5, help="rolling mean over this many iterations")
+    r.add_argument("--oracle-draws", type=int, default=3, help="user placements for the oracle reference")
+    r.set_defaults(func=_cmd_report)
 
     b = sub.add_parser("bench", help="speed benchmarks (ratios within one run)")
     b.add_argument("what", choices=["env"], help="what to benchmark")
