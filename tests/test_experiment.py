@@ -80,6 +80,10 @@ def test_grid_writes_tidy_parquet_and_refuses_to_clobber(tmp_path):
     again = _train(cfg, tmp_path / "res")
     assert again.returncode != 0 and "--resume" in again.stderr
     assert before == {p: p.stat().st_mtime_ns for p in (exp / "metrics").iterdir()}  # untouched
+    cfg.write_text(TINY.format(name="tiny", iterations=4))
+    changed = _train(cfg, tmp_path / "res", "--resume")
+    assert changed.returncode != 0 and "differs from the config" in changed.stderr
+    assert before == {p: p.stat().st_mtime_ns for p in (exp / "metrics").iterdir()}
 
 
 def test_interrupted_experiment_resumes_without_lost_or_duplicated_rows(tmp_path):

@@ -72,3 +72,231 @@ def print_env_table(rows: list[dict[str, float]]) -> None:
     if at256:
         print(f"\ntarget at B=256: ≥ 800,000 env-steps/s and ≥ 30× the loop; "
               f"measured {at256:,.0f} ({at256 / loop:.0f}×)")  # fmt: skip
+
+
+# ----------------------------------------------------------------------------- TRPO vs sb3-contrib
+
+
+def _paper_trial(**trpo: object) -> object:
+    from uavbs.config import TrialConfig
+
+    return TrialConfig.model_validate({"seed": 0, "rollout": {"num_workers": 1, "num_envs_per_worker": 100},
+                                       "trpo": {"batch_size": 10000, **trpo}})  # fmt: skip
+
+
+class _PassThroughActions:
+    """Gymnasium wrapper factory: an unbounded action box, so sb3 (which clips Box actions
+    before `env.step`) hands the env the raw action and the env's penalties stay the MDP's."""
+
+    @staticmethod
+    def wrap(env: object) -> object:
+        import gymnasium as gym
+
+        class PassThrough(gym.ActionWrapper):
+            def __init__(self, e: gym.Env):
+                super().__init__(e)
+                self.action_space = gym.spaces.Box(-np.inf, np.inf, e.action_space.shape, np.float32)
+
+            def action(self, action: np.ndarray) -> np.ndarray:
+                return action
+
+        return PassThrough(env)
+
+
+def make_sb3(env_id: str, n_envs: int, n_steps: int, seed: int, gamma: float = 0.99, lam: float = 0.94,
+             max_kl: float = 0.02, hidden: tuple[int, ...] = (400, 300),
+             env_kwargs: dict | None = None) -> object:  # fmt: skip
+    """sb3-contrib TRPO with uavbs's settings: same nets (tanh), δ, λ, γ, CG 10/0.1, line search
+    0.8/10, value fit 5 epochs of minibatch 256 at lr 1e-3, normalised advantages."""
+    import gymnasium as gym
+    import torch
+    from sb3_contrib import TRPO
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    import uavbs  # noqa: F401
+
+    def one() -> gym.Env:
+        e = gym.make(env_id, **(env_kwargs or {}))
+        return Monitor(_PassThroughActions.wrap(e) if env_id.startswith("uavbs/") else e)
+
+    venv = DummyVecEnv([one] * n_envs)
+    venv.seed(seed)
+    return TRPO("MlpPolicy", venv, n_steps=n_steps, batch_size=256, gamma=gamma, gae_lambda=lam, target_kl=max_kl,
+                cg_max_steps=10, cg_damping=0.1, line_search_shrinking_factor=0.8, line_search_max_iter=10,
+                n_critic_updates=5, learning_rate=1e-3, normalize_advantage=True, seed=seed, device="cpu",
+                policy_kwargs={"net_arch": {"pi": list(hidden), "vf": list(hidden)},
+                               "activation_fn": torch.nn.Tanh})  # fmt: skip
+
+
+def _time_sb3_iterations(model: object, iterations: int) -> list[dict[str, float]]:
+    """Run `iterations` sb3 iterations, timing collection and update separately."""
+    times: list[dict[str, float]] = []
+    collect, train = model.collect_rollouts, model.train
+
+    def timed_collect(*a: object, **k: object) -> object:
+        t0 = time.perf_counter()
+        out = collect(*a, **k)
+        times.append({"collect": time.perf_counter() - t0})
+        return out
+
+    def timed_train() -> None:
+        t0 = time.perf_counter()
+        train()
+        times[-1]["update"] = time.perf_counter() - t0
+
+    model.collect_rollouts, model.train = timed_collect, timed_train
+    model.learn(total_timesteps=iterations * model.n_steps * model.n_envs, reset_num_timesteps=False)
+    model.collect_rollouts, model.train = collect, train
+    return [t for t in times if "update" in t]
+
+
+def bench_trpo(iterations: int = 3, threads: int = 1) -> list[dict[str, object]]:
+    """Seconds per iteration (N = 10 000, paper nets) of uavbs and sb3-contrib, same process."""
+    import torch
+
+    from uavbs.trainer import LocalTrainer
+
+    torch.set_num_threads(threads)
+    rows: list[dict[str, object]] = []
+    for label, extra in (
+        ("uavbs (FVP on the full batch)", {}),
+        ("uavbs (FVP on 20% of the batch)", {"fvp_fraction": 0.2}),
+    ):
+        tr = LocalTrainer(_paper_trial(**extra))
+        torch.set_num_threads(threads)
+        tr.iterate()  # warm-up
+        its = [tr.iterate() for _ in range(iterations)]
+        rows.append({"impl": label, "collect": statistics.median(r["time_sample"] for r in its),
+                     "update": statistics.median(r["time_update"] for r in its),
+                     "iteration": statistics.median(r["time_iteration"] for r in its)})  # fmt: skip
+    model = make_sb3("uavbs/UAVBS-v0", n_envs=20, n_steps=500, seed=0)
+    torch.set_num_threads(threads)
+    _time_sb3_iterations(model, 1)  # warm-up
+    its = _time_sb3_iterations(model, iterations)
+    rows.append({"impl": "sb3-contrib TRPO 2.9 (20 envs × 500 steps)",
+                 "collect": statistics.median(t["collect"] for t in its),
+                 "update": statistics.median(t["update"] for t in its),
+                 "iteration": statistics.median(t["collect"] + t["update"] for t in its)})  # fmt: skip
+    return rows
+
+
+def print_trpo_table(rows: list[dict[str, object]], threads: int) -> None:
+    sb3 = rows[-1]["iteration"]
+    print(f"one TRPO iteration, N = 10 000, 400-300 tanh nets, torch threads = {threads} (median of repeats)")
+    print("| implementation | collect (s) | update (s) | iteration (s) | sb3 / this |")
+    print("|---|---:|---:|---:|---:|")
+    for r in rows:
+        print(f"| {r['impl']} | {r['collect']:.2f} | {r['update']:.2f} | {r['iteration']:.2f} | "
+              f"{sb3 / r['iteration']:.1f}× |")  # fmt: skip
+
+
+def learning_curves(env_id: str, seeds: int, iterations: int, n_steps: int, n_envs: int, gamma: float,
+                    lam: float, env_kwargs: dict | None = None) -> list[dict[str, object]]:  # fmt: skip
+    """Mean return of the episodes finished in each iteration, uavbs vs sb3-contrib, equal samples."""
+    import torch
+
+    from uavbs.config import TrialConfig
+    from uavbs.trainer import LocalTrainer
+
+    out: list[dict[str, object]] = []
+    for seed in range(seeds):
+        cfg = TrialConfig.model_validate({
+            "seed": seed, "env": env_kwargs or {},
+            "rollout": {"env_id": env_id, "num_workers": 1, "num_envs_per_worker": n_envs},
+            "trpo": {"batch_size": n_steps * n_envs, "gamma": gamma, "gae_lambda": lam},
+        })  # fmt: skip
+        tr = LocalTrainer(cfg)
+        torch.set_num_threads(1)
+        for it in range(1, iterations + 1):
+            row = tr.iterate()
+            out.append({"impl": "uavbs", "seed": seed, "iteration": it, "env_steps": row["env_steps"],
+                        "episode_return": row["episode_return"]})  # fmt: skip
+        model = make_sb3(env_id, n_envs, n_steps, seed, gamma, lam, env_kwargs=env_kwargs)
+        torch.set_num_threads(1)
+        for it in range(1, iterations + 1):
+            before = list(model.ep_info_buffer or [])
+            model.learn(total_timesteps=n_steps * n_envs, reset_num_timesteps=False)
+            rets = [e["r"] for e in _new_episodes(before, model)]
+            out.append({"impl": "sb3-contrib", "seed": seed, "iteration": it, "env_steps": it * n_steps * n_envs,
+                        "episode_return": float(np.mean(rets)) if rets else float("nan")})  # fmt: skip
+    return out
+
+
+def _new_episodes(before: list[dict], model: object) -> list[dict]:
+    """Episodes appended to sb3's 100-long info deque since `before` (matched by identity)."""
+    ids = {id(e) for e in before}
+    return [e for e in model.ep_info_buffer if id(e) not in ids]
+
+
+# ----------------------------------------------------------------------------- Ray trial and grid
+
+
+def bench_trial(iterations: int = 3) -> list[dict[str, object]]:
+    """Per-iteration breakdown of the paper config: in-process (no Ray) vs Ray with 1 and 2 workers."""
+    import ray
+    import torch
+
+    from uavbs.distributed import RayTrial
+    from uavbs.trainer import LocalTrainer
+
+    rows: list[dict[str, object]] = []
+
+    def summarise(label: str, its: list[dict]) -> None:
+        rows.append({"mode": label, **{k: statistics.median(r[f"time_{k}"] for r in its)
+                                       for k in ("sample", "update", "broadcast", "iteration")}})  # fmt: skip
+
+    for workers in (1, 2):
+        cfg = _paper_trial().model_copy(update={"rollout": _paper_trial().rollout.model_copy(
+            update={"num_workers": workers, "num_envs_per_worker": 100 // workers})})  # fmt: skip
+        local = LocalTrainer(cfg)
+        torch.set_num_threads(1)
+        local.iterate()
+        summarise(f"in-process, {workers} sampler(s)", [local.iterate() for _ in range(iterations)])
+        if not ray.is_initialized():
+            ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+        trial = RayTrial(cfg.model_copy(update={"trpo": cfg.trpo.model_copy(update={"iterations": 10**6})}))
+        try:
+            trial.step()
+            summarise(f"Ray, {workers} worker(s)", [trial.step() for _ in range(iterations)])
+        finally:
+            trial.shutdown()
+    return rows
+
+
+def print_trial_table(rows: list[dict[str, object]]) -> None:
+    print("one iteration of the paper config (N = 10 000), seconds, median of repeats")
+    print("| mode | sample | update | broadcast | iteration | vs in-process |")
+    print("|---|---:|---:|---:|---:|---:|")
+    base: dict[str, float] = {}
+    for r in rows:
+        n = r["mode"].split(", ")[1].split()[0]
+        if r["mode"].startswith("in-process"):
+            base[n] = float(r["iteration"])
+        ratio = float(r["iteration"]) / base[n] - 1.0
+        print(f"| {r['mode']} | {r['sample']:.3f} | {r['update']:.3f} | {r['broadcast']:.4f} | "
+              f"{r['iteration']:.3f} | {ratio:+.1%} |")  # fmt: skip
+
+
+def bench_grid(iterations: int = 8) -> dict[str, float]:
+    """Wall time of a 2-trial grid run in parallel on Tune vs the same trials one after another."""
+    import tempfile
+
+    from uavbs.config import ExperimentConfig
+    from uavbs.experiment import ensure_ray, run_experiment
+
+    ensure_ray()
+    base = {"trpo": {"iterations": iterations, "batch_size": 10000, "fvp_fraction": 0.2},
+            "rollout": {"num_envs_per_worker": 100}, "evaluation": {"eval_every": 0, "episodes": 1},
+            "checkpoint": {"checkpoint_every": iterations},
+            "grid": {"env.radio": ["high-rise", "suburban"]}}  # fmt: skip
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as storage:
+        for label, concurrent in (("parallel", 0), ("sequential", 1)):
+            exp = ExperimentConfig.model_validate({"name": f"bench-{label}", "max_concurrent_trials": concurrent,
+                                                   **base})  # fmt: skip
+            t0 = time.perf_counter()
+            run_experiment(exp, "bench", storage)
+            out[label] = time.perf_counter() - t0
+    out["ratio"] = out["parallel"] / out["sequential"]
+    return out

@@ -16,8 +16,19 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     if args.what == "env":
         bench.print_env_table(bench.bench_env(seconds=args.seconds))
-        return 0
-    raise ConfigError(f"bench: unknown benchmark {args.what!r}")
+    elif args.what == "trpo":
+        bench.print_trpo_table(bench.bench_trpo(args.iterations, args.threads), args.threads)
+    elif args.what == "trial":
+        bench.print_trial_table(bench.bench_trial(args.iterations))
+    elif args.what == "grid":
+        r = bench.bench_grid()
+        print(f"2 trials on 2 cores: parallel {r['parallel']:.1f} s, one after the other {r['sequential']:.1f} s, "
+              f"ratio {r['ratio']:.2f} (target ≤ 0.6)")  # fmt: skip
+    elif args.what == "learning":
+        from uavbs.benchplots import run_learning_comparison
+
+        run_learning_comparison(args.out, seeds=args.seeds)
+    return 0
 
 
 def _cmd_oracle(args: argparse.Namespace) -> int:
@@ -191,8 +202,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=_cmd_report)
 
     b = sub.add_parser("bench", help="speed benchmarks (ratios within one run)")
-    b.add_argument("what", choices=["env"], help="what to benchmark")
-    b.add_argument("--seconds", type=float, default=1.0, help="time budget per measurement")
+    b.add_argument("what", choices=["env", "trpo", "trial", "grid", "learning"], help="what to benchmark")
+    b.add_argument("--seconds", type=float, default=1.0, help="env: time budget per measurement")
+    b.add_argument("--iterations", type=int, default=3, help="trpo/trial: timed iterations (after a warm-up)")
+    b.add_argument("--threads", type=int, default=1, help="trpo: torch threads for both implementations")
+    b.add_argument("--seeds", type=int, default=3, help="learning: seeds per curve")
+    b.add_argument("--out", default="docs", help="learning: where the CSV and PNG go")
     b.set_defaults(func=_cmd_bench)
     o = sub.add_parser("oracle", help="oracle vs heuristic hover for the four radios")
     o.add_argument("--draws", type=int, default=5, help="user placements per radio")

@@ -157,6 +157,16 @@ def write_trials(storage: str, experiment: str, trials: dict[str, dict[str, Any]
     write_atomic(fs, f"{root}/{experiment}/{TRIALS}", rows_to_table(rows))
 
 
+def read_trials(storage: str, experiment: str) -> list[dict[str, Any]]:
+    fs, root = filesystem(storage)
+    path = f"{root}/{experiment}/{TRIALS}"
+    if fs.get_file_info(path).type == pa.fs.FileType.NotFound:
+        return []
+    import pyarrow.parquet as pq
+
+    return pq.read_table(path, filesystem=fs).to_pylist()
+
+
 def _resources(cfg: TrialConfig) -> tune.PlacementGroupFactory:
     """Bundle 0 runs the trial driver (Tune's trainable), bundle 1 the learner, then one per worker;
     in all `learner_cpus + num_workers·worker_cpus` CPUs (1 by default)."""
@@ -181,7 +191,15 @@ def run_experiment(exp: ExperimentConfig, source: str, storage: str, resume: boo
     if exists and not resume:
         raise SystemExit(f"error: {exp_dir} already holds experiment '{exp.name}': pass --resume to continue it, "
                          "or choose another name / --storage (nothing was changed)")  # fmt: skip
-    write_atomic(fs, f"{exp_dir}/{CONFIG}", yaml.safe_dump(json.loads(exp.model_dump_json()), sort_keys=False).encode())
+    resolved = yaml.safe_dump(json.loads(exp.model_dump_json()), sort_keys=False)
+    previous: dict[str, dict[str, Any]] = {}
+    if exists:
+        with fs.open_input_stream(f"{exp_dir}/{CONFIG}") as f:
+            if f.read().decode() != resolved:
+                raise SystemExit(f"error: {source}: differs from the config experiment '{exp.name}' was started "
+                                 f"with ({exp_dir}/{CONFIG}); --resume needs the same config "
+                                 "(nothing was changed)")  # fmt: skip
+        previous = {r["trial_id"]: r for r in read_trials(storage, exp.name)}
     trials: dict[str, dict[str, Any]] = {}
     configs = []
     for i, (point, cfg) in enumerate(points):
@@ -189,10 +207,18 @@ def run_experiment(exp: ExperimentConfig, source: str, storage: str, resume: boo
         cols = trial_columns(tid, point, cfg)
         trials[tid] = {**{k: v for k, v in cols.items() if k != "trial_id"}, "status": "PENDING",
                        "config": cfg.model_dump_json()}  # fmt: skip
+        trials[tid].update({k: v for k, v in previous.get(tid, {}).items() if k != "trial_id"})
         configs.append({"trial_id": tid, "trial_json": cfg.model_dump_json(), "columns": cols,
                         "storage": storage, "experiment": exp.name})  # fmt: skip
-    write_trials(storage, exp.name, trials)
     resources = _resources(points[0][1])
+    need, have = resources.required_resources.get("CPU", 0.0), ray.cluster_resources().get("CPU", 0.0)
+    if need > have + 1e-9:
+        r = points[0][1].rollout
+        raise SystemExit(f"error: {source}: one trial needs {need:g} CPUs (rollout.learner_cpus {r.learner_cpus:g} + "
+                         f"num_workers {max(1, r.num_workers)} × worker_cpus {r.worker_cpus:g}) but the cluster has "
+                         f"{have:g}; nothing was started")  # fmt: skip
+    write_atomic(fs, f"{exp_dir}/{CONFIG}", resolved.encode())
+    write_trials(storage, exp.name, trials)
     trainable = tune.with_resources(run_trial, resources)
     log = ProgressLog(exp, storage, trials)
     if exists and resume and tune.Tuner.can_restore(tune_path):

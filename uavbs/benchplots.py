@@ -1,0 +1,62 @@
+"""`uavbs bench learning`: uavbs vs sb3-contrib learning curves with equal samples (CSV + PNG)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import pandas as pd
+
+from uavbs.bench import learning_curves
+
+# (env id, iterations, steps per env, envs, γ, λ, env kwargs): Pendulum as the field knows it,
+# and the paper's high-rise task at the paper's batch of 10 000.
+TASKS = (
+    ("Pendulum-v1", 50, 200, 10, 0.95, 0.95, None),
+    ("uavbs/UAVBS-v0", 30, 500, 20, 0.99, 0.94, {"radio": "high-rise"}),
+)
+
+
+def run_learning_comparison(out: str, seeds: int = 3) -> Path:
+    outdir = Path(out)
+    outdir.mkdir(parents=True, exist_ok=True)
+    frames = []
+    for env_id, iters, n_steps, n_envs, gamma, lam, kwargs in TASKS:
+        df = pd.DataFrame(learning_curves(env_id, seeds, iters, n_steps, n_envs, gamma, lam, kwargs))
+        df["task"] = env_id
+        frames.append(df)
+        print(f"{env_id}: done", flush=True)
+    data = pd.concat(frames, ignore_index=True)
+    tmp = outdir / ".learning.csv.tmp"
+    data.to_csv(tmp, index=False)
+    os.replace(tmp, outdir / "learning.csv")
+    fig, axes = plt.subplots(1, len(TASKS), figsize=(6 * len(TASKS), 3.8))
+    for ax, (task, g) in zip(axes, data.groupby("task", sort=False), strict=True):
+        for impl, h in g.groupby("impl"):
+            curve = h.groupby("env_steps").episode_return.agg(["mean", "std"])
+            ax.plot(curve.index, curve["mean"], label=f"{impl} ({h.seed.nunique()} seeds)")
+            ax.fill_between(curve.index, curve["mean"] - curve["std"], curve["mean"] + curve["std"], alpha=0.2)
+        ax.set_title(task)
+        ax.set_xlabel("env steps")
+        ax.set_ylabel("mean episode return")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(outdir / "learning.png", dpi=100)
+    print(summarise(data))
+    return outdir / "learning.png"
+
+
+def summarise(data: pd.DataFrame) -> str:
+    """Per task and implementation: the mean over seeds of the last 20% of iterations' returns."""
+    lines = ["| task | implementation | seeds | final return (last 20% of iterations, mean ± std over seeds) |",
+             "|---|---|---:|---|"]  # fmt: skip
+    for (task, impl), g in data.groupby(["task", "impl"], sort=False):
+        cut = g.iteration.max() * 0.8
+        per_seed = g[g.iteration > cut].groupby("seed").episode_return.mean()
+        lines.append(f"| {task} | {impl} | {len(per_seed)} | {per_seed.mean():.1f} ± {per_seed.std():.1f} |")
+    return "\n".join(lines)
