@@ -85,7 +85,7 @@ def _paper_trial(**trpo: object) -> object:
 
 
 class _PassThroughActions:
-    """Gymnasium wrapper factory: an unbounded action box, so sb3 (which clips Box actions
+    """Gymnasium wrapper factory: a ±1000 action box (sb3 needs finite bounds), so sb3 (which clips Box actions
     before `env.step`) hands the env the raw action and the env's penalties stay the MDP's."""
 
     @staticmethod
@@ -95,7 +95,7 @@ class _PassThroughActions:
         class PassThrough(gym.ActionWrapper):
             def __init__(self, e: gym.Env):
                 super().__init__(e)
-                self.action_space = gym.spaces.Box(-np.inf, np.inf, e.action_space.shape, np.float32)
+                self.action_space = gym.spaces.Box(-1e3, 1e3, e.action_space.shape, np.float32)
 
             def action(self, action: np.ndarray) -> np.ndarray:
                 return action
