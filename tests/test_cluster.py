@@ -14,29 +14,12 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from conftest import tiny_experiment
 
 pytestmark = pytest.mark.ray
 
 BIN = Path(sys.executable).parent
-TINY = """
-name: tinyjob
-env:
-  max_steps: 20
-trpo:
-  iterations: 3
-  batch_size: 80
-  hidden_sizes: [16, 16]
-  value_minibatch: 40
-rollout:
-  num_envs_per_worker: 8
-evaluation:
-  eval_every: 0
-  episodes: 1
-checkpoint:
-  checkpoint_every: 2
-grid:
-  env.radio: [high-rise, suburban]
-"""
+TINY = tiny_experiment("tinyjob", 3, eval_every=0)
 
 
 def _free_ports(n):

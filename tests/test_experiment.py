@@ -9,29 +9,10 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from conftest import tiny_experiment
 
 pytestmark = pytest.mark.ray
-
-TINY = """
-name: {name}
-env:
-  max_steps: 20
-trpo:
-  iterations: {iterations}
-  batch_size: 80
-  hidden_sizes: [16, 16]
-  value_minibatch: 40
-rollout:
-  num_envs_per_worker: 8
-evaluation:
-  eval_every: 2
-  episodes: 1
-checkpoint:
-  checkpoint_every: 2
-grid:
-  env.radio: [high-rise, suburban]
-  seed: [0, 1]
-"""
+GRID = "  env.radio: [high-rise, suburban]\n  seed: [0, 1]\n"
 
 
 def _train(cfg: Path, storage: Path, *extra: str, timeout: float = 600) -> subprocess.CompletedProcess:
@@ -42,7 +23,7 @@ def _train(cfg: Path, storage: Path, *extra: str, timeout: float = 600) -> subpr
 
 def test_grid_writes_tidy_parquet_and_refuses_to_clobber(tmp_path):
     cfg = tmp_path / "tiny.yaml"
-    cfg.write_text(TINY.format(name="tiny", iterations=3))
+    cfg.write_text(tiny_experiment("tiny", 3, grid=GRID))
     proc = _train(cfg, tmp_path / "res")
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "4/4 trials finished" in proc.stdout
@@ -80,7 +61,7 @@ def test_grid_writes_tidy_parquet_and_refuses_to_clobber(tmp_path):
     again = _train(cfg, tmp_path / "res")
     assert again.returncode != 0 and "--resume" in again.stderr
     assert before == {p: p.stat().st_mtime_ns for p in (exp / "metrics").iterdir()}  # untouched
-    cfg.write_text(TINY.format(name="tiny", iterations=4))
+    cfg.write_text(tiny_experiment("tiny", 4, grid=GRID))
     changed = _train(cfg, tmp_path / "res", "--resume")
     assert changed.returncode != 0 and "differs from the config" in changed.stderr
     assert before == {p: p.stat().st_mtime_ns for p in (exp / "metrics").iterdir()}
@@ -88,7 +69,7 @@ def test_grid_writes_tidy_parquet_and_refuses_to_clobber(tmp_path):
 
 def test_interrupted_experiment_resumes_without_lost_or_duplicated_rows(tmp_path):
     cfg = tmp_path / "long.yaml"
-    cfg.write_text(TINY.format(name="long", iterations=12))
+    cfg.write_text(tiny_experiment("long", 12, grid=GRID))
     storage = tmp_path / "res"
     env = {**os.environ, "RAY_ADDRESS": "", "PYTHONUNBUFFERED": "1"}
     cmd = [sys.executable, "-m", "uavbs.cli", "train", str(cfg), "--storage", str(storage)]

@@ -133,7 +133,7 @@ class RolloutConfig(_Frozen):
     """Sampling: who steps the envs (SPEC §6)."""
 
     env_id: str = Field("uavbs/UAVBS-v0", description="gymnasium id; any Box-action env works")
-    num_workers: int = Field(1, ge=0, description="Ray rollout actors; 0 = sample in the learner")
+    num_workers: int = Field(1, ge=1, description="Ray rollout actors per trial")
     num_envs_per_worker: int = Field(100, ge=1, description="envs each worker steps as one batch")
     sample_timeout_s: float = Field(300.0, gt=0, description="a worker slower than this is restarted")
     max_worker_restarts: int = Field(3, ge=0, description="restarts per worker before the trial fails")
@@ -169,8 +169,7 @@ class TrialConfig(_Frozen):
 
     @model_validator(mode="after")
     def _consistent(self) -> TrialConfig:
-        workers = max(1, self.rollout.num_workers)
-        envs = workers * self.rollout.num_envs_per_worker
+        envs = self.rollout.num_workers * self.rollout.num_envs_per_worker
         if self.trpo.batch_size < envs:
             raise ValueError(
                 f"trpo.batch_size ({self.trpo.batch_size}) is smaller than the "

@@ -136,7 +136,7 @@ class RayTrial:
         self.cfg = cfg
         self.checkpoint_dir = checkpoint_dir
         cfg_json = cfg.model_dump_json()
-        n = max(1, cfg.rollout.num_workers)
+        n = cfg.rollout.num_workers
         remote_worker = ray.remote(num_cpus=cfg.rollout.worker_cpus, max_restarts=cfg.rollout.max_worker_restarts,
                                    max_task_retries=0)(worker_cls)  # fmt: skip
         self.slots = [_Slot(remote_worker.remote(cfg_json, w)) for w in range(n)]

@@ -215,7 +215,7 @@ def run_experiment(exp: ExperimentConfig, source: str, storage: str, resume: boo
     if need > have + 1e-9:
         r = points[0][1].rollout
         raise SystemExit(f"error: {source}: one trial needs {need:g} CPUs (rollout.learner_cpus {r.learner_cpus:g} + "
-                         f"num_workers {max(1, r.num_workers)} × worker_cpus {r.worker_cpus:g}) but the cluster has "
+                         f"num_workers {r.num_workers} × worker_cpus {r.worker_cpus:g}) but the cluster has "
                          f"{have:g}; nothing was started")  # fmt: skip
     write_atomic(fs, f"{exp_dir}/{CONFIG}", resolved.encode())
     write_trials(storage, exp.name, trials)

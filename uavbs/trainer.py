@@ -42,7 +42,7 @@ class LocalTrainer:
     def __init__(self, cfg: TrialConfig):
         torch.set_num_threads(1)
         self.cfg = cfg
-        n = max(1, cfg.rollout.num_workers)
+        n = cfg.rollout.num_workers
         e = cfg.rollout.num_envs_per_worker
         self.samplers = [
             Sampler(cfg.rollout.env_id, cfg.env, cfg.trpo, e, seed=worker_seed(cfg.seed, w), env_offset=w * e)
