@@ -192,8 +192,11 @@ def print_trpo_table(rows: list[dict[str, object]], threads: int) -> None:
 
 
 def learning_curves(env_id: str, seeds: int, iterations: int, n_steps: int, n_envs: int, gamma: float,
-                    lam: float, env_kwargs: dict | None = None) -> list[dict[str, object]]:  # fmt: skip
-    """Mean return of the episodes finished in each iteration, uavbs vs sb3-contrib, equal samples."""
+                    lam: float, env_kwargs: dict | None = None, variants: dict[str, dict] | None = None,
+                    sb3: bool = True) -> list[dict[str, object]]:  # fmt: skip
+    """Mean return of the episodes finished in each iteration, uavbs vs sb3-contrib, equal samples.
+
+    `variants` maps a label to extra `trpo` settings (default: {"uavbs": {}}, the SPEC defaults)."""
     import torch
 
     from uavbs.config import TrialConfig
@@ -201,17 +204,20 @@ def learning_curves(env_id: str, seeds: int, iterations: int, n_steps: int, n_en
 
     out: list[dict[str, object]] = []
     for seed in range(seeds):
-        cfg = TrialConfig.model_validate({
-            "seed": seed, "env": env_kwargs or {},
-            "rollout": {"env_id": env_id, "num_workers": 1, "num_envs_per_worker": n_envs},
-            "trpo": {"batch_size": n_steps * n_envs, "gamma": gamma, "gae_lambda": lam},
-        })  # fmt: skip
-        tr = LocalTrainer(cfg)
-        torch.set_num_threads(1)
-        for it in range(1, iterations + 1):
-            row = tr.iterate()
-            out.append({"impl": "uavbs", "seed": seed, "iteration": it, "env_steps": row["env_steps"],
-                        "episode_return": row["episode_return"]})  # fmt: skip
+        for label, extra in (variants or {"uavbs": {}}).items():
+            cfg = TrialConfig.model_validate({
+                "seed": seed, "env": env_kwargs or {},
+                "rollout": {"env_id": env_id, "num_workers": 1, "num_envs_per_worker": n_envs},
+                "trpo": {"batch_size": n_steps * n_envs, "gamma": gamma, "gae_lambda": lam, **extra},
+            })  # fmt: skip
+            tr = LocalTrainer(cfg)
+            torch.set_num_threads(1)
+            for it in range(1, iterations + 1):
+                row = tr.iterate()
+                out.append({"impl": label, "seed": seed, "iteration": it, "env_steps": row["env_steps"],
+                            "episode_return": row["episode_return"]})  # fmt: skip
+        if not sb3:
+            continue
         model = make_sb3(env_id, n_envs, n_steps, seed, gamma, lam, env_kwargs=env_kwargs)
         torch.set_num_threads(1)
         for it in range(1, iterations + 1):

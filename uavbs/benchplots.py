@@ -21,16 +21,27 @@ TASKS = (
 )
 
 
-def run_learning_comparison(out: str, seeds: int = 3) -> Path:
+# The SPEC defaults, and the same with λ-return value targets (sb3's choice) instead of R̂.
+VARIANTS = {"uavbs": {}, "uavbs (λ-returns)": {"value_target": "lambda_returns"}}
+
+
+def run_learning_comparison(out: str, seeds: int = 3, only: str | None = None) -> Path:
+    """All tasks × (uavbs variants + sb3-contrib); `only` = one variant label, merged into an
+    existing learning.csv (to add a variant without re-running the others)."""
     outdir = Path(out)
     outdir.mkdir(parents=True, exist_ok=True)
+    variants = {only: VARIANTS[only]} if only else VARIANTS
     frames = []
     for env_id, iters, n_steps, n_envs, gamma, lam, kwargs in TASKS:
-        df = pd.DataFrame(learning_curves(env_id, seeds, iters, n_steps, n_envs, gamma, lam, kwargs))
+        df = pd.DataFrame(learning_curves(env_id, seeds, iters, n_steps, n_envs, gamma, lam, kwargs,
+                                          variants=variants, sb3=only is None))  # fmt: skip
         df["task"] = env_id
         frames.append(df)
         print(f"{env_id}: done", flush=True)
     data = pd.concat(frames, ignore_index=True)
+    if only and (outdir / "learning.csv").is_file():
+        old = pd.read_csv(outdir / "learning.csv")
+        data = pd.concat([old[old.impl != only], data], ignore_index=True)
     tmp = outdir / ".learning.csv.tmp"
     data.to_csv(tmp, index=False)
     os.replace(tmp, outdir / "learning.csv")

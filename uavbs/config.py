@@ -117,6 +117,9 @@ class TRPOConfig(_Frozen):
     value_lr: float = Field(1e-3, gt=0, description="Adam learning rate of the value net")
     value_epochs: int = Field(5, ge=1, description="value-fit epochs per iteration")
     value_minibatch: int = Field(256, ge=1, description="value-fit minibatch")
+    value_target: Literal["returns", "lambda_returns"] = Field(
+        "returns", description="V regresses the paper's rewards-to-go R̂, or the λ-returns Â + V (lower variance)"
+    )
     value_normalization: bool = Field(
         True, description="fit V on running-standardised returns, PopArt-preserved (false: the paper's raw fit)"
     )

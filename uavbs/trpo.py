@@ -325,6 +325,8 @@ class TRPOLearner:
             cfg.gamma, cfg.gae_lambda, cfg.bootstrap_truncation,
         )  # fmt: skip
         adv = torch.as_tensor(adv_np, dtype=torch.float32)
+        if cfg.value_target == "lambda_returns":  # TD(λ) targets: Â + V(s)
+            ret_np = adv_np + values.double().numpy()
         returns = torch.as_tensor(ret_np, dtype=torch.float32)
         stats.advantage_mean = float(adv.mean())
         if cfg.normalize_advantages and adv.numel() > 1:
