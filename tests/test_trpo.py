@@ -236,3 +236,16 @@ def test_value_normalization_rescale_keeps_v_exactly():
     value.update_stats(torch.randn(200, dtype=torch.float64) * 50 - 20)  # moves μ_R and σ_R
     torch.testing.assert_close(value(obs), before, rtol=1e-12, atol=1e-9)
     assert value.ret_mean != 0 and value.ret_std != 1
+
+
+def test_lambda_return_targets_are_advantages_plus_values():
+    # One-step terminated episodes: R̂ = r whatever λ; the λ-return is Â + V = r as well, so
+    # the two targets agree here (the λ-return uses the raw, not the normalised, Â), and the
+    # value nets fitted on them end identical.
+    torch.manual_seed(0)
+    fits = []
+    for target in ("returns", "lambda_returns"):
+        learner = TRPOLearner(3, 2, TRPOConfig(hidden_sizes=(8,), value_target=target, normalize_advantages=True))
+        learner.update(_bandit_batch(learner.policy))
+        fits.append(flat_params(learner.value))
+    torch.testing.assert_close(fits[0], fits[1])
