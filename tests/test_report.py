@@ -47,7 +47,7 @@ def test_report_figures_summary_and_claims(tmp_path):
     verdicts = {line.split(" | ")[0].lstrip("| "): line.rsplit(" | ", 1)[1].rstrip(" |") for line in
                 text.splitlines() if line.startswith("| ") and line.count(" | ") == 2}  # fmt: skip
     assert verdicts["r1 and r2 reach similar average reward (high-rise)"] == "holds"
-    assert verdicts["r1 keeps the search-area boundary better (less boundary violation)"] == "holds"
+    assert verdicts["r1 keeps the search-area boundary better (boundary violation: r2 vs r1)"] == "holds"
     assert verdicts["r1 flies faster than r2"] == "holds"
     assert verdicts["r1 approaches the cluster (distance falls during training)"] == "holds"
     assert verdicts["Δr ≈ 0.4 under r1 (high-rise)"] == "holds"

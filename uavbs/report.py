@@ -229,7 +229,7 @@ def claims(m: pd.DataFrame, s: pd.DataFrame) -> list[tuple[str, str, str]]:
              *_compare(hr("reward", "r1"), hr("reward", "r2"), "≈")),
             ("r1 and r2 gather similar RSS, log Σ rss/σ²",
              *_compare(hr("log_sum_snr", "r1"), hr("log_sum_snr", "r2"), "≈")),
-            ("r1 keeps the search-area boundary better (less boundary violation)",
+            ("r1 keeps the search-area boundary better (boundary violation: r2 vs r1)",
              *_compare(hr("boundary_violation", "r2"), hr("boundary_violation", "r1"), ">")),
             ("r1 flies faster than r2", *_compare(hr("speed", "r1"), hr("speed", "r2"), ">")),
         ]  # fmt: skip
