@@ -57,6 +57,7 @@ def test_grid_is_the_cartesian_product_with_typed_values(tmp_path):
         ("name: x\ngrid:\n  seed: []\n", ["grid.seed", "empty"]),
         ("name: x\ngrid:\n  env.reward: [r1, r3]\n", ["env.reward", "r3"]),
         ("name: x\nrollout:\n  num_envs_per_worker: 100\ntrpo:\n  batch_size: 50\n", ["batch_size"]),
+        ("name: x\nrollout:\n  num_envs_per_worker: 30\ntrpo:\n  batch_size: 100\n", ["multiple of the 30 envs"]),
         ("- just\n- a list\n", ["expected a mapping"]),
         ("name: [unclosed\n", ["not valid YAML"]),
         ("env: {}\n", ["name", "Field required"]),

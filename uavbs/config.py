@@ -173,10 +173,10 @@ class TrialConfig(_Frozen):
     @model_validator(mode="after")
     def _consistent(self) -> TrialConfig:
         envs = self.rollout.num_workers * self.rollout.num_envs_per_worker
-        if self.trpo.batch_size < envs:
+        if self.trpo.batch_size < envs or self.trpo.batch_size % envs:
             raise ValueError(
-                f"trpo.batch_size ({self.trpo.batch_size}) is smaller than the "
-                f"{envs} envs that step in parallel (rollout.num_workers × num_envs_per_worker)"
+                f"trpo.batch_size ({self.trpo.batch_size}) must be a positive multiple of the {envs} envs that "
+                "step in parallel (rollout.num_workers × num_envs_per_worker), so the batch splits exactly"
             )
         return self
 

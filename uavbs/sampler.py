@@ -124,10 +124,13 @@ class Sampler:
         """Everything to continue these streams exactly (uavbs envs); tensors and plain values."""
         t = torch.from_numpy
         sd: dict[str, Any] = {
-            "obs": t(self.obs.copy()), "episode_ids": t(self.episode_ids.copy()),
-            "next_episode": t(self._next_episode.copy()), "steps": t(self.steps.copy()),
-            "returns": t(self.returns.copy()), "generator": self.generator.get_state(),
-            "env_steps": self.env_steps, "version": self.version,
+            "obs": t(self.obs.copy()),
+            "episode_ids": t(self.episode_ids.copy()),
+            "next_episode": t(self._next_episode.copy()),
+            "steps": t(self.steps.copy()),
+            "returns": t(self.returns.copy()),
+            "generator": self.generator.get_state(),
+            "env_steps": self.env_steps,  # no weights version: a restored worker reloads the current weights
         }  # fmt: skip
         if hasattr(self.env, "state_dict"):
             sd["env"] = self.env.state_dict()

@@ -1,7 +1,7 @@
 """The trial loop without Ray: sample → update → load weights, one metrics row per iteration.
 
-Used by `num_workers: 0`, by the benchmarks (as the baseline Ray must not slow down) and by
-tests. The Ray trial (`uavbs.distributed`) runs the same `Sampler` and `TRPOLearner`.
+Used by the benchmarks (as the baseline Ray must not slow down) and by tests. The Ray trial
+(`uavbs.distributed`) runs the same `Sampler` and `TRPOLearner`.
 """
 
 from __future__ import annotations
@@ -19,10 +19,10 @@ from uavbs.trpo import TRPOLearner
 
 
 def split_batch(batch_size: int, num_workers: int, envs_per_worker: int) -> list[int]:
-    """Steps per env for each worker so that Σ steps·envs covers `batch_size` exactly when it
-    divides, else by at most one step per env (rows beyond N are kept: never fewer than N)."""
-    total_envs = num_workers * envs_per_worker
-    steps = -(-batch_size // total_envs)
+    """Steps per env for each worker; Σ steps·envs == `batch_size` exactly (the config
+    validation guarantees that it divides)."""
+    steps, rest = divmod(batch_size, num_workers * envs_per_worker)
+    assert rest == 0 and steps > 0, "TrialConfig validates that the batch splits exactly"
     return [steps] * num_workers
 
 
