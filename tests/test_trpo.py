@@ -92,9 +92,9 @@ def test_gae_interleaved_envs_and_episodes_match_brute_force(gamma, lam):
     np.testing.assert_allclose(adv, ret - v, atol=1e-10)
 
 
-def _tiny_policy():
+def _tiny_policy(log_std="state"):
     torch.manual_seed(0)
-    cfg = TRPOConfig(hidden_sizes=(5, 4))
+    cfg = TRPOConfig(hidden_sizes=(5, 4), log_std=log_std)
     policy = GaussianPolicy(3, 2, cfg).double()
     for p in policy.parameters():  # spread the heads so that σ(s) genuinely varies with s
         torch.nn.init.normal_(p, std=0.5)
@@ -119,8 +119,9 @@ def _kl_hessian(policy, obs):
     return torch.autograd.functional.hessian(mean_kl, theta0)
 
 
-def test_both_fisher_vector_products_equal_the_kl_hessian():
-    policy, obs = _tiny_policy()
+@pytest.mark.parametrize("log_std", ["state", "parameter"])
+def test_both_fisher_vector_products_equal_the_kl_hessian(log_std):
+    policy, obs = _tiny_policy(log_std)
     hess = _kl_hessian(policy, obs)
     v = torch.randn(hess.shape[0], dtype=torch.float64)
     want = hess @ v

@@ -21,8 +21,13 @@ TASKS = (
 )
 
 
-# The SPEC defaults, and the same with λ-return value targets (sb3's choice) instead of R̂.
-VARIANTS = {"uavbs": {}, "uavbs (λ-returns)": {"value_target": "lambda_returns"}}
+# The SPEC defaults; λ-return value targets (sb3's choice) instead of R̂; and also sb3's
+# state-independent log σ.
+VARIANTS = {
+    "uavbs": {},
+    "uavbs (λ-returns)": {"value_target": "lambda_returns"},
+    "uavbs (λ-returns, free σ)": {"value_target": "lambda_returns", "log_std": "parameter"},
+}
 
 
 def run_learning_comparison(out: str, seeds: int = 3, only: str | None = None) -> Path:

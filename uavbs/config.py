@@ -112,6 +112,9 @@ class TRPOConfig(_Frozen):
     fvp_fraction: float = Field(1.0, gt=0, le=1, description="fraction of the batch used for FVP")
     hidden_sizes: tuple[int, ...] = Field((400, 300), min_length=1, description="trunk widths")
     activation: Literal["tanh", "relu"] = Field("tanh", description="hidden activation")
+    log_std: Literal["state", "parameter"] = Field(
+        "state", description="log-std head: state-dependent (the paper's) or a free vector (sb3's choice)"
+    )
     log_std_min: float = Field(-20.0, description="log-std clamp, low")
     log_std_max: float = Field(2.0, description="log-std clamp, high")
     value_lr: float = Field(1e-3, gt=0, description="Adam learning rate of the value net")

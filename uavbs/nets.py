@@ -19,19 +19,34 @@ def mlp(sizes: list[int], activation: str) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+class FreeLogStd(nn.Module):
+    """A log-std that does not depend on the state: one learned value per action dimension."""
+
+    def __init__(self, act_dim: int):
+        super().__init__()
+        self.bias = nn.Parameter(torch.zeros(act_dim))
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        return self.bias.expand(z.shape[0], -1)
+
+
 class GaussianPolicy(nn.Module):
     """Diagonal Gaussian π(a|s) = N(μ(s), diag σ(s)²): a shared trunk, a mean head and a
-    state-dependent log-std head, clamped to [log_std_min, log_std_max]."""
+    log-std head, clamped to [log_std_min, log_std_max]. The log-std head is a linear layer
+    on the trunk (`log_std: state`, the paper's) or a free vector (`log_std: parameter`)."""
 
     def __init__(self, obs_dim: int, act_dim: int, cfg: TRPOConfig):
         super().__init__()
         self.trunk = mlp([obs_dim, *cfg.hidden_sizes], cfg.activation)
         self.mean = nn.Linear(cfg.hidden_sizes[-1], act_dim)
-        self.log_std = nn.Linear(cfg.hidden_sizes[-1], act_dim)
+        self.log_std: nn.Module = (
+            nn.Linear(cfg.hidden_sizes[-1], act_dim) if cfg.log_std == "state" else FreeLogStd(act_dim)
+        )
         self.log_std_min, self.log_std_max = cfg.log_std_min, cfg.log_std_max
         # Small heads: the first policy is near N(0, I), whatever the observation scale.
         for head in (self.mean, self.log_std):
-            nn.init.normal_(head.weight, std=0.01)
+            if isinstance(head, nn.Linear):
+                nn.init.normal_(head.weight, std=0.01)
             nn.init.zeros_(head.bias)
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

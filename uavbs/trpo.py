@@ -145,14 +145,18 @@ def fisher_vector_product_analytic(policy: GaussianPolicy, obs: torch.Tensor) ->
                     dz = dz + dh @ lin.weight.T
                 dh = dv * dz
             h = hs[-1]
-            outs = [h @ tang[id(m.weight)].T + tang[id(m.bias)] + dh @ m.weight.T for m in heads]
+            # a free log-std vector (no weight) has tangent db for every state
+            outs = [h @ tang[id(m.weight)].T + tang[id(m.bias)] + dh @ m.weight.T if hasattr(m, "weight")
+                    else tang[id(m.bias)].expand(h.shape[0], -1) for m in heads]  # fmt: skip
             u = [w_mean * outs[0], w_ls * outs[1]]
             # backward: Jᵀ u
             grads: dict[int, torch.Tensor] = {}
             g_h = torch.zeros_like(h)
             for m, um in zip(heads, u, strict=True):
-                grads[id(m.weight)], grads[id(m.bias)] = um.T @ h, um.sum(0)
-                g_h = g_h + um @ m.weight
+                grads[id(m.bias)] = um.sum(0)
+                if hasattr(m, "weight"):
+                    grads[id(m.weight)] = um.T @ h
+                    g_h = g_h + um @ m.weight
             for i in range(len(linears) - 1, -1, -1):
                 lin, g_z = linears[i], g_h * deriv[i]
                 grads[id(lin.weight)], grads[id(lin.bias)] = g_z.T @ hs[i], g_z.sum(0)
