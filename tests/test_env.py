@@ -216,3 +216,26 @@ def test_los_frequency_and_rss_statistics_match_the_model(radio):
             expect = base_db[k] - mu + fmean
             assert abs(sel.mean() - expect) < 4.5 * sd / math.sqrt(sel.size), (radio, k, is_los)
             assert sel.std() == pytest.approx(sd, rel=0.1)
+
+
+def test_stream_draws_have_their_distributions():
+    # Box–Muller normals, the user step (heading uniform, length U[0, u_max·Δt]) and the
+    # LoS threshold, straight from the per-env streams of a 64-env batch.
+    from uavbs.streams import EnvStreams
+
+    p = RadioParams.from_name("urban")
+    s = EnvStreams(64, 10, p, user_step=1.5)
+    steps = [s.step_draws() for _ in range(300)]
+    z = np.concatenate([d.channel.z_shadow.ravel() for d in steps]).astype(np.float64)
+    n = z.size  # 192 000
+    assert abs(z.mean()) < 4 / math.sqrt(n) and z.var() == pytest.approx(1.0, rel=0.02)
+    assert np.mean(z**4) == pytest.approx(3.0, rel=0.05) and abs(np.mean(z**3)) < 0.05
+    dx = np.concatenate([d.user_dx.ravel() for d in steps])
+    dy = np.concatenate([d.user_dy.ravel() for d in steps])
+    length = np.hypot(dx, dy)
+    assert length.max() <= 1.5 + 1e-6 and length.mean() == pytest.approx(0.75, rel=0.01)
+    assert abs(np.mean(np.arctan2(dy, dx) > 0) - 0.5) < 0.01
+    thr = np.concatenate([d.channel.los_elevation.ravel() for d in steps])
+    theta = math.radians(45.0)
+    want = 1 / (1 + p.phi * math.exp(-p.psi * (45.0 - p.phi)))
+    assert np.mean(theta > thr) == pytest.approx(want, abs=4 * math.sqrt(want * (1 - want) / n))

@@ -15,6 +15,7 @@ from uavbs.radio import (
     evaluate_links,
     free_space_loss,
     in_main_lobe,
+    los_elevation_threshold,
     los_probability,
     received_power,
     shadowing_std,
@@ -71,25 +72,42 @@ def test_unknown_radio_lists_valid_names():
 def test_fading_and_excess_loss_moments():
     rng = np.random.default_rng(1)
     n = 400_000
-    d = draw_channel(rng, (n,), 10.0)
-    # Nakagami-m power Gamma(m, 1/m) and Rayleigh power Exp(1): unit mean, var 1/m and 1.
-    assert np.mean(d.gamma_up / 10.0) == pytest.approx(1.0, abs=4 * math.sqrt(0.1 / n))
-    assert np.var(d.gamma_up / 10.0) == pytest.approx(0.1, rel=0.02)
-    assert np.mean(d.exp_down) == pytest.approx(1.0, abs=4 / math.sqrt(n))
-    # The excess loss in dB has mean μ_ξ: force LoS (u = 0) and NLoS (u = 1) and read U back.
     p = RadioParams.from_name("dense-urban")
+    d = draw_channel(rng, (n,), p)
+    # Nakagami-m power Gamma(m, 1/m) and Rayleigh power Exp(1): unit mean, var 1/m and 1.
+    nakagami = 10 ** ((d.fade_up_db + d.fade_up_los_delta_db) / 10)
+    rayleigh = 10 ** (d.fade_down_db / 10)
+    assert np.mean(nakagami) == pytest.approx(1.0, abs=4 * math.sqrt(0.1 / n))
+    assert np.var(nakagami) == pytest.approx(0.1, rel=0.02)
+    assert np.mean(rayleigh) == pytest.approx(1.0, abs=4 / math.sqrt(n))
+    assert np.var(rayleigh) == pytest.approx(1.0, rel=0.03)
+    # The excess loss in dB has mean μ_ξ: force LoS (threshold −∞) and NLoS (+∞) and read U back.
     h, r = np.array(100.0), np.array(300.0)
     theta = elevation_deg(h, r)
-    for u, mu, a, c in ((0.0, p.mu_los, p.a_los, p.c_los), (1.0, p.mu_nlos, p.a_nlos, p.c_nlos)):
-        ones = np.ones(n)
-        draws = ChannelDraws(np.full(n, u), d.z_shadow, 10 * ones, ones, 10 * ones, ones)
+    zeros = np.zeros(n)
+    for thr, mu, a, c in ((-np.inf, p.mu_los, p.a_los, p.c_los), (np.inf, p.mu_nlos, p.a_nlos, p.c_nlos)):
+        draws = ChannelDraws(np.full(n, thr), d.z_shadow, zeros, zeros, zeros, zeros)  # 0 dB fades
         links = evaluate_links(p, h, r, draws, num_users=1)
+        assert links.los.all() == (thr < 0)
         fspl_db = 10 * np.log10(free_space_loss(np.sqrt(h**2 + r**2), p.carrier_frequency))
         gain_db = 10 * np.log10(antenna_gain(h, r, p))
         excess = gain_db - fspl_db + 10 * np.log10(p.user_power / p.noise_w) - links.snr_db
         sigma = a * math.exp(-c * theta)
         assert excess.mean() == pytest.approx(mu, abs=4 * sigma / math.sqrt(n))
         assert excess.std() == pytest.approx(sigma, rel=0.01)
+
+
+@pytest.mark.parametrize("name", list(RADIO_TABLE))
+def test_los_threshold_inverts_p_los(name):
+    # LoS iff u < p_L(θ) iff θ > p_L⁻¹(u): compare against p_L itself on a grid of (u, θ).
+    p = RadioParams.from_name(name)
+    u = np.random.default_rng(4).random((2000, 1))
+    theta = np.linspace(0.0, 90.0, 181)[None, :]
+    direct = u < los_probability(theta, p.phi, p.psi)
+    thr = los_elevation_threshold(p, u)
+    via_threshold = np.radians(theta) > thr
+    assert (direct != via_threshold).mean() < 1e-4  # only float ties at the boundary
+    assert los_elevation_threshold(p, np.array(0.0)) == -np.inf  # u = 0: always LoS
 
 
 def test_links_match_the_linear_formulas():
@@ -99,7 +117,7 @@ def test_links_match_the_linear_formulas():
     k = 10
     h = rng.uniform(40, 150, (50, 1))
     r = rng.uniform(0, 3000, (50, k))
-    d = draw_channel(rng, (50, k), p.nakagami_m)
+    d = draw_channel(rng, (50, k), p)
     links = evaluate_links(p, h, r, d)
     los = links.los
     theta = elevation_deg(h, r)
@@ -109,8 +127,9 @@ def test_links_match_the_linear_formulas():
     )
     fspl = free_space_loss(np.sqrt(h**2 + r**2), p.carrier_frequency)
     gain = antenna_gain(h, r, p)
-    up = np.where(los, d.gamma_up / p.nakagami_m, d.exp_up)
-    down = np.where(los, d.gamma_down / p.nakagami_m, d.exp_down)
+    np.testing.assert_array_equal(los, np.radians(theta) > d.los_elevation)
+    up = 10 ** ((d.fade_up_db + np.where(los, d.fade_up_los_delta_db, 0.0)) / 10)
+    down = 10 ** ((d.fade_down_db + np.where(los, d.fade_down_los_delta_db, 0.0)) / 10)
     np.testing.assert_allclose(links.rss, received_power(p.user_power, gain, up, fspl, excess), rtol=1e-9)
     rx = received_power(p.uav_power / k, gain, down, fspl, excess)
     np.testing.assert_allclose(links.rate, np.log2(1 + rx / p.noise_w) / k, rtol=1e-9)
@@ -122,7 +141,7 @@ def test_float32_path_agrees_with_float64():
     p = RadioParams.from_name("suburban")
     h = rng.uniform(40, 150, (64, 1))
     r = rng.uniform(0, 3000, (64, 10))
-    d = draw_channel(rng, (64, 10), p.nakagami_m)
+    d = draw_channel(rng, (64, 10), p)
     d32 = ChannelDraws(*(x.astype(np.float32) for x in d))
     a = evaluate_links(p, h, r, d)
     b = evaluate_links(p, h.astype(np.float32), r.astype(np.float32), d32)

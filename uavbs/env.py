@@ -23,7 +23,17 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from uavbs.config import EnvConfig, env_config
-from uavbs.radio import RadioParams, draw_channel, evaluate_links
+from uavbs.fading import fading_db
+from uavbs.radio import (
+    ChannelDraws,
+    LargeScale,
+    RadioParams,
+    downlink_rates,
+    evaluate_links,
+    large_scale,
+    los_elevation_threshold,
+    uplink_snr_db,
+)
 from uavbs.reference import heuristic_height
 from uavbs.streams import EnvStreams
 
@@ -44,7 +54,7 @@ class EnvState:
     uav: np.ndarray  # [B, 3] x, y, h (m)
     users: np.ndarray  # [B, K, 2] (m)
     t: np.ndarray  # [B] slots elapsed in the episode
-    rss_hist: np.ndarray  # [B, n, K] normalised RSS, newest last
+    rss_hist: np.ndarray  # [B, n, K] float32 normalised RSS, newest last
     last_action: np.ndarray  # [B, 3] the executed (clipped) action
 
 
@@ -69,17 +79,18 @@ class UAVBSVectorEnv(VectorEnv):
         self._lo = np.array([-c.area_half_width, -c.area_half_width, c.h_min])
         self._hi = np.array([c.area_half_width, c.area_half_width, c.h_max])
         self._center = np.array(c.cluster_center, dtype=float)
-        self._lobe_tan = math.tan(math.pi / 2 - c.beamwidth / 2)
+        self._angle_scale = np.array([math.pi, math.pi / 2])  # action → (azimuth, polar) − offset
         self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (observation_size(c),), np.float32)
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
-        self.streams = EnvStreams(num_envs, c.num_users, c.nakagami_m)
+        self.streams = EnvStreams(num_envs, c.num_users, self.radio, c.user_speed * c.dt)
         k, n = c.num_users, c.history
         self.state = EnvState(
             np.zeros((num_envs, 3)), np.zeros((num_envs, k, 2)), np.zeros(num_envs, np.int64),
-            np.zeros((num_envs, n, k)), np.zeros((num_envs, 3)),
+            np.zeros((num_envs, n, k), np.float32), np.zeros((num_envs, 3)),
         )  # fmt: skip
+        self._hr_buffer = np.empty((num_envs, 2, k + 1), np.float32)
         self._needs_reset = True
 
     # ------------------------------------------------------------------ reset
@@ -132,86 +143,120 @@ class UAVBSVectorEnv(VectorEnv):
         return arr
 
     def _reset_envs(self, ids: np.ndarray, uav: np.ndarray | None, users: np.ndarray | None) -> None:
-        """Draw new users, UAV start and the first RSS for envs `ids` (a loop, but only at resets)."""
-        c, s, k = self.cfg, self.state, self.cfg.num_users
-        rss_norm = np.empty((len(ids), k))
+        """Draw new users, UAV start and the first RSS for envs `ids`: the per-env draws
+        loop (each env has its own generator), the link arithmetic runs once for all."""
+        c, s, k, n = self.cfg, self.state, self.cfg.num_users, len(ids)
+        draws = np.empty((n, 6, k))  # per env: user radius, user angle, then the channel's four
         for j, i in enumerate(ids):
             rng = self.streams.reset_rngs[i]
             # users uniform in the disk: radius R·sqrt(U), angle 2πU
-            rad = c.cluster_radius * np.sqrt(rng.random(k))
-            ang = 2 * math.pi * rng.random(k)
-            drawn = self._center + np.stack([rad * np.cos(ang), rad * np.sin(ang)], -1)
-            s.users[i] = drawn if users is None else users[i]
+            draws[j, 0], draws[j, 1] = rng.random(k), rng.random(k)
             if uav is not None:
-                start = uav[i]
+                s.uav[i] = uav[i]
             elif c.start == "random":
-                start = self._lo + (self._hi - self._lo) * rng.random(3)
+                s.uav[i] = self._lo + (self._hi - self._lo) * rng.random(3)
             else:
-                start = np.asarray(c.start, dtype=float)
-            s.uav[i] = start
-            r = np.hypot(s.users[i, :, 0] - start[0], s.users[i, :, 1] - start[1])
-            links = evaluate_links(self.radio, start[2], r, draw_channel(rng, (k,), c.nakagami_m))
-            rss_norm[j] = (links.snr_db - OBS_OFFSET_DB) / OBS_SCALE_DB
+                s.uav[i] = c.start
+            draws[j, 2], draws[j, 3] = rng.random(k), rng.standard_normal(k)
+            draws[j, 4], draws[j, 5] = rng.standard_exponential(k), rng.standard_exponential(k)
+        rad, ang = c.cluster_radius * np.sqrt(draws[:, 0]), 2 * math.pi * draws[:, 1]
+        drawn = self._center + np.stack([rad * np.cos(ang), rad * np.sin(ang)], -1)
+        s.users[ids] = drawn if users is None else users[ids]
+        start = s.uav[ids]
+        r = np.hypot(s.users[ids, :, 0] - start[:, 0:1], s.users[ids, :, 1] - start[:, 1:2])
+        tiny = np.finfo(np.float64).tiny  # an Exp(1) draw of exactly 0 would be a −inf dB fade
+        up, down = (fading_db(np.maximum(x, tiny), c.nakagami_m) for x in (draws[:, 4], draws[:, 5]))
+        channel = ChannelDraws(los_elevation_threshold(self.radio, draws[:, 2]), draws[:, 3], *up, *down)
+        links = evaluate_links(self.radio, start[:, 2:3], r, channel)
         s.t[ids] = 0
-        s.rss_hist[ids] = rss_norm[:, None, :]
+        s.rss_hist[ids] = ((links.snr_db - OBS_OFFSET_DB) / OBS_SCALE_DB)[:, None, :]
         s.last_action[ids] = 0.0
 
     # ------------------------------------------------------------------ step
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        # At the batch sizes that matter (B ~ 256, K = 10) a numpy call costs more than its
+        # arithmetic, so the step is written for few calls: in-place updates, views, and
+        # float32 buffers filled through `out=`.
         if self._needs_reset:
             raise RuntimeError("call reset() before step()")
         c, s, radio = self.cfg, self.state, self.radio
-        b = self.num_envs
+        b, k = self.num_envs, c.num_users
         a = np.asarray(actions, dtype=np.float64).reshape(b, 3)
-        if not np.all(np.isfinite(a)):
+        if not math.isfinite(a.sum()) and not np.isfinite(a).all():  # the sum is one cheap call
             raise ValueError("actions: must be finite")
         # -- action: clip to [-1, 1], penalise the overshoot (SPEC §3)
-        over = np.maximum(np.abs(a) - 1.0, 0.0)
+        over = np.abs(a)
+        over -= 1.0
+        np.maximum(over, 0.0, out=over)
         speed_violation = over[:, 0]
         angle_violation = over[:, 1] + over[:, 2]
-        ac = np.clip(a, -1.0, 1.0)
-        speed = c.v_min + 0.5 * (ac[:, 0] + 1.0) * (c.v_max - c.v_min)
-        azimuth = (ac[:, 1] + 1.0) * math.pi  # [0, 2π]
-        polar = 0.5 * (ac[:, 2] + 1.0) * math.pi  # [0, π]
-        sin_p = np.sin(polar)
-        vel = np.stack([sin_p * np.cos(azimuth), sin_p * np.sin(azimuth), np.cos(polar)], -1)
-        moved = s.uav + (speed * c.dt)[:, None] * vel
-        s.uav = np.clip(moved, self._lo, self._hi)
-        boundary_violation = np.abs(moved - s.uav).sum(-1) / (c.v_max * c.dt)
-        # -- users: random heading and speed, reflected back into the disk at its rim
-        heading, user_speed, draws = self.streams.step_draws()
-        ang = heading * (2 * math.pi)
-        dist = user_speed * (c.user_speed * c.dt)
-        rel_x = s.users[..., 0] - self._center[0]
+        ac = np.minimum(np.maximum(a, -1.0), 1.0)
+        speed = ac[:, 0] * (0.5 * (c.v_max - c.v_min)) + (c.v_min + 0.5 * (c.v_max - c.v_min))
+        angles = ac[:, 1:] * self._angle_scale + self._angle_scale  # azimuth [0, 2π], polar [0, π]
+        sin, cos = np.sin(angles), np.cos(angles)
+        move = np.empty((b, 3))
+        np.multiply(sin[:, 1], cos[:, 0], out=move[:, 0])
+        np.multiply(sin[:, 1], sin[:, 0], out=move[:, 1])
+        move[:, 2] = cos[:, 1]
+        move *= (speed * c.dt)[:, None]
+        move += s.uav
+        s.uav = np.minimum(np.maximum(move, self._lo), self._hi)
+        move -= s.uav
+        boundary_violation = np.abs(move).sum(-1)
+        boundary_violation /= c.v_max * c.dt
+        # -- users: a random step each, reflected back into the disk at its rim
+        step = self.streams.step_draws()
+        draws = step.channel
+        rel_x = s.users[..., 0] - self._center[0]  # relative to the cluster centre
         rel_y = s.users[..., 1] - self._center[1]
-        inside_before = rel_x * rel_x + rel_y * rel_y <= c.cluster_radius**2
-        rel_x = rel_x + dist * np.cos(ang)
-        rel_y = rel_y + dist * np.sin(ang)
-        user_r = np.sqrt(rel_x * rel_x + rel_y * rel_y)  # to the centre: the heuristic's r
-        out = inside_before & (user_r > c.cluster_radius)
-        if out.any():  # radial mirror at the rim: r -> 2R - r
-            new_r = np.where(out, np.maximum(2 * c.cluster_radius - user_r, 0.0), user_r)
-            scale = new_r / np.maximum(user_r, 1e-12)
-            rel_x, rel_y, user_r = rel_x * scale, rel_y * scale, new_r
-        s.users = np.stack([rel_x + self._center[0], rel_y + self._center[1]], -1)
+        radius2 = c.cluster_radius**2
+        r2 = rel_x * rel_x
+        r2 += rel_y * rel_y
+        inside_before = r2 <= radius2
+        rel_x += step.user_dx
+        rel_y += step.user_dy
+        r2 = rel_x * rel_x
+        r2 += rel_y * rel_y
+        out = r2 > radius2
+        out &= inside_before
+        if out.any():  # radial mirror at the rim: r -> 2R - r (only the few users that crossed)
+            rx, ry = rel_x[out], rel_y[out]
+            r_out = np.sqrt(rx * rx + ry * ry)
+            scale = np.maximum(2 * c.cluster_radius - r_out, 0.0) / r_out
+            rel_x[out], rel_y[out] = rx * scale, ry * scale
+            r2[out] = (r_out * scale) ** 2
+        np.add(rel_x, self._center[0], out=s.users[..., 0])
+        np.add(rel_y, self._center[1], out=s.users[..., 1])
         # -- channel: agent (row 0) and heuristic (row 1) under the same draws, in float32
-        ax = rel_x - (s.uav[:, 0:1] - self._center[0])
-        ay = rel_y - (s.uav[:, 1:2] - self._center[1])
-        agent_r = np.sqrt(ax * ax + ay * ay)
-        h_heur = heuristic_height(user_r, c.beamwidth, c.h_min, c.h_max)
-        h_both = np.stack([s.uav[:, 2], h_heur], 1).astype(np.float32)[..., None]  # [B, 2, 1]
-        r_both = np.stack([agent_r, user_r], 1).astype(np.float32)  # [B, 2, K]
-        shared = type(draws)(*(x[:, None, :] for x in draws))
-        links = evaluate_links(radio, h_both, r_both, shared)
-        rate, snr_db = links.rate[:, 0], links.snr_db[:, 0]
-        sum_rate = rate.sum(-1, dtype=np.float64)
-        heur_sum_rate = links.rate[:, 1].sum(-1, dtype=np.float64)
+        hr = self._hr_buffer  # [B, 2, K + 1]: r of agent and heuristic, then their height
+        r_both, h_both = hr[:, :, :k], hr[:, :, k:]
+        rel_x -= (s.uav[:, 0] - self._center[0])[:, None]
+        rel_y -= (s.uav[:, 1] - self._center[1])[:, None]
+        rel_x *= rel_x
+        rel_y *= rel_y
+        rel_x += rel_y
+        np.sqrt(rel_x, out=r_both[:, 0])
+        np.sqrt(r2, out=r_both[:, 1])
+        h_both[:, 0, 0] = s.uav[:, 2]
+        max_r = np.sqrt(r2.max(-1, keepdims=True))  # the max of a contiguous float64 row is cheaper
+        heuristic_height(max_r, c.beamwidth, c.h_min, c.h_max, out=h_both[:, 1, 0])
+        ls = large_scale(radio, h_both, r_both, draws.los_elevation[:, None, :], draws.z_shadow[:, None, :])
+        rates = downlink_rates(radio, ls, draws.fade_down_db[:, None, :], draws.fade_down_los_delta_db[:, None, :], k)
+        agent = LargeScale(ls.los[:, 0], ls.los_f[:, 0], ls.db[:, 0])
+        # the heuristic needs no uplink
+        snr_db = uplink_snr_db(radio, agent, draws.fade_up_db, draws.fade_up_los_delta_db)
+        sums = rates.sum(-1, dtype=np.float64)  # [B, 2]; a matmul is faster but not bit-equal across B
+        sum_rate, heur_sum_rate = sums[:, 0], sums[:, 1]
+        rate = rates[:, 0]
         # -- reward (SPEC §3)
-        snr_lin = 10.0 ** (snr_db.astype(np.float64) / 10.0)  # from dB: no float32 underflow
-        rss_term = snr_db.sum(-1, dtype=np.float64) if c.rss_term == "db" else snr_lin.sum(-1)
-        total = sum_rate + c.snr_weight * rss_term
-        delta_a = speed_violation + angle_violation + boundary_violation
+        snr_lin = np.exp(snr_db * np.float32(math.log(10) / 10))  # float32 holds ±380 dB
+        snr_lin_sum = snr_lin.sum(-1, dtype=np.float64)
+        rss_term = snr_db.sum(-1, dtype=np.float64) if c.rss_term == "db" else snr_lin_sum
+        total = c.snr_weight * rss_term
+        total += sum_rate
+        delta_a = speed_violation + angle_violation
+        delta_a += boundary_violation
         if c.reward == "r1":
             reward = np.where(delta_a > 0, c.r1_violation_scale * total - c.penalty_coef * delta_a, total)
         else:
@@ -221,26 +266,28 @@ class UAVBSVectorEnv(VectorEnv):
         s.last_action = ac
         if c.history > 1:
             s.rss_hist[:, :-1] = s.rss_hist[:, 1:].copy()
-        s.rss_hist[:, -1] = (snr_db - OBS_OFFSET_DB) / OBS_SCALE_DB
+        np.multiply(snr_db - np.float32(OBS_OFFSET_DB), np.float32(1 / OBS_SCALE_DB), out=s.rss_hist[:, -1])
+        uav = s.uav  # a fresh array every step, so these views stay valid
         info: dict[str, Any] = {
-            "x": s.uav[:, 0].copy(), "y": s.uav[:, 1].copy(), "h": s.uav[:, 2].copy(),
-            "speed": speed, "distance": np.hypot(*(s.uav[:, :2] - self._center).T),
+            "x": uav[:, 0], "y": uav[:, 1], "h": uav[:, 2],
+            "speed": speed, "distance": np.hypot(uav[:, 0] - self._center[0], uav[:, 1] - self._center[1]),
             "rss_dbm": snr_db.astype(np.float64) + radio.noise_dbm, "rate": rate, "sum_rate": sum_rate,
             "heuristic_sum_rate": heur_sum_rate, "delta_r": sum_rate / heur_sum_rate,
-            "log_sum_snr": np.log10(snr_lin.sum(-1)), "speed_violation": speed_violation,
+            "log_sum_snr": np.log10(snr_lin_sum), "speed_violation": speed_violation,
             "angle_violation": angle_violation, "boundary_violation": boundary_violation,
-            "reward": reward, "los": links.los[:, 0],
+            "reward": reward, "los": agent.los,
         }  # fmt: skip
         obs = self._observe()
         terminated = np.zeros(b, bool)
         truncated = s.t >= c.max_steps
         if self._autoreset and truncated.any():
-            info["final_obs"], info["_final_obs"] = obs.copy(), truncated.copy()
+            info["final_obs"], info["_final_obs"] = obs, truncated.copy()
+            s.uav = s.uav.copy()  # the reset writes into it; keep the info views on the final state
             self._reset_envs(np.flatnonzero(truncated), None, None)
             obs = self._observe()
         elif not self._autoreset and truncated.any():
             self._needs_reset = True
-        return obs, reward.astype(np.float64), terminated, truncated, info
+        return obs, reward, terminated, truncated, info
 
     def state_dict(self) -> dict[str, Any]:
         """The mutable state and the random streams, as tensors and plain values (for
@@ -263,6 +310,8 @@ class UAVBSVectorEnv(VectorEnv):
             parts.append(s.last_action)
         if c.observe_position:
             parts.append(2.0 * (s.uav - self._lo) / (self._hi - self._lo) - 1.0)
+        if len(parts) == 1:
+            return parts[0].copy()
         return np.concatenate(parts, axis=1).astype(np.float32)
 
 

@@ -18,6 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from uavbs.config import RADIO_NAMES, EnvConfig
+from uavbs.fading import fading_db
 
 SPEED_OF_LIGHT = 299_792_458.0
 
@@ -135,16 +136,18 @@ class ChannelDraws(NamedTuple):
     """The randomness of one slot, per user; leading shape `(..., K)`.
 
     Up- and downlink share the LoS draw and the shadowing (large scale) and have their
-    own small-scale fading. Both LoS and NLoS fading are drawn so that two positions
-    (agent and heuristic) can be served under the same numbers (common random numbers).
+    own small-scale fading. Each fading comes from one Exp(1) draw e (`uavbs.fading`):
+    the NLoS (Rayleigh) gain is e, the LoS (Nakagami-m) gain its Gamma quantile, so two
+    positions in different LoS states still share the draw (common random numbers).
+    They are carried in dB, as the link arithmetic wants them.
     """
 
-    u_los: np.ndarray  # U[0,1): LoS iff u_los < p_L
+    los_elevation: np.ndarray  # rad: LoS iff the elevation exceeds it, p_L⁻¹(u) of a U[0,1) draw u
     z_shadow: np.ndarray  # N(0,1): U = μ + σ·z
-    gamma_up: np.ndarray  # Gamma(m, 1) (divide by m for unit mean)
-    exp_up: np.ndarray  # Exp(1)
-    gamma_down: np.ndarray
-    exp_down: np.ndarray
+    fade_up_db: np.ndarray  # 10·log10(e_up), the NLoS gain
+    fade_up_los_delta_db: np.ndarray  # LoS gain − NLoS gain, dB
+    fade_down_db: np.ndarray
+    fade_down_los_delta_db: np.ndarray
 
 
 class Links(NamedTuple):
@@ -154,6 +157,84 @@ class Links(NamedTuple):
     rate: np.ndarray  # bit/s/Hz, downlink, with the 1/K time share
 
 
+def los_elevation_threshold(p: RadioParams, u: np.ndarray) -> np.ndarray:
+    """p_L⁻¹(u) in radians: the link is LoS iff u < p_L(θ) iff θ > p_L⁻¹(u), as p_L increases.
+
+    From u = 1/(1 + φ·exp(−ψ(θ − φ))): θ = φ + (ln φ + ln(u / (1 − u))) / ψ degrees
+    (−∞ at u = 0: always LoS, as p_L > 0).
+    """
+    with np.errstate(divide="ignore"):
+        logit = np.log(u) - np.log1p(-u)
+    return (logit + math.log(p.phi)) * (math.pi / 180 / p.psi) + p.phi * math.pi / 180
+
+
+class LargeScale(NamedTuple):
+    """What up- and downlink share: the LoS state and G / (FSPL·χ) in dB."""
+
+    los: np.ndarray  # bool
+    los_f: np.ndarray  # the same as 0/1 in the arithmetic's dtype
+    db: np.ndarray  # 10·log10(G) − 10·log10(FSPL) − U
+
+
+def large_scale(
+    p: RadioParams, h: np.ndarray, r: np.ndarray, los_elevation: np.ndarray, z_shadow: np.ndarray
+) -> LargeScale:
+    """LoS draw, antenna gain, free-space loss and excess loss of every link, in dB.
+
+    `h` broadcasts against `r`, the draws against both. The arithmetic follows the dtype of
+    `h` and `r` (the env passes float32). Written for few numpy calls, since at the env's
+    batch sizes each call costs more than its arithmetic: LoS is one comparison against the
+    draw's elevation threshold, σ = exp(ln a − c θ) with (ln a, c) of the drawn state, and
+    selections by the LoS mask are `b + (a − b)·mask`, several times faster in numpy than
+    `np.where` with scalar branches.
+    """
+    f = np.result_type(h, r).type  # scalars in the inputs' dtype keep float32 from promoting
+    deg = 180.0 / math.pi
+    elev = np.arctan2(h, r)  # radians; θ = deg·elev
+    full = np.broadcast_shapes(elev.shape, np.shape(los_elevation), np.shape(z_shadow))
+    if elev.shape != full:  # e.g. the oracle: many draws per point; in-place updates need it
+        elev = np.broadcast_to(elev, full)
+    los = elev > los_elevation
+    lf = los.astype(elev.dtype)
+    log_sigma = elev * f(-p.c_nlos * deg)
+    log_sigma += f(math.log(p.a_nlos))
+    if p.c_los == p.c_nlos:  # high-rise and dense-urban: the LoS change of ln σ is a constant
+        log_sigma += lf * f(math.log(p.a_los / p.a_nlos))
+    else:
+        log_sigma += lf * (elev * f((p.c_nlos - p.c_los) * deg) + f(math.log(p.a_los / p.a_nlos)))
+    excess = np.exp(log_sigma, out=log_sigma)
+    excess *= z_shadow
+    excess += lf * f(p.mu_los - p.mu_nlos)
+    fspl_1m_db = 10 * math.log10(free_space_loss(np.float64(1.0), p.carrier_frequency))
+    db = np.add(r * r, h * h)
+    db = np.log10(db)
+    db *= f(-10.0)  # −10·log10(FSPL(d)) up to a constant, d² = h² + r²
+    db = db - excess if db.shape != full else np.subtract(db, excess, out=db)
+    db += (elev > f(math.pi / 2 - p.beamwidth / 2)) * f(10 * math.log10(p.side_lobe_ratio))
+    db += f(10 * math.log10(p.side_gain) - fspl_1m_db - p.mu_nlos)
+    return LargeScale(los, lf, db)
+
+
+def uplink_snr_db(p: RadioParams, ls: LargeScale, fade_db: np.ndarray, los_delta_db: np.ndarray) -> np.ndarray:
+    """10·log10(rss/σ²) = 10·log10(P·G·h_up / (FSPL·χ·σ²)), h_up Nakagami (LoS) or Exp (NLoS)."""
+    f = ls.db.dtype.type
+    out = ls.db + fade_db
+    out += ls.los_f * los_delta_db
+    out += f(10 * math.log10(p.user_power / p.noise_w))
+    return out
+
+
+def downlink_rates(
+    p: RadioParams, ls: LargeScale, fade_db: np.ndarray, los_delta_db: np.ndarray, num_users: int
+) -> np.ndarray:
+    """R_k = (1/K)·log2(1 + (P/K)·G·h_down / (FSPL·χ·σ²)) bit/s/Hz."""
+    f = ls.db.dtype.type
+    snr_db = ls.db + fade_db
+    snr_db += ls.los_f * los_delta_db
+    snr_db += f(10 * math.log10(p.uav_power / num_users / p.noise_w))
+    return downlink_rate(np.exp(snr_db * f(math.log(10) / 10)), num_users)
+
+
 def evaluate_links(
     p: RadioParams, h: np.ndarray, r: np.ndarray, draws: ChannelDraws, num_users: int | None = None
 ) -> Links:
@@ -161,43 +242,21 @@ def evaluate_links(
 
     `h` broadcasts against `r`; `draws` broadcasts against both (so one draw can serve
     the agent's and the heuristic's positions at once). `num_users` is the K of the 1/K
-    time and power share (default: the last axis of `r`). The arithmetic follows the dtype
-    of the inputs (the env passes float32, its hot path; tests pass float64). It runs in
-    dB, so a deep NLoS fade cannot underflow float32:
-    snr_db = 10·log10(P·G/σ²) − 10·log10(FSPL) − U + 10·log10(h_up).
-    Selections by the LoS mask are written `b + (a − b)·mask`, which numpy runs several
-    times faster than `np.where` with scalar branches.
+    time and power share (default: the last axis of `r`). It runs in dB, so a deep NLoS
+    fade cannot underflow float32: snr_db = 10·log10(P·G/σ²) − 10·log10(FSPL) − U + 10·log10(h_up).
     """
-    f = np.result_type(h, r).type  # scalars in the inputs' dtype keep float32 from promoting
-    elev = np.arctan2(h, r)  # radians; computed once for the lobe test and θ
-    theta = elev * f(180.0 / math.pi)
-    lobe = elev > f(math.pi / 2 - p.beamwidth / 2)
-    los = draws.u_los < los_probability(theta, f(p.phi), f(p.psi))
-    lf = los.astype(theta.dtype)
-    mu = f(p.mu_nlos) + f(p.mu_los - p.mu_nlos) * lf
-    sigma = shadowing_std(theta, f(p.a_nlos) + f(p.a_los - p.a_nlos) * lf, f(p.c_nlos) + f(p.c_los - p.c_nlos) * lf)
-    gain_db = f(10 * math.log10(p.side_gain)) + f(10 * math.log10(p.main_gain / p.side_gain)) * lobe
-    fspl_1m_db = 10 * math.log10(free_space_loss(np.float64(1.0), p.carrier_frequency))
-    fspl_db = np.log10(h * h + r * r) * f(10.0) + f(fspl_1m_db)  # 10·log10(FSPL(d)), d² = h² + r²
-    large_db = gain_db - fspl_db - (mu + sigma * draws.z_shadow)  # G / (FSPL·χ) in dB
-    inv_m = f(1.0 / p.nakagami_m)
-    fade_up = draws.exp_up + (draws.gamma_up * inv_m - draws.exp_up) * lf
-    fade_down = draws.exp_down + (draws.gamma_down * inv_m - draws.exp_down) * lf
     k = num_users or r.shape[-1]
-    snr_db = large_db + np.log10(fade_up) * f(10.0) + f(10 * math.log10(p.user_power / p.noise_w))
+    ls = large_scale(p, h, r, draws.los_elevation, draws.z_shadow)
+    snr_db = uplink_snr_db(p, ls, draws.fade_up_db, draws.fade_up_los_delta_db)
+    f = ls.db.dtype.type
     rss = np.exp((snr_db + f(10 * math.log10(p.noise_w))) * f(math.log(10) / 10))
-    down_db = large_db + f(10 * math.log10(p.uav_power / k / p.noise_w))
-    snr_down = np.exp(down_db * f(math.log(10) / 10)) * fade_down
-    return Links(los, rss, snr_db, downlink_rate(snr_down, k))
+    return Links(ls.los, rss, snr_db, downlink_rates(p, ls, draws.fade_down_db, draws.fade_down_los_delta_db, k))
 
 
-def draw_channel(rng: np.random.Generator, shape: tuple[int, ...], m: float) -> ChannelDraws:
-    """Independent draws for `shape` links (used by the oracle and by resets)."""
-    return ChannelDraws(
-        rng.random(shape),
-        rng.standard_normal(shape),
-        rng.standard_gamma(m, shape),
-        rng.standard_exponential(shape),
-        rng.standard_gamma(m, shape),
-        rng.standard_exponential(shape),
-    )
+def draw_channel(rng: np.random.Generator, shape: tuple[int, ...], p: RadioParams) -> ChannelDraws:
+    """Independent draws for `shape` links (used by the oracle and by resets), float64."""
+    tiny = np.finfo(np.float64).tiny  # an Exp(1) draw of exactly 0 would be a −inf dB fade
+    u, z = rng.random(shape), rng.standard_normal(shape)
+    up = fading_db(np.maximum(rng.standard_exponential(shape), tiny), p.nakagami_m)
+    down = fading_db(np.maximum(rng.standard_exponential(shape), tiny), p.nakagami_m)
+    return ChannelDraws(los_elevation_threshold(p, u), z, *up, *down)

@@ -18,9 +18,13 @@ from uavbs.config import EnvConfig
 from uavbs.radio import RadioParams, draw_channel, evaluate_links
 
 
-def heuristic_height(user_r: np.ndarray, beamwidth: float, h_min: float, h_max: float) -> np.ndarray:
+def heuristic_height(
+    user_r: np.ndarray, beamwidth: float, h_min: float, h_max: float, out: np.ndarray | None = None
+) -> np.ndarray:
     """clip(max_k r_k · tan(π/2 − w/2), H_min, H_max); `user_r` is [..., K] distances to the centre."""
-    return np.clip(user_r.max(axis=-1) * math.tan(math.pi / 2 - beamwidth / 2), h_min, h_max)
+    h = user_r.max(axis=-1)
+    h *= h.dtype.type(math.tan(math.pi / 2 - beamwidth / 2))
+    return np.minimum(np.maximum(h, h_min, out=out), h_max, out=out)
 
 
 def expected_sum_rate(
@@ -32,7 +36,7 @@ def expected_sum_rate(
     between points are not blurred by sampling noise.
     """
     k = users.shape[0]
-    draws = draw_channel(np.random.default_rng(draws_seed), (samples, 1, k), radio.nakagami_m)
+    draws = draw_channel(np.random.default_rng(draws_seed), (samples, 1, k), radio)
     out = np.empty(points.shape[0])
     for start in range(0, points.shape[0], 256):  # bound memory: 256 × samples × K
         p = points[start : start + 256]

@@ -1,46 +1,61 @@
 """Independent per-env random streams, drawn in blocks so that `step` needs no env loop.
 
-Every env owns its own generators (one per distribution, from `SeedSequence(seed)`), so a
-vector env of B envs seeded `s, s+1, …` reproduces B single envs seeded the same way,
-value for value. Drawing per env per step would need a Python loop over envs; instead,
-each generator fills a block of `block` future steps at once and `step` reads one slice
-of the stacked blocks. numpy's Generator fills element by element, so the values an env
-sees do not depend on the block length: the blocks are a cache, not a change of stream.
+Every env owns its own generators (from `SeedSequence(seed)`: one for resets, one for
+steps), so a vector env of B envs seeded `s, s+1, …` reproduces B single envs seeded the
+same way, value for value. Drawing per env per step would need a Python loop over envs;
+instead, each env's step generator fills a block of `block` future steps of uniforms at
+once and `step` reads one row of the stacked blocks. numpy's Generator fills element by
+element, so the values an env sees do not depend on the block length: the blocks are a
+cache, not a change of stream.
+
+All of a step's randomness comes from 6K float64 uniforms per env and is shaped, over the
+whole stacked block at once (where numpy's per-call cost is amortised), by exact methods:
+- user move: heading 2πu, distance u·u_max·Δt, as (dx, dy);
+- LoS: the elevation above which the link is LoS, p_L⁻¹(u) (inversion: LoS ⟺ u < p_L(θ));
+- shadowing: standard normals by Box–Muller from pairs (u₁, u₂);
+- fading: Exp(1) = −ln(1 − u) by inversion, and from it the NLoS gain and the coupled LoS
+  Nakagami-m gain in dB (`uavbs.fading`).
+float64 uniforms (53 bits) keep the tails: |z| reaches 8.6 σ and Exp(1) values down to 1e-16.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 
-from uavbs.radio import ChannelDraws
+from uavbs.fading import fading_db
+from uavbs.radio import ChannelDraws, RadioParams, los_elevation_threshold
 
-# Generators spawned per env, in this order.
-_RESET, _UNIFORM, _NORMAL, _GAMMA, _EXP = range(5)
+_RESET, _STEP = range(2)  # generators spawned per env, in this order
+_CHUNK_VALUES = 16_384  # values per derivation call: large, but under malloc's mmap threshold
 
 
-def env_seed_sequence(seed: int | None) -> np.random.SeedSequence:
-    return np.random.SeedSequence(seed)
+class StepDraws(NamedTuple):
+    """One step's random inputs, [B, K] each (views into the stream's block)."""
+
+    user_dx: np.ndarray  # m, this slot's user displacement (before the rim reflection)
+    user_dy: np.ndarray
+    channel: ChannelDraws
 
 
 class EnvStreams:
     """Per-env random numbers for `num_envs` envs with `num_users` users each.
 
-    Per step and env: 3K uniforms (user heading, user speed, LoS draw), K normals
-    (shadowing), 2K Gamma(m) (up, down Nakagami) and 2K Exp(1) (up, down Rayleigh).
+    `user_step` is u_max·Δt, the largest user displacement per slot; `radio` gives p_L
+    and the Nakagami m that shape the draws.
     """
 
-    def __init__(self, num_envs: int, num_users: int, nakagami_m: float, block: int | None = None):
-        self.num_envs, self.k, self.m = num_envs, num_users, nakagami_m
-        # Keep the cache near 1-2 M doubles whatever the batch; any length gives the same values.
+    def __init__(self, num_envs: int, num_users: int, radio: RadioParams, user_step: float, block: int | None = None):
+        self.num_envs, self.k, self.radio, self.user_step = num_envs, num_users, radio, float(user_step)
+        # Keep the cache near 1-2 M values whatever the batch; any length gives the same values.
         self.block = block or int(np.clip(2**17 // max(1, num_envs), 4, 128))
         b, c, k = num_envs, self.block, num_users
-        f4 = np.float32  # the link math runs in float32; so do the draws (half the memory)
-        self._uniform = np.empty((b, c, 3 * k), f4)
-        self._normal = np.empty((b, c, k), f4)
-        self._gamma = np.empty((b, c, 2 * k), f4)
-        self._exp = np.empty((b, c, 2 * k), f4)
+        self._k_even = k + k % 2  # Box–Muller makes normals in pairs
+        self._uniform = np.empty((b, c, 5 * k + self._k_even))  # raw float64 uniforms
+        self._derived = np.empty((b, c, 8 * k), np.float32)  # dx, dy, los, z, fade ×2, delta ×2
         self._gens: list[list[np.random.Generator]] = [[] for _ in range(b)]
         self.reset_rngs: list[np.random.Generator] = [np.random.default_rng(0)] * b
         self._cursor = c  # next block row to hand out; c = empty
@@ -49,20 +64,20 @@ class EnvStreams:
     def seed(self, env_ids: Sequence[int], seeds: Sequence[int | None]) -> None:
         """(Re)seed some envs: fresh generators and a refill of their unread rows."""
         for i, s in zip(env_ids, seeds, strict=True):
-            children = env_seed_sequence(s).spawn(5)
-            gens = [np.random.Generator(np.random.PCG64(ch)) for ch in children]
+            gens = [np.random.Generator(np.random.PCG64(ch)) for ch in np.random.SeedSequence(s).spawn(2)]
             self.reset_rngs[i] = gens[_RESET]
             self._gens[i] = gens
             if self._cursor < self.block:
-                self._fill(i, self._cursor)
+                gens[_STEP].random(out=self._uniform[i, self._cursor :])
+                self._derive(self._uniform[i, self._cursor :], self._derived[i, self._cursor :])
 
     def state_dict(self) -> dict:
-        """Generator states, the cached blocks and the cursor: enough to continue exactly."""
+        """Generator states, the cached uniforms and the cursor: enough to continue exactly."""
         import torch
 
         return {
             "gens": [[g.bit_generator.state for g in gens] for gens in self._gens],
-            "blocks": [torch.from_numpy(x.copy()) for x in (self._uniform, self._normal, self._gamma, self._exp)],
+            "uniform": torch.from_numpy(self._uniform.copy()),
             "cursor": self._cursor,
         }
 
@@ -70,33 +85,44 @@ class EnvStreams:
         for gens, states in zip(self._gens, state["gens"], strict=True):
             for g, st in zip(gens, states, strict=True):
                 g.bit_generator.state = st
-        for dst, src in zip((self._uniform, self._normal, self._gamma, self._exp), state["blocks"], strict=True):
-            dst[...] = src.numpy()
+        self._uniform[...] = state["uniform"].numpy()
         self._cursor = int(state["cursor"])
+        self._derive(self._uniform, self._derived)
 
-    def _fill(self, i: int, start: int) -> None:
-        g = self._gens[i]
-        f4 = np.float32
-        g[_UNIFORM].random(dtype=f4, out=self._uniform[i, start:])
-        g[_NORMAL].standard_normal(dtype=f4, out=self._normal[i, start:])
-        g[_GAMMA].standard_gamma(self.m, dtype=f4, out=self._gamma[i, start:])
-        g[_EXP].standard_exponential(dtype=f4, out=self._exp[i, start:])
-        # float32 Exp(1) returns exactly 0 with probability ~6e-8; a zero fade would be −inf dB
-        np.maximum(self._exp[i, start:], np.finfo(f4).tiny, out=self._exp[i, start:])
+    def _derive(self, uniform: np.ndarray, out: np.ndarray) -> None:
+        """Shape uniforms [..., 5K + K_even] into the derived inputs [..., 8K], in chunks."""
+        w = uniform.shape[-1]
+        rows, dst = uniform.reshape(-1, w), out.reshape(-1, out.shape[-1])
+        chunk = max(1, _CHUNK_VALUES // w)
+        for lo in range(0, rows.shape[0], chunk):
+            self._derive_rows(rows[lo : lo + chunk], dst[lo : lo + chunk])
 
-    def next_step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """This step's (uniform[B,3K], normal[B,K], gamma[B,2K], exp[B,2K]) views."""
+    def _derive_rows(self, u: np.ndarray, out: np.ndarray) -> None:
+        k, ke = self.k, self._k_even
+        heading, dist, los_u = u[:, :k] * (2 * math.pi), u[:, k : 2 * k] * self.user_step, u[:, 2 * k : 3 * k]
+        np.multiply(dist, np.cos(heading), out=out[:, :k])
+        np.multiply(dist, np.sin(heading), out=out[:, k : 2 * k])
+        out[:, 2 * k : 3 * k] = los_elevation_threshold(self.radio, los_u)
+        # Box–Muller: (u1, u2) -> sqrt(−2 ln(1 − u1))·(cos 2πu2, sin 2πu2); 1 − u1 ∈ (0, 1]
+        u1, u2 = u[:, 3 * k : 3 * k + ke // 2], u[:, 3 * k + ke // 2 : 3 * k + ke] * (2 * math.pi)
+        radius = np.sqrt(np.log1p(-u1) * -2.0)
+        z = np.concatenate([radius * np.cos(u2), radius * np.sin(u2)], axis=1)
+        out[:, 3 * k : 4 * k] = z[:, :k]
+        # Exp(1) = −ln(1 − u) by inversion; exactly 0 (u = 0, p = 2⁻⁵³) would be a −inf dB fade
+        e = np.maximum(-np.log1p(-u[:, 3 * k + ke :]), np.finfo(np.float32).tiny).astype(np.float32)
+        fade, delta = fading_db(e, self.radio.nakagami_m)
+        out[:, 4 * k : 6 * k], out[:, 6 * k :] = fade, delta
+
+    def step_draws(self) -> StepDraws:
+        """This step's random inputs, [B, K] views."""
         if self._cursor >= self.block:
             for i in range(self.num_envs):  # once per `block` steps, not per step
-                self._fill(i, 0)
+                self._gens[i][_STEP].random(out=self._uniform[i])
+            self._derive(self._uniform, self._derived)
             self._cursor = 0
-        c = self._cursor
+        d = self._derived[:, self._cursor]
         self._cursor += 1
-        return self._uniform[:, c], self._normal[:, c], self._gamma[:, c], self._exp[:, c]
-
-    def step_draws(self) -> tuple[np.ndarray, np.ndarray, ChannelDraws]:
-        """(user heading U[0,1), user speed U[0,1), channel draws) for this step, each [B, K]."""
-        u, z, gm, ex = self.next_step()
         k = self.k
-        draws = ChannelDraws(u[:, 2 * k :], z, gm[:, :k], ex[:, :k], gm[:, k:], ex[:, k:])
-        return u[:, :k], u[:, k : 2 * k], draws
+        channel = ChannelDraws(d[:, 2 * k : 3 * k], d[:, 3 * k : 4 * k], d[:, 4 * k : 5 * k], d[:, 6 * k : 7 * k],
+                               d[:, 5 * k : 6 * k], d[:, 7 * k :])  # fmt: skip
+        return StepDraws(d[:, :k], d[:, k : 2 * k], channel)
