@@ -239,3 +239,23 @@ def test_stream_draws_have_their_distributions():
     theta = math.radians(45.0)
     want = 1 / (1 + p.phi * math.exp(-p.psi * (45.0 - p.phi)))
     assert np.mean(theta > thr) == pytest.approx(want, abs=4 * math.sqrt(want * (1 - want) / n))
+
+
+def test_stream_values_do_not_depend_on_the_block_length():
+    # The blocks are a cache: block lengths 5 and 64, with a reseed of env 1 mid-block,
+    # hand out the same numbers.
+    from uavbs.streams import EnvStreams
+
+    p = RadioParams.from_name("high-rise")
+    runs = []
+    for block in (5, 64):
+        s = EnvStreams(3, 4, p, user_step=1.5, block=block)
+        s.seed(range(3), [10, 11, 12])
+        rows = []
+        for t in range(23):
+            if t == 8:
+                s.seed([1], [99])
+            d = s.step_draws()
+            rows.append(np.concatenate([d.user_dx, d.user_dy, *d.channel], axis=1))
+        runs.append(np.stack(rows))
+    np.testing.assert_array_equal(runs[0], runs[1])

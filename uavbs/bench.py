@@ -24,8 +24,13 @@ def _median_rate(fn: Callable[[], int], repeats: int) -> float:
 
 
 def bench_env(batch_sizes: tuple[int, ...] = (1, 16, 256, 4096), loop_envs: int = 16,
-              seconds: float = 1.0, repeats: int = 5) -> list[dict[str, float]]:  # fmt: skip
-    """Env-steps/s of the batched env at each batch size and of a Python loop over single envs."""
+              repeats: int = 5) -> list[dict[str, float]]:  # fmt: skip
+    """Env-steps/s of the batched env at each batch size and of a Python loop over single envs.
+
+    Every repeat runs one whole episode (T steps) after a warm-up of T/2, so each env resets
+    once inside it and the random blocks are refilled at their real rate: shorter windows
+    can miss both and flatter the number.
+    """
     import torch
 
     from uavbs.env import UAVBSEnv, UAVBSVectorEnv
@@ -35,10 +40,10 @@ def bench_env(batch_sizes: tuple[int, ...] = (1, 16, 256, 4096), loop_envs: int 
     for b in batch_sizes:
         env = UAVBSVectorEnv(b)
         env.reset(seed=0)
+        steps = env.cfg.max_steps
         actions = np.random.default_rng(0).uniform(-1, 1, (64, b, 3))
-        t0 = time.perf_counter()
-        env.step(actions[0])
-        steps = max(4, int(seconds / max(time.perf_counter() - t0, 1e-6) / repeats))
+        for i in range(steps // 2):
+            env.step(actions[i % 64])
 
         def run(env: UAVBSVectorEnv = env, steps: int = steps, b: int = b, actions: np.ndarray = actions) -> int:
             for i in range(steps):
@@ -50,8 +55,9 @@ def bench_env(batch_sizes: tuple[int, ...] = (1, 16, 256, 4096), loop_envs: int 
     for i, e in enumerate(singles):
         e.reset(seed=i)
     acts = np.random.default_rng(0).uniform(-1, 1, (64, loop_envs, 3))
+    steps = singles[0].cfg.max_steps
 
-    def loop(steps: int = 200) -> int:
+    def loop() -> int:
         for t in range(steps):
             for i, e in enumerate(singles):
                 if e.step(acts[t % 64, i])[3]:

@@ -15,7 +15,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from uavbs import bench
 
     if args.what == "env":
-        bench.print_env_table(bench.bench_env(seconds=args.seconds))
+        bench.print_env_table(bench.bench_env(repeats=args.repeats))
     elif args.what == "trpo":
         bench.print_trpo_table(bench.bench_trpo(args.iterations, args.threads), args.threads)
     elif args.what == "trial":
@@ -203,7 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="speed benchmarks (ratios within one run)")
     b.add_argument("what", choices=["env", "trpo", "trial", "grid", "learning"], help="what to benchmark")
-    b.add_argument("--seconds", type=float, default=1.0, help="env: time budget per measurement")
+    b.add_argument("--repeats", type=int, default=5, help="env: episodes timed per batch size (median)")
     b.add_argument("--iterations", type=int, default=3, help="trpo/trial: timed iterations (after a warm-up)")
     b.add_argument("--threads", type=int, default=1, help="trpo: torch threads for both implementations")
     b.add_argument("--seeds", type=int, default=3, help="learning: seeds per curve")

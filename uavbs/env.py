@@ -90,7 +90,8 @@ class UAVBSVectorEnv(VectorEnv):
             np.zeros((num_envs, 3)), np.zeros((num_envs, k, 2)), np.zeros(num_envs, np.int64),
             np.zeros((num_envs, n, k), np.float32), np.zeros((num_envs, 3)),
         )  # fmt: skip
-        self._hr_buffer = np.empty((num_envs, 2, k + 1), np.float32)
+        self._r_both = np.empty((2, num_envs, k), np.float32)  # r of agent and heuristic links
+        self._h_both = np.empty((2, num_envs, 1), np.float32)  # their heights
         self._needs_reset = True
 
     # ------------------------------------------------------------------ reset
@@ -228,27 +229,27 @@ class UAVBSVectorEnv(VectorEnv):
             r2[out] = (r_out * scale) ** 2
         np.add(rel_x, self._center[0], out=s.users[..., 0])
         np.add(rel_y, self._center[1], out=s.users[..., 1])
-        # -- channel: agent (row 0) and heuristic (row 1) under the same draws, in float32
-        hr = self._hr_buffer  # [B, 2, K + 1]: r of agent and heuristic, then their height
-        r_both, h_both = hr[:, :, :k], hr[:, :, k:]
+        # -- channel: agent (row 0) and heuristic (row 1) under the same draws, in float32;
+        # the row axis leads, so the [B, K] draws broadcast over it at full speed
+        r_both, h_both = self._r_both, self._h_both
         rel_x -= (s.uav[:, 0] - self._center[0])[:, None]
         rel_y -= (s.uav[:, 1] - self._center[1])[:, None]
         rel_x *= rel_x
         rel_y *= rel_y
         rel_x += rel_y
-        np.sqrt(rel_x, out=r_both[:, 0])
-        np.sqrt(r2, out=r_both[:, 1])
-        h_both[:, 0, 0] = s.uav[:, 2]
+        np.sqrt(rel_x, out=r_both[0])
+        np.sqrt(r2, out=r_both[1])
+        h_both[0, :, 0] = s.uav[:, 2]
         max_r = np.sqrt(r2.max(-1, keepdims=True))  # the max of a contiguous float64 row is cheaper
-        heuristic_height(max_r, c.beamwidth, c.h_min, c.h_max, out=h_both[:, 1, 0])
-        ls = large_scale(radio, h_both, r_both, draws.los_elevation[:, None, :], draws.z_shadow[:, None, :])
-        rates = downlink_rates(radio, ls, draws.fade_down_db[:, None, :], draws.fade_down_los_delta_db[:, None, :], k)
-        agent = LargeScale(ls.los[:, 0], ls.los_f[:, 0], ls.db[:, 0])
+        heuristic_height(max_r, c.beamwidth, c.h_min, c.h_max, out=h_both[1, :, 0])
+        ls = large_scale(radio, h_both, r_both, draws.los_elevation, draws.z_shadow)
+        rates = downlink_rates(radio, ls, draws.fade_down_db, draws.fade_down_los_delta_db, k)
+        agent = LargeScale(ls.los[0], ls.los_f[0], ls.db[0])
         # the heuristic needs no uplink
         snr_db = uplink_snr_db(radio, agent, draws.fade_up_db, draws.fade_up_los_delta_db)
-        sums = rates.sum(-1, dtype=np.float64)  # [B, 2]; a matmul is faster but not bit-equal across B
-        sum_rate, heur_sum_rate = sums[:, 0], sums[:, 1]
-        rate = rates[:, 0]
+        sums = rates.sum(-1, dtype=np.float64)  # [2, B]; a matmul is faster but not bit-equal across B
+        sum_rate, heur_sum_rate = sums[0], sums[1]
+        rate = rates[0]
         # -- reward (SPEC §3)
         snr_lin = np.exp(snr_db * np.float32(math.log(10) / 10))  # float32 holds ±380 dB
         snr_lin_sum = snr_lin.sum(-1, dtype=np.float64)

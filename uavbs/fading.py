@@ -95,26 +95,36 @@ def gamma_quantile_from_exp(a: float, e: np.ndarray) -> np.ndarray:
     return np.exp(s)
 
 
+_SCALE = (_N - 1) / (_Y1 - _Y0)  # grid points per neper
+_I0 = round(-_Y0 * _SCALE)  # grid index of ln e = 0
+
+
 @dataclass(frozen=True)
 class NakagamiTable:
-    """10·log10 of the unit-mean Gamma(m, 1/m) gain coupled to e, tabulated against ln e."""
+    """LoS − NLoS gain in dB, 10·log10(F_Γ⁻¹(1 − e^{−e}) / m) − 10·log10(e), against ln e.
+
+    Stored rotated by `_I0`, so that the grid index of ln e is simply floor(ln e · scale),
+    negative below ln e = 0: numpy's `take` reads negative indices from the end, which is
+    where the rotation put the lower half. That saves an offset per lookup.
+    """
 
     m: float
-    values_db: np.ndarray  # [N] float32, at y_i = _Y0 + i·(_Y1 − _Y0)/(N − 1)
-    slopes_db: np.ndarray  # [N] float32, values_db[i+1] − values_db[i] (0 at the end)
+    values_db: np.ndarray  # [N] float32, rotated: values_db[i mod N] at ln e = i / scale
+    slopes_db: np.ndarray  # [N] float32, the change to the next grid point
 
-    def los_db(self, ln_e: np.ndarray) -> np.ndarray:
-        """The LoS gain in dB for draws given as ln e (any shape, float32 in, float32 out).
+    def los_delta_db(self, ln_e: np.ndarray, clamp: bool = True) -> np.ndarray:
+        """LoS gain − NLoS gain in dB for draws given as ln e (any shape, float32 in and out).
 
-        Linear interpolation, written as in-place numpy calls; callers batch ~16 k values per
+        Linear interpolation in a few in-place numpy calls; callers batch ~10 k values per
         call, where per-call overhead is amortised and temporaries stay below malloc's mmap
-        threshold (larger arrays were 2× slower per value here).
+        threshold (larger arrays were 2× slower per value here). `clamp=False` skips the
+        clamp into the grid, for callers whose ln e already lies in [−87, 4].
         """
         f = ln_e.dtype.type
-        t = ln_e * f((_N - 1) / (_Y1 - _Y0))  # fractional grid index
-        t += f(-_Y0 * (_N - 1) / (_Y1 - _Y0))
-        np.maximum(t, f(0.0), out=t)
-        np.minimum(t, f(_N - 1), out=t)
+        t = ln_e * f(_SCALE)  # fractional grid index, relative to ln e = 0
+        if clamp:
+            np.maximum(t, f(-_I0), out=t)
+            np.minimum(t, f(_N - 1 - _I0), out=t)
         floor = np.floor(t)
         i = floor.astype(np.intp)
         t -= floor  # the interpolation weight
@@ -128,21 +138,22 @@ class NakagamiTable:
 @functools.lru_cache(maxsize=16)
 def nakagami_table(m: float) -> NakagamiTable:
     """The table for shape m (computed once per process and m, ~30 ms)."""
-    y = np.linspace(_Y0, _Y1, _N)
-    db = DB_PER_NEPER * np.log(gamma_quantile_from_exp(m, np.exp(y)) / m)
+    y = (np.arange(_N) - _I0) / _SCALE  # the grid, from ≈ _Y0 to ≈ _Y1, with 0 on it
+    db = DB_PER_NEPER * (np.log(gamma_quantile_from_exp(m, np.exp(y)) / m) - y)
     values = db.astype(np.float32)
-    values.flags.writeable = False
     slopes = np.append(np.diff(values), np.float32(0.0)).astype(np.float32)
-    slopes.flags.writeable = False
+    values, slopes = np.roll(values, -_I0), np.roll(slopes, -_I0)  # index i ↦ ln e = i / scale
+    values.flags.writeable = slopes.flags.writeable = False
     return NakagamiTable(m, values, slopes)
 
 
+def fading_db_from_log(ln_e: np.ndarray, m: float, clamp: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """(NLoS gain, LoS − NLoS gain) in dB from ln e of one Exp(1) draw e per link:
+    10·log10(e) and 10·log10(F_Γ⁻¹(1 − e^{−e}) / m) − 10·log10(e). The dtype follows the
+    input (float32 in the env)."""
+    return ln_e * ln_e.dtype.type(DB_PER_NEPER), nakagami_table(float(m)).los_delta_db(ln_e, clamp)
+
+
 def fading_db(exp_draw: np.ndarray, m: float) -> tuple[np.ndarray, np.ndarray]:
-    """(NLoS gain, LoS − NLoS gain) in dB from one Exp(1) draw per link:
-    10·log10(e) and 10·log10(F_Γ⁻¹(1 − e^{−e}) / m) − 10·log10(e). The dtype follows the input
-    (float32 in the env); draws must be > 0."""
-    ln_e = np.log(exp_draw)
-    los_db = nakagami_table(float(m)).los_db(ln_e)
-    ln_e *= ln_e.dtype.type(DB_PER_NEPER)
-    los_db -= ln_e
-    return ln_e, los_db
+    """`fading_db_from_log` of draws e > 0."""
+    return fading_db_from_log(np.log(exp_draw), m)

@@ -164,8 +164,10 @@ def los_elevation_threshold(p: RadioParams, u: np.ndarray) -> np.ndarray:
     (−∞ at u = 0: always LoS, as p_L > 0).
     """
     with np.errstate(divide="ignore"):
-        logit = np.log(u) - np.log1p(-u)
-    return (logit + math.log(p.phi)) * (math.pi / 180 / p.psi) + p.phi * math.pi / 180
+        logit = np.log(u / (1 - u))
+    logit *= math.pi / 180 / p.psi
+    logit += (p.phi + math.log(p.phi) / p.psi) * math.pi / 180
+    return logit
 
 
 class LargeScale(NamedTuple):
@@ -191,7 +193,7 @@ def large_scale(
     f = np.result_type(h, r).type  # scalars in the inputs' dtype keep float32 from promoting
     deg = 180.0 / math.pi
     elev = np.arctan2(h, r)  # radians; θ = deg·elev
-    full = np.broadcast_shapes(elev.shape, np.shape(los_elevation), np.shape(z_shadow))
+    full = np.broadcast(elev, los_elevation, z_shadow).shape
     if elev.shape != full:  # e.g. the oracle: many draws per point; in-place updates need it
         elev = np.broadcast_to(elev, full)
     los = elev > los_elevation
