@@ -250,3 +250,31 @@ def test_lambda_return_targets_are_advantages_plus_values():
         learner.update(_bandit_batch(learner.policy))
         fits.append(flat_params(learner.value))
     torch.testing.assert_close(fits[0], fits[1])
+
+
+def test_next_state_values_reuse_equals_a_forward_over_next_obs():
+    # 3 envs interleaved in time-major rows; env 1 truncates at t = 2 (next_obs is its final
+    # obs, not the next row's); the last row of each env is cut; one row's next_obs is
+    # tampered with, so reuse must notice and fall back to a forward pass.
+    from uavbs.nets import ValueNet
+    from uavbs.trpo import next_state_values
+
+    torch.manual_seed(0)
+    steps, envs, dim = 5, 3, 4
+    traj = torch.randn(steps + 1, envs, dim)
+    obs, next_obs = traj[:-1].clone(), traj[1:].clone()
+    truncated = torch.zeros(steps, envs, dtype=torch.bool)
+    truncated[2, 1] = True
+    next_obs[2, 1] = torch.randn(dim)  # the final obs of the truncated episode
+    next_obs[0, 2] += 1e-3  # a layout the reuse must not trust
+    cut = torch.zeros(steps, envs, dtype=torch.bool)
+    cut[-1] = True
+    flat = lambda x: x.reshape(steps * envs, *x.shape[2:])  # noqa: E731
+    n = steps * envs
+    batch = Batch(flat(obs), torch.zeros(n, 3), torch.zeros(n), torch.zeros(n), torch.zeros(n, dtype=torch.bool),
+                  flat(truncated), flat(cut), flat(next_obs), torch.arange(envs).repeat(steps))  # fmt: skip
+    value = ValueNet(dim, TRPOConfig(hidden_sizes=(8,)))
+    with torch.no_grad():
+        got = next_state_values(value, batch, value(batch.obs))
+        want = value(batch.next_obs)
+    torch.testing.assert_close(got, want, rtol=0, atol=1e-6)

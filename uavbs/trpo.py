@@ -253,13 +253,14 @@ def line_search(
 
 def fit_value(
     value: ValueNet, optimizer: torch.optim.Optimizer, obs: torch.Tensor, targets: torch.Tensor,
-    epochs: int, minibatch: int, generator: torch.Generator,
+    epochs: int, minibatch: int, generator: torch.Generator, predictions: torch.Tensor | None = None,
 ) -> tuple[float, float]:  # fmt: skip
     """Minimise (1/N)·Σ (V(s_t) − R̂_t)² by Adam on shuffled minibatches, in the value net's
     normalised units ((V − μ_R)/σ_R against (R̂ − μ_R)/σ_R: the same minimiser, a sane
-    scale); returns the MSE before and after in the units of R̂."""
+    scale); returns the MSE before and after in the units of R̂. `predictions`: V(obs)
+    before the fit, if the caller has it (saves a forward pass)."""
     with torch.no_grad():
-        before = float(((value(obs) - targets) ** 2).mean())
+        before = float((((value(obs) if predictions is None else predictions) - targets) ** 2).mean())
         scaled = (targets - value.ret_mean) / value.ret_std
     n = obs.shape[0]
     for _ in range(epochs):
@@ -273,6 +274,32 @@ def fit_value(
     with torch.no_grad():
         after = float(((value(obs) - targets) ** 2).mean())
     return before, after
+
+
+def next_state_values(value: torch.nn.Module, batch: Batch, values: torch.Tensor) -> torch.Tensor:
+    """V(s_{t+1}) for every row, reusing V(s) of the row that follows in the same env.
+
+    Inside an episode s_{t+1} is the next row's observation, so only rows whose successor
+    is not in the batch (cut) or is another episode's start (terminated, truncated) need a
+    forward pass of their own: about one per env instead of N. Rows are matched by env id
+    in time order, and reuse is checked value for value, so a batch laid out otherwise only
+    costs the forward passes it saves.
+    """
+    n = values.shape[0]
+    order = torch.argsort(batch.env_ids, stable=True)  # each env's rows, in time order
+    succ = torch.full((n,), -1, dtype=torch.long)
+    same_env = batch.env_ids[order[1:]] == batch.env_ids[order[:-1]]
+    succ[order[:-1][same_env]] = order[1:][same_env]
+    own = (succ < 0) | batch.cut | batch.truncated | batch.terminated
+    rows = torch.nonzero(~own).squeeze(1)
+    mismatch = (batch.next_obs[rows] != batch.obs[succ[rows]]).any(1)
+    own[rows[mismatch]] = True
+    out = torch.empty_like(values)
+    reuse = ~own
+    out[reuse] = values[succ[reuse]]
+    if own.any():
+        out[own] = value(batch.next_obs[own])
+    return out
 
 
 # ----------------------------------------------------------------------------- the update
@@ -322,7 +349,7 @@ class TRPOLearner:
             return stats
         with torch.no_grad():
             values = self.value(batch.obs)
-            next_values = self.value(batch.next_obs)
+            next_values = next_state_values(self.value, batch, values)
         adv_np, ret_np = compute_gae(
             batch.rewards.double().numpy(), values.double().numpy(), next_values.double().numpy(),
             batch.terminated.numpy(), batch.truncated.numpy(), batch.cut.numpy(), batch.env_ids.numpy(),
@@ -348,7 +375,7 @@ class TRPOLearner:
         self.value.update_stats(returns)
         stats.value_loss_before, stats.value_loss_after = fit_value(
             self.value, self.value_opt, batch.obs, returns, cfg.value_epochs, cfg.value_minibatch,
-            self.generator,
+            self.generator, predictions=values,
         )  # fmt: skip
         var = float(returns.var())
         stats.explained_variance = 1.0 - float((returns - values).var()) / var if var > 0 else 0.0
@@ -359,8 +386,8 @@ class TRPOLearner:
         cfg, policy = self.cfg, self.policy
         params = list(policy.parameters())
         old = flat_params(policy)
-        with torch.no_grad():
-            mu_old, ls_old = policy(batch.obs)
+        mu, ls = policy(batch.obs)  # at θ_old: the surrogate's graph and π_old in one forward
+        mu_old, ls_old = mu.detach(), ls.detach()
         stats.entropy = float(gaussian_entropy(ls_old).mean())
         stats.policy_std = float(torch.exp(ls_old).mean())
 
@@ -370,7 +397,6 @@ class TRPOLearner:
                 ratio = torch.exp(gaussian_log_prob(mu, ls, batch.actions) - batch.log_probs)
                 return float((ratio * adv).mean()), float(gaussian_kl(mu_old, ls_old, mu, ls).mean())
 
-        mu, ls = policy(batch.obs)
         surrogate = (torch.exp(gaussian_log_prob(mu, ls, batch.actions) - batch.log_probs) * adv).mean()
         g = torch.cat([x.reshape(-1) for x in torch.autograd.grad(surrogate, params)])
         stats.grad_norm = float(g.norm())
