@@ -53,8 +53,10 @@ class EnvStreams:
 
     def __init__(self, num_envs: int, num_users: int, radio: RadioParams, user_step: float, block: int | None = None):
         self.num_envs, self.k, self.radio, self.user_step = num_envs, num_users, radio, float(user_step)
-        # Keep the cache near 1-2 M values whatever the batch; any length gives the same values.
-        self.block = block or int(np.clip(2**17 // max(1, num_envs), 4, 128))
+        # Blocks of ~8 k env-steps (~5 MB at K = 10) stay near the cache, while 16+ steps per
+        # block amortise the per-env fill calls; any length gives the same values. At B = 256,
+        # 32 steps measured ~5% faster than 128.
+        self.block = block or int(np.clip(2**13 // max(1, num_envs), 16, 128))
         b, c, k = num_envs, self.block, num_users
         self._k_even = k + k % 2  # Box–Muller makes normals in pairs
         # raw uniforms: float32 where 24 bits are plenty (user move, LoS), float64 where the
