@@ -168,6 +168,8 @@ def bench_trpo(iterations: int = 3, threads: int = 1) -> list[dict[str, object]]
     for label, extra in (
         ("uavbs (FVP on the full batch)", {}),
         ("uavbs (FVP on 20% of the batch)", {"fvp_fraction": 0.2}),
+        ("uavbs (FVP on 10% of the batch)", {"fvp_fraction": 0.1}),
+        ("uavbs (FVP on 10%, bfloat16 value fit)", {"fvp_fraction": 0.1, "value_matmul": "bfloat16"}),
     ):
         tr = LocalTrainer(_paper_trial(**extra))
         torch.set_num_threads(threads)
@@ -175,6 +177,8 @@ def bench_trpo(iterations: int = 3, threads: int = 1) -> list[dict[str, object]]
         its = [tr.iterate() for _ in range(iterations)]
         rows.append({"impl": label, "collect": statistics.median(r["time_sample"] for r in its),
                      "update": statistics.median(r["time_update"] for r in its),
+                     "policy": statistics.median(r["trpo_time_policy"] for r in its),
+                     "value": statistics.median(r["trpo_time_value"] for r in its),
                      "iteration": statistics.median(r["time_iteration"] for r in its)})  # fmt: skip
     model = make_sb3("uavbs/UAVBS-v0", n_envs=20, n_steps=500, seed=0)
     torch.set_num_threads(threads)
@@ -190,10 +194,12 @@ def bench_trpo(iterations: int = 3, threads: int = 1) -> list[dict[str, object]]
 def print_trpo_table(rows: list[dict[str, object]], threads: int) -> None:
     sb3 = rows[-1]["iteration"]
     print(f"one TRPO iteration, N = 10 000, 400-300 tanh nets, torch threads = {threads} (median of repeats)")
-    print("| implementation | collect (s) | update (s) | iteration (s) | sb3 / this |")
-    print("|---|---:|---:|---:|---:|")
+    print("| implementation | collect (s) | update (s) | of which policy step / value fit (s) | iteration (s) "
+          "| sb3 / this |")  # fmt: skip
+    print("|---|---:|---:|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['impl']} | {r['collect']:.2f} | {r['update']:.2f} | {r['iteration']:.2f} | "
+        parts = f"{r['policy']:.2f} / {r['value']:.2f}" if "policy" in r else "—"
+        print(f"| {r['impl']} | {r['collect']:.2f} | {r['update']:.2f} | {parts} | {r['iteration']:.2f} | "
               f"{sb3 / r['iteration']:.1f}× |")  # fmt: skip
 
 

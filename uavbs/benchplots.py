@@ -22,11 +22,19 @@ TASKS = (
 
 
 # The SPEC defaults; λ-return value targets (sb3's choice) instead of R̂; and also sb3's
-# state-independent log σ.
+# state-independent log σ; and the speed options (FVP on 10% of the batch, bfloat16 value fit)
+# alone and with those two.
 VARIANTS = {
     "uavbs": {},
     "uavbs (λ-returns)": {"value_target": "lambda_returns"},
     "uavbs (λ-returns, free σ)": {"value_target": "lambda_returns", "log_std": "parameter"},
+    "uavbs (fast: FVP 10%, bf16 V)": {"fvp_fraction": 0.1, "value_matmul": "bfloat16"},
+    "uavbs (λ-returns, free σ, fast)": {
+        "value_target": "lambda_returns",
+        "log_std": "parameter",
+        "fvp_fraction": 0.1,
+        "value_matmul": "bfloat16",
+    },
 }
 
 

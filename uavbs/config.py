@@ -120,6 +120,9 @@ class TRPOConfig(_Frozen):
     value_lr: float = Field(1e-3, gt=0, description="Adam learning rate of the value net")
     value_epochs: int = Field(5, ge=1, description="value-fit epochs per iteration")
     value_minibatch: int = Field(256, ge=1, description="value-fit minibatch")
+    value_matmul: Literal["float32", "bfloat16"] = Field(
+        "float32", description="value fit: hidden-to-hidden matmuls in bfloat16 (mixed precision) or float32"
+    )
     value_target: Literal["returns", "lambda_returns"] = Field(
         "returns", description="V regresses the paper's rewards-to-go R̂, or the λ-returns Â + V (lower variance)"
     )
