@@ -196,7 +196,8 @@ class UAVBSVectorEnv(VectorEnv):
         speed = ac[:, 0] * (0.5 * (c.v_max - c.v_min)) + (c.v_min + 0.5 * (c.v_max - c.v_min))
         angles = ac[:, 1:] * self._angle_scale + self._angle_scale  # azimuth [0, 2π], polar [0, π]
         sin, cos = np.sin(angles), np.cos(angles)
-        move = np.empty((b, 3))
+        move = np.empty((b, 3))  # in turn: the unit velocity, the displacement, the unclipped
+        # position, and after the clip into the area and the band, the overshoot in metres
         np.multiply(sin[:, 1], cos[:, 0], out=move[:, 0])
         np.multiply(sin[:, 1], sin[:, 0], out=move[:, 1])
         move[:, 2] = cos[:, 1]

@@ -1,10 +1,10 @@
 """Independent per-env random streams, drawn in blocks so that `step` needs no env loop.
 
 Every env owns its own generators (from `SeedSequence(seed)`: one for resets, one per
-block of step draws), so a vector env of B envs seeded `s, s+1, …` reproduces B single envs seeded the
-same way, value for value. Drawing per env per step would need a Python loop over envs;
-instead, each env's step generator fills a block of `block` future steps of uniforms at
-once and `step` reads one row of the stacked blocks. numpy's Generator fills element by
+block of step draws), so a vector env of B envs seeded `s, s+1, …` reproduces B single
+envs seeded the same way, value for value. Drawing per env per step would need a Python
+loop over envs; instead, each env's step generators fill blocks of `block` future steps
+of uniforms at once and `step` reads one row of the stacked blocks. numpy's Generator fills element by
 element, so the values an env sees do not depend on the block length: the blocks are a
 cache, not a change of stream.
 
