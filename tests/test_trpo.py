@@ -310,3 +310,21 @@ def test_bfloat16_value_gradients_are_close_to_float32():
     mlp_regression_grads(linears, True, x, y, torch.bfloat16)
     for p, e in zip(value.parameters(), exact, strict=True):
         assert float((p.grad - e).norm() / e.norm()) < 2e-2
+
+
+@pytest.mark.parametrize(("fraction", "floor", "want"), [(0.1, 50, 200), (0.1, 500, 500), (0.1, 5000, 2000),
+                                                         (1.0, 5000, 2000)])  # fmt: skip
+def test_fvp_subsample_has_its_fraction_and_floor(monkeypatch, fraction, floor, want):
+    import uavbs.trpo as trpo_module
+
+    seen = []
+    real = trpo_module.fisher_vector_product_analytic
+
+    def spy(policy, obs):
+        seen.append(obs.shape[0])
+        return real(policy, obs)
+
+    monkeypatch.setattr(trpo_module, "fisher_vector_product_analytic", spy)
+    learner = TRPOLearner(3, 2, TRPOConfig(hidden_sizes=(16,), fvp_fraction=fraction, fvp_min_states=floor))
+    learner.update(_bandit_batch(learner.policy, n=2000))
+    assert seen == [want]

@@ -110,6 +110,9 @@ class TRPOConfig(_Frozen):
         "analytic", description="Fisher-vector product: analytic JᵀMJv or double backprop"
     )
     fvp_fraction: float = Field(1.0, gt=0, le=1, description="fraction of the batch used for FVP")
+    fvp_min_states: int = Field(
+        1000, ge=1, description="the FVP subsample never has fewer states (a few hundred made Pendulum unstable)"
+    )
     hidden_sizes: tuple[int, ...] = Field((400, 300), min_length=1, description="trunk widths")
     activation: Literal["tanh", "relu"] = Field("tanh", description="hidden activation")
     log_std: Literal["state", "parameter"] = Field(

@@ -444,8 +444,9 @@ class TRPOLearner:
             return
         fvp_obs = batch.obs
         if cfg.fvp_fraction < 1.0:
-            k = max(1, int(cfg.fvp_fraction * batch.obs.shape[0]))
-            fvp_obs = batch.obs[torch.randperm(batch.obs.shape[0], generator=self.generator)[:k]]
+            n = batch.obs.shape[0]
+            k = min(n, max(cfg.fvp_min_states, int(cfg.fvp_fraction * n)))
+            fvp_obs = batch.obs[torch.randperm(n, generator=self.generator)[:k]] if k < n else batch.obs
         make = fisher_vector_product_analytic if cfg.fvp == "analytic" else fisher_vector_product_double_backprop
         fvp = make(policy, fvp_obs)
         x = conjugate_gradient(fvp, g, cfg.cg_iters, cfg.cg_damping, cfg.cg_residual_tol)
