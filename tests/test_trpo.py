@@ -312,6 +312,23 @@ def test_bfloat16_value_gradients_are_close_to_float32():
         assert float((p.grad - e).norm() / e.norm()) < 2e-2
 
 
+def test_bfloat16_fvp_is_close_to_float32_and_cg_still_solves():
+    torch.manual_seed(3)
+    policy = GaussianPolicy(10, 3, TRPOConfig())  # the paper's 400-300 trunk: its middle layer runs low
+    obs = torch.randn(1000, 10)
+    exact = fisher_vector_product_analytic(policy, obs)
+    low = fisher_vector_product_analytic(policy, obs, torch.bfloat16)
+    v = torch.randn(sum(p.numel() for p in policy.parameters()))
+    fv = exact(v)
+    assert float((low(v) - fv).norm() / fv.norm()) < 5e-3  # measured 8e-4
+    # the search direction of 10 CG iterations moves by about as little
+    x_exact = conjugate_gradient(exact, fv, iters=10, damping=0.1)
+    x_low = conjugate_gradient(low, fv, iters=10, damping=0.1)
+    assert float((x_low - x_exact).norm() / x_exact.norm()) < 5e-2
+    # and a float32 FVP must not go through the low path: bit-equal to the default
+    torch.testing.assert_close(fisher_vector_product_analytic(policy, obs, None)(v), fv, rtol=0, atol=0)
+
+
 @pytest.mark.parametrize(("fraction", "floor", "want"), [(0.1, 50, 200), (0.1, 500, 500), (0.1, 5000, 2000),
                                                          (1.0, 5000, 2000)])  # fmt: skip
 def test_fvp_subsample_has_its_fraction_and_floor(monkeypatch, fraction, floor, want):
@@ -320,9 +337,9 @@ def test_fvp_subsample_has_its_fraction_and_floor(monkeypatch, fraction, floor, 
     seen = []
     real = trpo_module.fisher_vector_product_analytic
 
-    def spy(policy, obs):
+    def spy(policy, obs, low=None):
         seen.append(obs.shape[0])
-        return real(policy, obs)
+        return real(policy, obs, low)
 
     monkeypatch.setattr(trpo_module, "fisher_vector_product_analytic", spy)
     learner = TRPOLearner(3, 2, TRPOConfig(hidden_sizes=(16,), fvp_fraction=fraction, fvp_min_states=floor))

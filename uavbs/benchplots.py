@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import pandas as pd
 
-from uavbs.bench import learning_curves
+from uavbs.bench import FAST, learning_curves
 
 # (env id, iterations, steps per env, envs, γ, λ, env kwargs): Pendulum as the field knows it,
 # and the paper's high-rise task at the paper's batch of 10 000.
@@ -22,19 +22,14 @@ TASKS = (
 
 
 # The SPEC defaults; λ-return value targets (sb3's choice) instead of R̂; and also sb3's
-# state-independent log σ; and the speed options (FVP on 10% of the batch, bfloat16 value fit)
-# alone and with those two.
+# state-independent log σ; and the speed options (`bench.FAST`: the FVP on 10% of the batch, the
+# FVP's and the value fit's big matmuls in bfloat16) alone and with those two.
 VARIANTS = {
     "uavbs": {},
     "uavbs (λ-returns)": {"value_target": "lambda_returns"},
     "uavbs (λ-returns, free σ)": {"value_target": "lambda_returns", "log_std": "parameter"},
-    "uavbs (fast: FVP 10%, bf16 V)": {"fvp_fraction": 0.1, "value_matmul": "bfloat16"},
-    "uavbs (λ-returns, free σ, fast)": {
-        "value_target": "lambda_returns",
-        "log_std": "parameter",
-        "fvp_fraction": 0.1,
-        "value_matmul": "bfloat16",
-    },
+    "uavbs (fast: FVP 10%, bf16)": FAST,
+    "uavbs (λ-returns, free σ, fast)": {"value_target": "lambda_returns", "log_std": "parameter", **FAST},
 }
 
 
@@ -54,7 +49,8 @@ def run_learning_comparison(out: str, seeds: int = 3, only: str | None = None) -
     data = pd.concat(frames, ignore_index=True)
     if only and (outdir / "learning.csv").is_file():
         old = pd.read_csv(outdir / "learning.csv")
-        data = pd.concat([old[old.impl != only], data], ignore_index=True)
+        kept = (old.impl != only) & (old.impl.isin(VARIANTS) | ~old.impl.str.startswith("uavbs"))
+        data = pd.concat([old[kept], data], ignore_index=True)  # rows of retired variants go
     tmp = outdir / ".learning.csv.tmp"
     data.to_csv(tmp, index=False)
     os.replace(tmp, outdir / "learning.csv")

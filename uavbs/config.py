@@ -113,6 +113,9 @@ class TRPOConfig(_Frozen):
     fvp_min_states: int = Field(
         1000, ge=1, description="the FVP subsample never has fewer states (a few hundred made Pendulum unstable)"
     )
+    fvp_matmul: Literal["float32", "bfloat16"] = Field(
+        "float32", description="analytic FVP: hidden-to-hidden matmuls in bfloat16 (mixed precision) or float32"
+    )
     hidden_sizes: tuple[int, ...] = Field((400, 300), min_length=1, description="trunk widths")
     activation: Literal["tanh", "relu"] = Field("tanh", description="hidden activation")
     log_std: Literal["state", "parameter"] = Field(

@@ -107,13 +107,16 @@ def set_flat_params(module: torch.nn.Module, flat: torch.Tensor) -> None:
             i += p.numel()
 
 
-def fisher_vector_product_analytic(policy: GaussianPolicy, obs: torch.Tensor) -> FVP:
+def fisher_vector_product_analytic(policy: GaussianPolicy, obs: torch.Tensor, low: torch.dtype | None = None) -> FVP:
     """v ↦ F v with F = (1/n)·Σ_s Jᵀ M J, the Fisher of a diagonal Gaussian in (μ, log σ).
 
     J stacks the Jacobians of μ(s) and log σ(s) w.r.t. θ; M is diagonal, 1/σ² for the mean
     and 2 for log σ (0 where the log-σ clamp is active). This equals the Hessian of the
     mean KL at θ_old. Jv is propagated forward through the cached activations and Jᵀu
     backward, by hand: four large matmuls per hidden layer and no autograd graph.
+    `low=torch.bfloat16` runs the four matmuls of every hidden-to-hidden layer (the 400×300
+    one: ~90% of the FLOPs) in bfloat16 with float32 accumulation (`trpo.fvp_matmul`). F
+    only sets the search direction; the line search still checks the exact KL in float32.
     """
     linears = [m for m in policy.trunk if isinstance(m, torch.nn.Linear)]
     act = next(m for m in policy.trunk if not isinstance(m, torch.nn.Linear))
@@ -129,6 +132,10 @@ def fisher_vector_product_analytic(policy: GaussianPolicy, obs: torch.Tensor) ->
         free = ((raw_ls > policy.log_std_min) & (raw_ls < policy.log_std_max)).to(obs.dtype)
         w_mean = torch.exp(-2.0 * ls) / n
         w_ls = 2.0 * free / n
+        # the layers run in `low`: hidden-to-hidden ones, with their inputs and weights cast once
+        mixed = set(range(1, len(linears))) if low is not None else set()
+        hs_low = {i: hs[i].to(low) for i in mixed}
+        w_low = {i: linears[i].weight.to(low) for i in mixed}
     params = list(policy.parameters())
     sizes = [p.numel() for p in params]
     heads = (policy.mean, policy.log_std)
@@ -139,15 +146,20 @@ def fisher_vector_product_analytic(policy: GaussianPolicy, obs: torch.Tensor) ->
             tang = {id(p): next(parts) for p in params}
             # forward: the tangent of each layer's output
             dh = None  # the observation's tangent is zero
-            for lin, h, dv in zip(linears, hs[:-1], deriv, strict=True):
-                dz = h @ tang[id(lin.weight)].T + tang[id(lin.bias)]
-                if dh is not None:
-                    dz = dz + dh @ lin.weight.T
-                dh = dv * dz
+            for i, (lin, h, dv) in enumerate(zip(linears, hs[:-1], deriv, strict=True)):
+                if i in mixed:
+                    dz = (hs_low[i] @ tang[id(lin.weight)].T.to(low)).float()
+                    dz += (dh.to(low) @ w_low[i].T).float()
+                    dz += tang[id(lin.bias)]
+                else:
+                    dz = torch.addmm(tang[id(lin.bias)], h, tang[id(lin.weight)].T)
+                    if dh is not None:
+                        dz.addmm_(dh, lin.weight.T)
+                dh = dz.mul_(dv)
             h = hs[-1]
             # a free log-std vector (no weight) has tangent db for every state
-            outs = [h @ tang[id(m.weight)].T + tang[id(m.bias)] + dh @ m.weight.T if hasattr(m, "weight")
-                    else tang[id(m.bias)].expand(h.shape[0], -1) for m in heads]  # fmt: skip
+            outs = [torch.addmm(tang[id(m.bias)], h, tang[id(m.weight)].T).addmm_(dh, m.weight.T)
+                    if hasattr(m, "weight") else tang[id(m.bias)].expand(h.shape[0], -1) for m in heads]  # fmt: skip
             u = [w_mean * outs[0], w_ls * outs[1]]
             # backward: Jᵀ u
             grads: dict[int, torch.Tensor] = {}
@@ -156,12 +168,18 @@ def fisher_vector_product_analytic(policy: GaussianPolicy, obs: torch.Tensor) ->
                 grads[id(m.bias)] = um.sum(0)
                 if hasattr(m, "weight"):
                     grads[id(m.weight)] = um.T @ h
-                    g_h = g_h + um @ m.weight
+                    g_h.addmm_(um, m.weight)
             for i in range(len(linears) - 1, -1, -1):
-                lin, g_z = linears[i], g_h * deriv[i]
-                grads[id(lin.weight)], grads[id(lin.bias)] = g_z.T @ hs[i], g_z.sum(0)
-                if i:
-                    g_h = g_z @ lin.weight
+                lin, g_z = linears[i], g_h.mul_(deriv[i])
+                grads[id(lin.bias)] = g_z.sum(0)
+                if i in mixed:
+                    g_low = g_z.to(low)
+                    grads[id(lin.weight)] = (g_low.T @ hs_low[i]).float()
+                    g_h = (g_low @ w_low[i]).float()
+                else:
+                    grads[id(lin.weight)] = g_z.T @ hs[i]
+                    if i:
+                        g_h = g_z @ lin.weight
             return torch.cat([grads[id(p)].reshape(-1) for p in params])
 
     return fvp
@@ -262,29 +280,37 @@ def mlp_regression_grads(
     `low=torch.bfloat16` runs the three matmuls of every hidden-to-hidden layer (the 400×300
     one: ~80% of the FLOPs) in bfloat16 with float32 accumulation, ~4× faster here, and
     everything else in float32: mixed precision, an option (`trpo.value_matmul`).
+    Written for few, fused kernels (addmm, in-place bias and activation, `tanh_backward`),
+    since at minibatch 256 the fresh temporaries cost as much as the arithmetic.
     """
     last = len(linears) - 1
     # each hidden-to-hidden weight cast once per call, used by its forward and backward matmul
     cast = {i: linears[i].weight.to(low) for i in range(1, last)} if low is not None else {}
-
-    def mm(i: int, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-        return (a.to(low) @ b).float() if i in cast else a @ b
-
     with torch.no_grad():
-        hs = [x]
+        hs, hs_low = [x], {}  # layer inputs; and their bfloat16 copies, made once
         for i, lin in enumerate(linears[:-1]):
-            z = mm(i, hs[-1], cast[i].T if i in cast else lin.weight.T) + lin.bias
-            hs.append(torch.tanh(z) if tanh else torch.relu(z))
-        err = (hs[-1] @ linears[-1].weight.T + linears[-1].bias).squeeze(-1) - y
-        loss = (err * err).mean()
-        g = (err * (2.0 / err.shape[0])).unsqueeze(1)
+            if i in cast:
+                hs_low[i] = hs[-1].to(low)
+                z = (hs_low[i] @ cast[i].T).float().add_(lin.bias)
+            else:
+                z = torch.addmm(lin.bias, hs[-1], lin.weight.T)
+            hs.append(z.tanh_() if tanh else z.relu_())
+        head = linears[-1]
+        err = torch.addmm(head.bias, hs[-1], head.weight.T).squeeze(-1).sub_(y)
+        loss = err.dot(err) / err.shape[0]
+        g = err.mul_(2.0 / err.shape[0]).unsqueeze(1)
         for i in range(last, -1, -1):
             lin = linears[i]
-            lin.weight.grad = mm(i, g.T, hs[i].to(low) if i in cast else hs[i])
             lin.bias.grad = g.sum(0)
-            if i:
-                h = hs[i]
-                g = mm(i, g, cast.get(i, lin.weight)) * ((1.0 - h * h) if tanh else (h > 0).to(h.dtype))
+            if i in cast:
+                g_low = g.to(low)
+                lin.weight.grad = (g_low.T @ hs_low[i]).float()
+                back = (g_low @ cast[i]).float()
+            else:
+                lin.weight.grad = g.T @ hs[i]
+                back = g @ lin.weight if i else None
+            if back is not None:  # g_{l−1} = (g_l W_l) ⊙ σ'(z_{l−1})
+                g = torch.ops.aten.tanh_backward(back, hs[i]) if tanh else back.mul_(hs[i] > 0)
     return loss
 
 
@@ -447,8 +473,11 @@ class TRPOLearner:
             n = batch.obs.shape[0]
             k = min(n, max(cfg.fvp_min_states, int(cfg.fvp_fraction * n)))
             fvp_obs = batch.obs[torch.randperm(n, generator=self.generator)[:k]] if k < n else batch.obs
-        make = fisher_vector_product_analytic if cfg.fvp == "analytic" else fisher_vector_product_double_backprop
-        fvp = make(policy, fvp_obs)
+        if cfg.fvp == "analytic":
+            low = None if cfg.fvp_matmul == "float32" else torch.bfloat16
+            fvp = fisher_vector_product_analytic(policy, fvp_obs, low)
+        else:
+            fvp = fisher_vector_product_double_backprop(policy, fvp_obs)
         x = conjugate_gradient(fvp, g, cfg.cg_iters, cfg.cg_damping, cfg.cg_residual_tol)
         step = trust_region_step(x, fvp(x) + cfg.cg_damping * x, cfg.max_kl)
         if step is None or not torch.isfinite(step).all():
