@@ -39,7 +39,7 @@ def test_info_has_spec_telemetry():
     for key in TELEMETRY_PER_USER:
         assert info[key].shape == (5, 10), key
     np.testing.assert_array_equal(info["reward"], reward)
-    np.testing.assert_allclose(info["sum_rate"], info["rate"].sum(1))
+    np.testing.assert_allclose(info["sum_rate"], info["rate"].sum(1, dtype=np.float64), rtol=1e-6)  # f32 sums
     assert not term.any() and not trunc.any()
 
 

@@ -22,9 +22,15 @@ def heuristic_height(
     user_r: np.ndarray, beamwidth: float, h_min: float, h_max: float, out: np.ndarray | None = None
 ) -> np.ndarray:
     """clip(max_k r_k · tan(π/2 − w/2), H_min, H_max); `user_r` is [..., K] distances to the centre."""
-    h = user_r.max(axis=-1)
-    h *= h.dtype.type(math.tan(math.pi / 2 - beamwidth / 2))
-    return np.minimum(np.maximum(h, h_min, out=out), h_max, out=out)
+    return height_for_radius(user_r.max(axis=-1), beamwidth, h_min, h_max, out)
+
+
+def height_for_radius(
+    max_r: np.ndarray, beamwidth: float, h_min: float, h_max: float, out: np.ndarray | None = None
+) -> np.ndarray:
+    """clip(R · tan(π/2 − w/2), H_min, H_max) for the farthest user's distance R (overwrites `max_r`)."""
+    max_r *= max_r.dtype.type(math.tan(math.pi / 2 - beamwidth / 2))
+    return np.minimum(np.maximum(max_r, h_min, out=out), h_max, out=out)
 
 
 def expected_sum_rate(
