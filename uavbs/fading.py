@@ -104,7 +104,7 @@ class NakagamiTable:
     """LoS − NLoS gain in dB, 10·log10(F_Γ⁻¹(1 − e^{−e}) / m) − 10·log10(e), against ln e.
 
     Stored rotated by `_I0`, so that the grid index of ln e is simply floor(ln e · scale),
-    negative below ln e = 0: numpy's `take` reads negative indices from the end, which is
+    negative below ln e = 0: numpy's indexing reads negative indices from the end, which is
     where the rotation put the lower half. That saves an offset per lookup.
     """
 
@@ -128,8 +128,8 @@ class NakagamiTable:
         floor = np.floor(t)
         i = floor.astype(np.intp)
         t -= floor  # the interpolation weight
-        value = self.values_db.take(i)
-        step = self.slopes_db.take(i)
+        value = self.values_db[i]  # indexing, not `take`: numpy's take is ~5× slower on negative indices
+        step = self.slopes_db[i]
         step *= t
         value += step
         return value

@@ -8,15 +8,17 @@ of uniforms at once and `step` reads one row of the stacked blocks. numpy's Gene
 element, so the values an env sees do not depend on the block length: the blocks are a
 cache, not a change of stream.
 
-All of a step's randomness comes from 6K uniforms per env and is shaped, over the
-whole stacked block at once (where numpy's per-call cost is amortised), by exact methods:
+All of a step's randomness comes from 6K uniforms per env (drawn by SFC64, numpy's fastest
+generator here, in one float64 fill per env and block) and is shaped, over the whole stacked
+block at once (where numpy's per-call cost is amortised), by exact methods:
 - user move: heading 2πu, distance u·u_max·Δt, as (dx, dy);
 - LoS: the elevation above which the link is LoS, p_L⁻¹(u) (inversion: LoS ⟺ u < p_L(θ));
 - shadowing: standard normals by Box–Muller from pairs (u₁, u₂);
 - fading: Exp(1) = −ln(1 − u) by inversion, and from it the NLoS gain and the coupled LoS
   Nakagami-m gain in dB (`uavbs.fading`).
-The Box–Muller radius and Exp(1) come from float64 uniforms (53 bits), so the tails are
-kept: |z| reaches 8.6 σ and Exp(1) values go down to 1e-16; the rest uses float32 (24 bits).
+The Box–Muller radius and Exp(1) use the float64 uniforms (53 bits), so the tails are kept:
+|z| reaches 8.6 σ and Exp(1) values go down to 1e-16; the rest is rounded to float32 (24 bits;
+a u rounded up to 1 is a user step of the full length, or a sure NLoS, as u → 1 would be).
 """
 
 from __future__ import annotations
@@ -27,12 +29,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from uavbs.fading import fading_db_from_log
+from uavbs.fading import DB_PER_NEPER, nakagami_table
 from uavbs.radio import ChannelDraws, RadioParams, los_elevation_threshold
 
-# Generators spawned per env, in this order; each block has its own, so that how far a
-# block is filled never shifts another block's values.
-_RESET, _STEP32, _STEP64 = range(3)
+# Generators spawned per env, in this order: one for resets, one for the step draws.
+_RESET, _STEP = range(2)
+FORMAT = "sfc64-f64-2"  # the stream layout, kept in `state_dict` so an older checkpoint fails clearly
 _CHUNK_VALUES = 8_192  # values per derivation call: large, but under malloc's mmap threshold
 
 
@@ -59,10 +61,9 @@ class EnvStreams:
         self.block = block or int(np.clip(2**13 // max(1, num_envs), 16, 128))
         b, c, k = num_envs, self.block, num_users
         self._k_even = k + k % 2  # Box–Muller makes normals in pairs
-        # raw uniforms: float32 where 24 bits are plenty (user move, LoS), float64 where the
-        # tails need 53 (Box–Muller radius, Exp(1))
-        self._uniform32 = np.empty((b, c, 3 * k), np.float32)
-        self._uniform = np.empty((b, c, self._k_even + 2 * k))
+        # raw uniforms per step: user move and LoS (3K, used in float32), then the Box–Muller
+        # pairs and the Exp(1) draws (K_even + 2K, used in float64 for their tails)
+        self._uniform = np.empty((b, c, 3 * k + self._k_even + 2 * k))
         self._derived = np.empty((b, c, 8 * k), np.float32)  # dx, dy, los, z, fade ↑↓, delta ↑↓
         self._gens: list[list[np.random.Generator]] = [[] for _ in range(b)]
         self.reset_rngs: list[np.random.Generator] = [np.random.default_rng(0)] * b
@@ -72,50 +73,49 @@ class EnvStreams:
     def seed(self, env_ids: Sequence[int], seeds: Sequence[int | None]) -> None:
         """(Re)seed some envs: fresh generators and a refill of their unread rows."""
         for i, s in zip(env_ids, seeds, strict=True):
-            gens = [np.random.Generator(np.random.PCG64(ch)) for ch in np.random.SeedSequence(s).spawn(3)]
+            reset_seq, step_seq = np.random.SeedSequence(s).spawn(2)
+            gens = [np.random.Generator(np.random.PCG64(reset_seq)), np.random.Generator(np.random.SFC64(step_seq))]
             self.reset_rngs[i] = gens[_RESET]
             self._gens[i] = gens
             if self._cursor < self.block:
                 c = self._cursor
-                self._fill(i, c)
-                self._derive(self._uniform32[i, c:], self._uniform[i, c:], self._derived[i, c:])
-
-    def _fill(self, i: int, start: int) -> None:
-        gens = self._gens[i]
-        gens[_STEP32].random(dtype=np.float32, out=self._uniform32[i, start:])
-        gens[_STEP64].random(out=self._uniform[i, start:])
+                self._gens[i][_STEP].random(out=self._uniform[i, c:])
+                self._derive(self._uniform[i, c:], self._derived[i, c:])
 
     def state_dict(self) -> dict:
         """Generator states, the cached uniforms and the cursor: enough to continue exactly."""
         import torch
 
         return {
+            "format": FORMAT,
             "gens": [[g.bit_generator.state for g in gens] for gens in self._gens],
-            "uniform32": torch.from_numpy(self._uniform32.copy()),
             "uniform": torch.from_numpy(self._uniform.copy()),
             "cursor": self._cursor,
         }
 
     def load_state_dict(self, state: dict) -> None:
+        if state.get("format") != FORMAT or tuple(state["uniform"].shape) != self._uniform.shape:
+            saved = (state.get("format", "pcg64-1"), tuple(state["uniform"].shape))
+            raise ValueError(f"env streams: saved as {saved[0]!r} {saved[1]}; this uavbs reads {FORMAT!r} "
+                             f"{self._uniform.shape} (a checkpoint of another uavbs version or env shape)")  # fmt: skip
         for gens, states in zip(self._gens, state["gens"], strict=True):
             for g, st in zip(gens, states, strict=True):
                 g.bit_generator.state = st
-        self._uniform32[...] = state["uniform32"].numpy()
         self._uniform[...] = state["uniform"].numpy()
         self._cursor = int(state["cursor"])
-        self._derive(self._uniform32, self._uniform, self._derived)
+        self._derive(self._uniform, self._derived)
 
-    def _derive(self, u32: np.ndarray, u64: np.ndarray, out: np.ndarray) -> None:
-        """Shape uniforms [..., 3K] (float32), [..., K_even + 2K] (float64) into the derived
-        inputs [..., 8K], in chunks of rows."""
-        a, b, dst = (x.reshape(-1, x.shape[-1]) for x in (u32, u64, out))
+    def _derive(self, uniform: np.ndarray, out: np.ndarray) -> None:
+        """Shape uniforms [..., 6K + K mod 2] into the derived inputs [..., 8K], in chunks of rows."""
+        a, dst = uniform.reshape(-1, uniform.shape[-1]), out.reshape(-1, out.shape[-1])
         chunk = max(1, _CHUNK_VALUES // self.k)  # each numpy call sees ~chunk·K values
         for lo in range(0, a.shape[0], chunk):
-            self._derive_rows(a[lo : lo + chunk], b[lo : lo + chunk], dst[lo : lo + chunk])
+            self._derive_rows(a[lo : lo + chunk], dst[lo : lo + chunk])
 
-    def _derive_rows(self, u32: np.ndarray, u64: np.ndarray, out: np.ndarray) -> None:
+    def _derive_rows(self, uniform: np.ndarray, out: np.ndarray) -> None:
         k, half = self.k, self._k_even // 2
         f4 = np.float32  # trigonometry in float32: numpy vectorises it there, not in float64
+        u32, u64 = uniform[:, : 3 * k].astype(f4), uniform[:, 3 * k :]
         heading = u32[:, :k] * f4(2 * math.pi)
         dist = u32[:, k : 2 * k] * f4(self.user_step)
         np.multiply(dist, np.cos(heading), out=out[:, :k])
@@ -131,14 +131,16 @@ class EnvStreams:
         # ln e ∈ [−87, 3.7], inside the fading table's grid, so its clamp can be skipped.
         ln_e = np.log(-np.log1p(-u64[:, 2 * half :])).astype(f4)
         np.maximum(ln_e, f4(-87.0), out=ln_e)
-        out[:, 4 * k : 6 * k], out[:, 6 * k :] = fading_db_from_log(ln_e, self.radio.nakagami_m, clamp=False)
+        np.multiply(ln_e, f4(DB_PER_NEPER), out=out[:, 4 * k : 6 * k])  # the NLoS gain e in dB
+        out[:, 6 * k :] = nakagami_table(self.radio.nakagami_m).los_delta_db(ln_e, clamp=False)
 
     def step_draws(self) -> StepDraws:
         """This step's random inputs, [B, K] views."""
         if self._cursor >= self.block:
-            for i in range(self.num_envs):  # once per `block` steps, not per step
-                self._fill(i, 0)
-            self._derive(self._uniform32, self._uniform, self._derived)
+            uniform = self._uniform
+            for i, gens in enumerate(self._gens):  # once per `block` steps, not per step
+                gens[_STEP].random(out=uniform[i])
+            self._derive(uniform, self._derived)
             self._cursor = 0
         d = self._derived[:, self._cursor]
         self._cursor += 1
