@@ -1,5 +1,6 @@
 """The batched UAV-BS env: API, dynamics, telemetry, seeding and the statistics it produces."""
 
+import io
 import math
 
 import gymnasium as gym
@@ -259,3 +260,26 @@ def test_stream_values_do_not_depend_on_the_block_length():
             rows.append(np.concatenate([d.user_dx, d.user_dy, *d.channel], axis=1))
         runs.append(np.stack(rows))
     np.testing.assert_array_equal(runs[0], runs[1])
+
+
+def test_state_dict_resumes_exactly_and_refuses_another_stream_format():
+    import torch
+
+    env = UAVBSVectorEnv(3)
+    env.reset(seed=2)
+    for _ in range(40):  # mid-block: the cached uniforms and the cursor matter
+        env.step(np.full((3, 3), 0.2))
+    saved = env.state_dict()
+    buf = io.BytesIO()
+    torch.save(saved, buf)
+    buf.seek(0)
+    loaded = torch.load(buf, weights_only=True)  # checkpoints are read this way
+    want = [env.step(np.full((3, 3), -0.3))[1] for _ in range(60)]  # crosses a block refill
+    other = UAVBSVectorEnv(3)
+    other.reset(seed=99)
+    other.load_state_dict(loaded)
+    got = [other.step(np.full((3, 3), -0.3))[1] for _ in range(60)]
+    np.testing.assert_array_equal(np.stack(got), np.stack(want))
+    old = dict(loaded, streams={k: v for k, v in loaded["streams"].items() if k != "format"})
+    with pytest.raises(ValueError, match="env streams: saved as 'pcg64-1'"):
+        UAVBSVectorEnv(3).load_state_dict(old)

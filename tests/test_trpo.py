@@ -164,6 +164,28 @@ def _bandit_batch(policy, n=2000, seed=0):
     return Batch(obs, act, logp, reward, ones, ~ones, ~ones, obs, torch.arange(n))
 
 
+def test_concurrent_value_fit_gives_the_same_numbers_as_sequential():
+    """With 2 torch threads the value fit runs in a second thread; every number must be as
+    with 1 thread in turn (disjoint state, own generators), and the thread count restored."""
+    threads = torch.get_num_threads()
+    out = {}
+    try:
+        for mode, n in (("sequential", 1), ("concurrent", 2)):
+            torch.set_num_threads(n)
+            learner = TRPOLearner(3, 2, TRPOConfig(hidden_sizes=(32, 32), fvp_fraction=0.5, fvp_min_states=10), seed=4)
+            stats = [learner.update(_bandit_batch(learner.policy, seed=s)).as_dict() for s in range(3)]
+            assert torch.get_num_threads() == n
+            out[mode] = (stats, flat_params(learner.policy), flat_params(learner.value))
+    finally:
+        torch.set_num_threads(threads)
+    (s_seq, p_seq, v_seq), (s_con, p_con, v_con) = out["sequential"], out["concurrent"]
+    assert all(a["accepted"] for a in s_seq)
+    for a, b in zip(s_seq, s_con, strict=True):
+        assert {k: v for k, v in a.items() if not k.startswith("time")} == {
+            k: v for k, v in b.items() if not k.startswith("time")}  # fmt: skip
+    assert torch.equal(p_seq, p_con) and torch.equal(v_seq, v_con)
+
+
 def test_accepted_step_respects_kl_and_nan_batch_changes_nothing():
     learner = TRPOLearner(3, 2, TRPOConfig(hidden_sizes=(32, 32), max_kl=0.01))
     batch = _bandit_batch(learner.policy)

@@ -176,6 +176,7 @@ def bench_trpo(iterations: int = 3, threads: int = 1) -> list[dict[str, object]]
         ("uavbs (FVP on 10% of the batch)", {"fvp_fraction": 0.1}),
         ("uavbs (FVP on 10%, bfloat16 value fit)", {"fvp_fraction": 0.1, "value_matmul": "bfloat16"}),
         ("uavbs (FVP on 10%, bfloat16 FVP and value fit)", FAST),
+        ("uavbs (the same, λ-returns, free σ)", {**FAST, "value_target": "lambda_returns", "log_std": "parameter"}),
     ):
         tr = LocalTrainer(_paper_trial(**extra))
         torch.set_num_threads(threads)

@@ -129,6 +129,9 @@ class TRPOConfig(_Frozen):
     value_matmul: Literal["float32", "bfloat16"] = Field(
         "float32", description="value fit: hidden-to-hidden matmuls in bfloat16 (mixed precision) or float32"
     )
+    concurrent_value_fit: bool = Field(
+        True, description="with ≥ 2 torch threads, fit V in a second thread during the policy step (same numbers)"
+    )
     value_target: Literal["returns", "lambda_returns"] = Field(
         "returns", description="V regresses the paper's rewards-to-go R̂, or the λ-returns Â + V (lower variance)"
     )

@@ -97,7 +97,7 @@ class LearnerActor:
         lr = self.learner
         return {"policy": lr.policy.state_dict(), "value": lr.value.state_dict(),
                 "value_opt": lr.value_opt.state_dict(), "generator": lr.generator.get_state(),
-                "version": self.version}  # fmt: skip
+                "value_generator": lr.value_generator.get_state(), "version": self.version}  # fmt: skip
 
     def load_state_dict(self, sd: dict[str, Any]) -> None:
         lr = self.learner
@@ -105,6 +105,7 @@ class LearnerActor:
         lr.value.load_state_dict(sd["value"])
         lr.value_opt.load_state_dict(sd["value_opt"])
         lr.generator.set_state(sd["generator"])
+        lr.value_generator.set_state(sd["value_generator"])
         self.version = int(sd["version"])
         self._weights_ref = [ray.put(lr.policy_state())]
 

@@ -38,6 +38,13 @@ FORMAT = "sfc64-f64-2"  # the stream layout, kept in `state_dict` so an older ch
 _CHUNK_VALUES = 8_192  # values per derivation call: large, but under malloc's mmap threshold
 
 
+def _plain(state: dict) -> dict:
+    """A bit generator's state with its arrays (SFC64 keeps a uint64[4]) as lists of ints, so
+    that checkpoints load with `torch.load(weights_only=True)`; the setters accept lists."""
+    return {k: _plain(v) if isinstance(v, dict) else v.tolist() if isinstance(v, np.ndarray) else v
+            for k, v in state.items()}  # fmt: skip
+
+
 class StepDraws(NamedTuple):
     """One step's random inputs, [B, K] each (views into the stream's block)."""
 
@@ -88,7 +95,7 @@ class EnvStreams:
 
         return {
             "format": FORMAT,
-            "gens": [[g.bit_generator.state for g in gens] for gens in self._gens],
+            "gens": [[_plain(g.bit_generator.state) for g in gens] for gens in self._gens],
             "uniform": torch.from_numpy(self._uniform.copy()),
             "cursor": self._cursor,
         }

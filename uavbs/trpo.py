@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from typing import NamedTuple
 
@@ -403,7 +404,8 @@ class TRPOLearner:
         self.policy = GaussianPolicy(obs_dim, act_dim, cfg)
         self.value = ValueNet(obs_dim, cfg)
         self.value_opt = torch.optim.Adam(self.value.parameters(), lr=cfg.value_lr, fused=True)
-        self.generator = torch.Generator().manual_seed(seed + 1)
+        self.generator = torch.Generator().manual_seed(seed + 1)  # the policy step's (FVP subsample)
+        self.value_generator = torch.Generator().manual_seed(seed + 2)  # the value fit's minibatches
 
     def update(self, batch: Batch) -> UpdateStats:
         cfg, stats = self.cfg, UpdateStats()
@@ -432,19 +434,38 @@ class TRPOLearner:
             return stats
         stats.time_gae = time.perf_counter() - t0
 
-        t1 = time.perf_counter()
-        self._policy_step(batch, adv, stats)
-        stats.time_policy = time.perf_counter() - t1
-
-        t2 = time.perf_counter()
+        # Given Â and R̂, the policy step and the value fit touch disjoint state (policy vs value
+        # net, optimiser, generator), so with two or more torch threads they can run at once,
+        # one thread each: measured faster than running each on both threads in turn.
         self.value.update_stats(returns)
-        stats.value_loss_before, stats.value_loss_after = fit_value(
-            self.value, self.value_opt, batch.obs, returns, cfg.value_epochs, cfg.value_minibatch,
-            self.generator, predictions=values, low=None if cfg.value_matmul == "float32" else torch.bfloat16,
-        )  # fmt: skip
+        low = None if cfg.value_matmul == "float32" else torch.bfloat16
+
+        def value_fit() -> tuple[float, float, float]:
+            t = time.perf_counter()
+            v, opt, gen = self.value, self.value_opt, self.value_generator
+            before, after = fit_value(v, opt, batch.obs, returns, cfg.value_epochs, cfg.value_minibatch, gen,
+                                      predictions=values, low=low)  # fmt: skip
+            return before, after, time.perf_counter() - t
+
+        threads = torch.get_num_threads()
+        t1 = time.perf_counter()
+        if cfg.concurrent_value_fit and threads >= 2:
+            torch.set_num_threads(1)  # process-wide: both threads' ops run single-threaded
+            try:
+                with ThreadPoolExecutor(1, thread_name_prefix="uavbs-value-fit") as pool:
+                    fit = pool.submit(value_fit)
+                    self._policy_step(batch, adv, stats)
+                    stats.time_policy = time.perf_counter() - t1
+                    before, after, stats.time_value = fit.result()
+            finally:
+                torch.set_num_threads(threads)
+        else:
+            self._policy_step(batch, adv, stats)
+            stats.time_policy = time.perf_counter() - t1
+            before, after, stats.time_value = value_fit()
+        stats.value_loss_before, stats.value_loss_after = before, after
         var = float(returns.var())
         stats.explained_variance = 1.0 - float((returns - values).var()) / var if var > 0 else 0.0
-        stats.time_value = time.perf_counter() - t2
         return stats
 
     def _policy_step(self, batch: Batch, adv: torch.Tensor, stats: UpdateStats) -> None:
