@@ -172,7 +172,8 @@ def test_concurrent_value_fit_gives_the_same_numbers_as_sequential():
     try:
         for mode, n in (("sequential", 1), ("concurrent", 2)):
             torch.set_num_threads(n)
-            learner = TRPOLearner(3, 2, TRPOConfig(hidden_sizes=(32, 32), fvp_fraction=0.5, fvp_min_states=10), seed=4)
+            cfg = TRPOConfig(hidden_sizes=(32, 32), fvp_fraction=0.5, fvp_min_states=10, concurrent_value_fit=True)
+            learner = TRPOLearner(3, 2, cfg, seed=4)
             stats = [learner.update(_bandit_batch(learner.policy, seed=s)).as_dict() for s in range(3)]
             assert torch.get_num_threads() == n
             out[mode] = (stats, flat_params(learner.policy), flat_params(learner.value))

@@ -83,9 +83,11 @@ def print_env_table(rows: list[dict[str, float]]) -> None:
 # ----------------------------------------------------------------------------- TRPO vs sb3-contrib
 
 
-# The speed options together: the FVP on a tenth of the batch and the big matmuls of the FVP
-# and of the value fit in bfloat16 (mixed precision); `uavbs bench learning` checks what they cost.
-FAST: dict[str, object] = {"fvp_fraction": 0.1, "fvp_matmul": "bfloat16", "value_matmul": "bfloat16"}
+# The speed options together: the FVP on a tenth of the batch, the big matmuls of the FVP and
+# of the value fit in bfloat16 (mixed precision), and (with ≥ 2 threads) the value fit beside
+# the policy step; `uavbs bench learning` checks what they cost.
+FAST: dict[str, object] = {"fvp_fraction": 0.1, "fvp_matmul": "bfloat16", "value_matmul": "bfloat16",
+                           "concurrent_value_fit": True}  # fmt: skip
 
 
 def _paper_trial(**trpo: object) -> object:
@@ -175,8 +177,8 @@ def bench_trpo(iterations: int = 3, threads: int = 1) -> list[dict[str, object]]
         ("uavbs (FVP on 20% of the batch)", {"fvp_fraction": 0.2}),
         ("uavbs (FVP on 10% of the batch)", {"fvp_fraction": 0.1}),
         ("uavbs (FVP on 10%, bfloat16 value fit)", {"fvp_fraction": 0.1, "value_matmul": "bfloat16"}),
-        ("uavbs (FVP on 10%, bfloat16 FVP and value fit)", FAST),
-        ("uavbs (the same, λ-returns, free σ)", {**FAST, "value_target": "lambda_returns", "log_std": "parameter"}),
+        ("uavbs (FAST: FVP on 10%, bfloat16 FVP and value fit, concurrent)", FAST),
+        ("uavbs (FAST, λ-returns, free σ)", {**FAST, "value_target": "lambda_returns", "log_std": "parameter"}),
     ):
         tr = LocalTrainer(_paper_trial(**extra))
         torch.set_num_threads(threads)

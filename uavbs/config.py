@@ -130,7 +130,9 @@ class TRPOConfig(_Frozen):
         "float32", description="value fit: hidden-to-hidden matmuls in bfloat16 (mixed precision) or float32"
     )
     concurrent_value_fit: bool = Field(
-        True, description="with ≥ 2 torch threads, fit V in a second thread during the policy step (same numbers)"
+        False,
+        description="with ≥ 2 torch threads, fit V in a second thread during the policy step, each on one "
+        "thread (same numbers; faster when the two take similar time, e.g. fvp_fraction 0.1)",
     )
     value_target: Literal["returns", "lambda_returns"] = Field(
         "returns", description="V regresses the paper's rewards-to-go R̂, or the λ-returns Â + V (lower variance)"
