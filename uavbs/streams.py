@@ -143,11 +143,13 @@ class EnvStreams:
 
     def step_draws(self) -> StepDraws:
         """This step's random inputs, [B, K] views."""
-        if self._cursor >= self.block:
-            uniform = self._uniform
-            for i, gens in enumerate(self._gens):  # once per `block` steps, not per step
-                gens[_STEP].random(out=uniform[i])
-            self._derive(uniform, self._derived)
+        if self._cursor >= self.block:  # once per `block` steps, not per step
+            # fill and derive a few envs at a time, so the uniforms are shaped while still in cache
+            per = max(1, _CHUNK_VALUES // (self.k * self.block))
+            for lo in range(0, self.num_envs, per):
+                for i in range(lo, min(lo + per, self.num_envs)):
+                    self._gens[i][_STEP].random(out=self._uniform[i])
+                self._derive(self._uniform[lo : lo + per], self._derived[lo : lo + per])
             self._cursor = 0
         d = self._derived[:, self._cursor]
         self._cursor += 1
