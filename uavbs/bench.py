@@ -34,6 +34,7 @@ def bench_env(batch_sizes: tuple[int, ...] = (1, 16, 256, 4096), loop_envs: int 
     import torch
 
     from uavbs.env import UAVBSEnv, UAVBSVectorEnv
+    from uavbs.streams import EnvStreams
 
     torch.set_num_threads(1)
     rows = []
@@ -50,7 +51,17 @@ def bench_env(batch_sizes: tuple[int, ...] = (1, 16, 256, 4096), loop_envs: int 
                 env.step(actions[i % 64])
             return steps * b
 
-        rows.append({"mode": "vector", "batch": b, "steps_per_s": _median_rate(run, repeats)})
+        # the random inputs alone (a separate stream object of the same shape, the same calls)
+        streams = EnvStreams(b, env.cfg.num_users, env.radio, env.cfg.user_speed * env.cfg.dt)
+
+        def draws(streams: EnvStreams = streams, steps: int = steps) -> int:
+            for _ in range(steps):
+                streams.step_draws()
+            return steps
+
+        rate, draw_rate = _median_rate(run, repeats), _median_rate(draws, repeats)
+        rows.append({"mode": "vector", "batch": b, "steps_per_s": rate, "step_us": 1e6 * b / rate,
+                     "draws_us": 1e6 / draw_rate})  # fmt: skip
     singles = [UAVBSEnv() for _ in range(loop_envs)]
     for i, e in enumerate(singles):
         e.reset(seed=i)
@@ -70,10 +81,11 @@ def bench_env(batch_sizes: tuple[int, ...] = (1, 16, 256, 4096), loop_envs: int 
 
 def print_env_table(rows: list[dict[str, float]]) -> None:
     loop = rows[-1]["steps_per_s"]
-    print("| mode | batch | env-steps/s | × loop |")
-    print("|---|---:|---:|---:|")
+    print("| mode | batch | env-steps/s | × loop | µs per step | of which random inputs |")
+    print("|---|---:|---:|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['mode']} | {r['batch']} | {r['steps_per_s']:,.0f} | {r['steps_per_s'] / loop:.1f} |")
+        parts = f"{r['step_us']:,.0f} | {r['draws_us']:,.0f}" if "step_us" in r else "— | —"
+        print(f"| {r['mode']} | {r['batch']} | {r['steps_per_s']:,.0f} | {r['steps_per_s'] / loop:.1f} | {parts} |")
     at256 = next((r["steps_per_s"] for r in rows if r["batch"] == 256 and r["mode"] == "vector"), None)
     if at256:
         print(f"\ntarget at B=256: ≥ 800,000 env-steps/s and ≥ 30× the loop; "
