@@ -125,6 +125,22 @@ def test_same_seed_same_metrics_and_checkpoint_resume_is_exact(tmp_path):
     assert _strip(resumed) == _strip(runs[0][2:])
 
 
+def test_checkpoint_of_another_stream_format_is_one_clear_error(tmp_path):
+    cfg = _cfg(workers=1, iterations=2)
+    trial = RayTrial(cfg, checkpoint_dir=str(tmp_path / "run"))
+    try:
+        trial.run()
+    finally:
+        trial.shutdown()
+    state = torch.load(tmp_path / "run" / "checkpoint_000002.pt", weights_only=True)
+    del state["workers"][0]["env"]["streams"]["format"]  # as written by an older uavbs
+    old = tmp_path / "old" / "checkpoint_000002.pt"
+    old.parent.mkdir()
+    torch.save(state, old)
+    with pytest.raises(CheckpointError, match=rf"{old}: cannot be restored: env streams: saved as 'pcg64-1'"):
+        RayTrial(cfg, checkpoint_dir=str(tmp_path / "resumed"), resume_from=str(old))  # refused before any work
+
+
 def test_killed_worker_is_restarted_and_no_row_is_lost(tmp_path):
     cfg = _cfg(workers=2, iterations=3)
     trial = RayTrial(cfg, worker_cls=CrashingWorker)

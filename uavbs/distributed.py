@@ -21,7 +21,7 @@ import torch
 from ray.exceptions import ActorUnavailableError, GetTimeoutError, RayActorError, RayTaskError
 
 from uavbs import schema as S
-from uavbs.checkpoint import load_checkpoint, save_checkpoint
+from uavbs.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from uavbs.config import TrialConfig
 from uavbs.sampler import Sampler
 from uavbs.trainer import iteration_row, split_batch, worker_seed
@@ -101,6 +101,8 @@ class LearnerActor:
 
     def load_state_dict(self, sd: dict[str, Any]) -> None:
         lr = self.learner
+        if "value_generator" not in sd:
+            raise ValueError("learner state: no 'value_generator' (a checkpoint of an older uavbs version)")
         lr.policy.load_state_dict(sd["policy"])
         lr.value.load_state_dict(sd["value"])
         lr.value_opt.load_state_dict(sd["value_opt"])
@@ -147,7 +149,11 @@ class RayTrial:
         self.iteration = 0
         self.env_steps = 0
         if resume_from:
-            self._restore(resume_from)
+            try:
+                self._restore(resume_from)
+            except BaseException:
+                self.shutdown()  # no actors left behind by a refused checkpoint
+                raise
 
     # ------------------------------------------------------------------ faults
 
@@ -253,8 +259,13 @@ class RayTrial:
     def _restore(self, path: str) -> None:
         state = load_checkpoint(path, expect_workers=len(self.slots))
         self.iteration, self.env_steps = int(state["iteration"]), int(state["env_steps"])
-        ray.get(self.learner.load_state_dict.remote(state["learner"]))
-        ray.get([s.actor.load_state_dict.remote(w) for s, w in zip(self.slots, state["workers"], strict=True)])
+        try:
+            ray.get(self.learner.load_state_dict.remote(state["learner"]))
+            ray.get([s.actor.load_state_dict.remote(w) for s, w in zip(self.slots, state["workers"], strict=True)])
+        except ray.exceptions.RayTaskError as err:  # a state the actors refuse: say which file
+            if not isinstance(err.cause, ValueError | KeyError):
+                raise
+            raise CheckpointError(f"{path}: cannot be restored: {err.cause}") from None
 
     def shutdown(self) -> None:
         for s in self.slots:
