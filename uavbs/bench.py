@@ -131,8 +131,8 @@ class _PassThroughActions:
 def make_sb3(env_id: str, n_envs: int, n_steps: int, seed: int, gamma: float = 0.99, lam: float = 0.94,
              max_kl: float = 0.02, hidden: tuple[int, ...] = (400, 300),
              env_kwargs: dict | None = None) -> object:  # fmt: skip
-    """sb3-contrib TRPO with uavbs's settings: same nets (tanh), δ, λ, γ, CG 10/0.1, line search
-    0.8/10, value fit 5 epochs of minibatch 256 at lr 1e-3, normalised advantages."""
+    """sb3-contrib TRPO with uavbs's settings: same nets (tanh), δ (on the same mean KL), λ, γ, CG
+    10/0.1, line search 0.8/10, value fit 5 epochs of minibatch 256 at lr 1e-3, normalised advantages."""
     import gymnasium as gym
     import torch
     from sb3_contrib import TRPO
@@ -147,7 +147,12 @@ def make_sb3(env_id: str, n_envs: int, n_steps: int, seed: int, gamma: float = 0
 
     venv = DummyVecEnv([one] * n_envs)
     venv.seed(seed)
-    return TRPO("MlpPolicy", venv, n_steps=n_steps, batch_size=256, gamma=gamma, gae_lambda=lam, target_kl=max_kl,
+    # sb3-contrib's TRPO constrains kl_divergence(new, old).mean() over an [N, d] tensor of
+    # per-dimension KLs, i.e. the mean KL divided by the action dimension d (its Fisher on a
+    # log-std is 2/d, not 2). target_kl = δ/d makes both bound the same mean KL δ.
+    kl_dims = int(np.prod(venv.action_space.shape))
+    return TRPO("MlpPolicy", venv, n_steps=n_steps, batch_size=256, gamma=gamma, gae_lambda=lam,
+                target_kl=max_kl / kl_dims,
                 cg_max_steps=10, cg_damping=0.1, line_search_shrinking_factor=0.8, line_search_max_iter=10,
                 n_critic_updates=5, learning_rate=1e-3, normalize_advantage=True, seed=seed, device="cpu",
                 policy_kwargs={"net_arch": {"pi": list(hidden), "vf": list(hidden)},
@@ -237,7 +242,7 @@ def learning_curves(env_id: str, seeds: int, iterations: int, n_steps: int, n_en
 
     out: list[dict[str, object]] = []
     for seed in range(seeds):
-        for label, extra in (variants or {"uavbs": {}}).items():
+        for label, extra in (variants if variants is not None else {"uavbs": {}}).items():
             cfg = TrialConfig.model_validate({
                 "seed": seed, "env": env_kwargs or {},
                 "rollout": {"env_id": env_id, "num_workers": 1, "num_envs_per_worker": n_envs},

@@ -38,11 +38,13 @@ def run_learning_comparison(out: str, seeds: int = 3, only: str | None = None) -
     existing learning.csv (to add a variant without re-running the others)."""
     outdir = Path(out)
     outdir.mkdir(parents=True, exist_ok=True)
-    variants = {only: VARIANTS[only]} if only else VARIANTS
+    if only and only != "sb3-contrib" and only not in VARIANTS:
+        raise ValueError(f"--only: unknown variant {only!r}; valid: {', '.join([*VARIANTS, 'sb3-contrib'])}")
+    variants = {} if only == "sb3-contrib" else {only: VARIANTS[only]} if only else VARIANTS
     frames = []
     for env_id, iters, n_steps, n_envs, gamma, lam, kwargs in TASKS:
         df = pd.DataFrame(learning_curves(env_id, seeds, iters, n_steps, n_envs, gamma, lam, kwargs,
-                                          variants=variants, sb3=only is None))  # fmt: skip
+                                          variants=variants, sb3=only in (None, "sb3-contrib")))  # fmt: skip
         df["task"] = env_id
         frames.append(df)
         print(f"{env_id}: done", flush=True)
