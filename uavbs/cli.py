@@ -208,7 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--threads", type=int, default=1, help="trpo: torch threads for both implementations")
     b.add_argument("--seeds", type=int, default=3, help="learning: seeds per curve")
     b.add_argument("--out", default="docs", help="learning: where the CSV and PNG go")
-    b.add_argument("--only", help="learning: run just this uavbs variant (or sb3-contrib) and merge it into learning.csv")
+    b.add_argument("--only", help="learning: run just this uavbs variant (or sb3-contrib), merged into learning.csv")
     b.set_defaults(func=_cmd_bench)
     o = sub.add_parser("oracle", help="oracle vs heuristic hover for the four radios")
     o.add_argument("--draws", type=int, default=5, help="user placements per radio")
