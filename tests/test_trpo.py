@@ -368,3 +368,27 @@ def test_fvp_subsample_has_its_fraction_and_floor(monkeypatch, fraction, floor, 
     learner = TRPOLearner(3, 2, TRPOConfig(hidden_sizes=(16,), fvp_fraction=fraction, fvp_min_states=floor))
     learner.update(_bandit_batch(learner.policy, n=2000))
     assert seen == [want]
+
+
+def test_orthogonal_init_has_the_baselines_gains():
+    # init: orthogonal -> trunk W·Wᵀ = 2·I (gain √2), policy mean head gain 0.01, value head 1,
+    # zero biases; the default keeps PyTorch's init (not orthogonal).
+    from uavbs.nets import ValueNet
+
+    cfg = TRPOConfig(hidden_sizes=(16, 8), init="orthogonal", log_std="parameter")
+    torch.manual_seed(0)
+    policy, value = GaussianPolicy(20, 3, cfg), ValueNet(20, cfg)
+
+    def gram(w: torch.Tensor) -> torch.Tensor:  # rows are orthonormal·gain when rows ≤ cols
+        return w @ w.T if w.shape[0] <= w.shape[1] else w.T @ w
+
+    for net in (policy.trunk, value.trunk):
+        for layer in (m for m in net if isinstance(m, torch.nn.Linear)):
+            n = min(layer.weight.shape)
+            torch.testing.assert_close(gram(layer.weight), 2.0 * torch.eye(n), atol=1e-5, rtol=0)
+            assert torch.count_nonzero(layer.bias) == 0
+    torch.testing.assert_close(gram(policy.mean.weight), 1e-4 * torch.eye(3), atol=1e-9, rtol=0)
+    torch.testing.assert_close(gram(value.head.weight), torch.eye(1), atol=1e-6, rtol=0)
+    default = GaussianPolicy(20, 3, TRPOConfig(hidden_sizes=(16, 8)))
+    w = default.trunk[0].weight
+    assert not torch.allclose(w @ w.T, (w @ w.T).diag().mean() * torch.eye(16), atol=1e-2)

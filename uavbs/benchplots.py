@@ -22,14 +22,21 @@ TASKS = (
 
 
 # The SPEC defaults; λ-return value targets (sb3's choice) instead of R̂; and also sb3's
-# state-independent log σ; and the speed options (`bench.FAST`: the FVP on 10% of the batch, the
-# FVP's and the value fit's big matmuls in bfloat16) alone and with those two.
+# state-independent log σ (and its orthogonal init); and the speed options (`bench.FAST`: the
+# FVP on 10% of the batch, the FVP's and the value fit's big matmuls in bfloat16) alone and with those.
 VARIANTS = {
     "uavbs": {},
     "uavbs (λ-returns)": {"value_target": "lambda_returns"},
     "uavbs (λ-returns, free σ)": {"value_target": "lambda_returns", "log_std": "parameter"},
     "uavbs (fast: FVP 10%, bf16)": FAST,
     "uavbs (λ-returns, free σ, fast)": {"value_target": "lambda_returns", "log_std": "parameter", **FAST},
+    # all three of sb3's choices (λ-returns, free σ, orthogonal init), with the speed options
+    "uavbs (sb3's choices, fast)": {
+        "value_target": "lambda_returns",
+        "log_std": "parameter",
+        "init": "orthogonal",
+        **FAST,
+    },
 }
 
 
@@ -73,12 +80,35 @@ def run_learning_comparison(out: str, seeds: int = 3, only: str | None = None) -
     return outdir / "learning.png"
 
 
+# Student's t, 97.5% quantile, by degrees of freedom (a two-sided 95% interval)
+_T975 = {1: 12.71, 2: 4.30, 3: 3.18, 4: 2.78, 5: 2.57, 6: 2.45, 7: 2.36, 8: 2.31, 9: 2.26, 10: 2.23}
+
+
 def summarise(data: pd.DataFrame) -> str:
-    """Per task and implementation: the mean over seeds of the last 20% of iterations' returns."""
-    lines = ["| task | implementation | seeds | final return (last 20% of iterations, mean ± std over seeds) |",
-             "|---|---|---:|---|"]  # fmt: skip
-    for (task, impl), g in data.groupby(["task", "impl"], sort=False):
-        cut = g.iteration.max() * 0.8
-        per_seed = g[g.iteration > cut].groupby("seed").episode_return.mean()
-        lines.append(f"| {task} | {impl} | {len(per_seed)} | {per_seed.mean():.1f} ± {per_seed.std():.1f} |")
+    """Per task and implementation, over seeds: the mean of the last 20% of iterations'
+    returns, the mean over all iterations (the area under the curve), and for uavbs rows the
+    difference to sb3-contrib paired by seed (same seeds, so the same env draws) with a 95%
+    t interval: an interval that contains 0 or lies above it means "at least as good"."""
+    lines = ["| task | implementation | seeds | final (last 20%) | all iterations | final − sb3 (95% CI) "
+             "| all − sb3 (95% CI) |", "|---|---|---:|---|---|---|---|"]  # fmt: skip
+
+    def per_seed(g: pd.DataFrame) -> tuple[pd.Series, pd.Series]:
+        final = g[g.iteration > g.iteration.max() * 0.8].groupby("seed").episode_return.mean()
+        return final, g.groupby("seed").episode_return.mean()
+
+    def paired(a: pd.Series, b: pd.Series) -> str:
+        d = (a - b).dropna()
+        if len(d) < 2:
+            return "—"
+        half = _T975.get(len(d) - 1, 1.96) * d.std() / len(d) ** 0.5
+        return f"{d.mean():+.1f} [{d.mean() - half:+.1f}, {d.mean() + half:+.1f}]"
+
+    for task, t in data.groupby("task", sort=False):
+        ref = per_seed(t[t.impl == "sb3-contrib"]) if (t.impl == "sb3-contrib").any() else None
+        for impl, g in t.groupby("impl", sort=False):
+            final, whole = per_seed(g)
+            vs = ref is not None and impl != "sb3-contrib"
+            diff = [paired(final, ref[0]), paired(whole, ref[1])] if vs else ["—", "—"]
+            lines.append(f"| {task} | {impl} | {len(final)} | {final.mean():.1f} ± {final.std():.1f} "
+                         f"| {whole.mean():.1f} ± {whole.std():.1f} | {diff[0]} | {diff[1]} |")  # fmt: skip
     return "\n".join(lines)

@@ -121,6 +121,11 @@ class TRPOConfig(_Frozen):
     log_std: Literal["state", "parameter"] = Field(
         "state", description="log-std head: state-dependent (the paper's) or a free vector (sb3's choice)"
     )
+    init: Literal["torch", "orthogonal"] = Field(
+        "torch",
+        description="weight init: PyTorch's default, or orthogonal with gain √2 (trunks), 0.01 (policy "
+        "heads) and 1 (value head), as sb3 and OpenAI baselines do",
+    )
     log_std_min: float = Field(-20.0, description="log-std clamp, low")
     log_std_max: float = Field(2.0, description="log-std clamp, high")
     value_lr: float = Field(1e-3, gt=0, description="Adam learning rate of the value net")

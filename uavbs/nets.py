@@ -19,6 +19,13 @@ def mlp(sizes: list[int], activation: str) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+def orthogonal_init(trunk: nn.Sequential, head: nn.Linear, head_gain: float) -> None:
+    """Orthogonal weights (gain √2 in the trunk, `head_gain` in the head) and zero biases."""
+    for layer in [*(m for m in trunk if isinstance(m, nn.Linear)), head]:
+        nn.init.orthogonal_(layer.weight, gain=head_gain if layer is head else 2**0.5)
+        nn.init.zeros_(layer.bias)
+
+
 class FreeLogStd(nn.Module):
     """A log-std that does not depend on the state: one learned value per action dimension."""
 
@@ -44,8 +51,10 @@ class GaussianPolicy(nn.Module):
         )
         self.log_std_min, self.log_std_max = cfg.log_std_min, cfg.log_std_max
         # Small heads: the first policy is near N(0, I), whatever the observation scale.
+        if cfg.init == "orthogonal":
+            orthogonal_init(self.trunk, self.mean, 0.01)
         for head in (self.mean, self.log_std):
-            if isinstance(head, nn.Linear):
+            if isinstance(head, nn.Linear) and not (cfg.init == "orthogonal" and head is self.mean):
                 nn.init.normal_(head.weight, std=0.01)
             nn.init.zeros_(head.bias)
 
@@ -68,6 +77,8 @@ class ValueNet(nn.Module):
         super().__init__()
         self.trunk = mlp([obs_dim, *cfg.hidden_sizes], cfg.activation)
         self.head = nn.Linear(cfg.hidden_sizes[-1], 1)
+        if cfg.init == "orthogonal":
+            orthogonal_init(self.trunk, self.head, 1.0)
         self.normalize, self.rate = cfg.value_normalization, cfg.value_norm_rate
         self.register_buffer("ret_mean", torch.zeros(()))
         self.register_buffer("ret_sq", torch.ones(()))  # running E[R²]
