@@ -226,7 +226,11 @@ def test_stream_draws_have_their_distributions():
 
     p = RadioParams.from_name("urban")
     s = EnvStreams(64, 10, p, user_step=1.5)
-    steps = [s.step_draws() for _ in range(300)]
+
+    def copied(d: object) -> object:  # the draws are views into a block that the next refill overwrites
+        return type(d)(*(copied(x) if isinstance(x, tuple) else x.copy() for x in d))
+
+    steps = [copied(s.step_draws()) for _ in range(300)]
     z = np.concatenate([d.channel.z_shadow.ravel() for d in steps]).astype(np.float64)
     n = z.size  # 192 000
     assert abs(z.mean()) < 4 / math.sqrt(n) and z.var() == pytest.approx(1.0, rel=0.02)
@@ -242,24 +246,43 @@ def test_stream_draws_have_their_distributions():
     assert np.mean(theta > thr) == pytest.approx(want, abs=4 * math.sqrt(want * (1 - want) / n))
 
 
-def test_stream_values_do_not_depend_on_the_block_length():
-    # The blocks are a cache: block lengths 5 and 64, with a reseed of env 1 mid-block,
-    # hand out the same numbers.
+def test_stream_values_depend_only_on_the_seed_and_the_steps_since_seeding():
+    # An env reseeded mid-block (spliced in out of phase with the block) and the envs around
+    # it see exactly what single streams seeded the same way see, across several refills; a
+    # reseed of every env mid-block restarts the block.
     from uavbs.streams import EnvStreams
 
     p = RadioParams.from_name("high-rise")
-    runs = []
-    for block in (5, 64):
-        s = EnvStreams(3, 4, p, user_step=1.5, block=block)
-        s.seed(range(3), [10, 11, 12])
-        rows = []
-        for t in range(23):
-            if t == 8:
-                s.seed([1], [99])
-            d = s.step_draws()
-            rows.append(np.concatenate([d.user_dx, d.user_dy, *d.channel], axis=1))
-        runs.append(np.stack(rows))
-    np.testing.assert_array_equal(runs[0], runs[1])
+
+    def rows(d: object, i: int) -> np.ndarray:
+        return np.concatenate([d.user_dx[i], d.user_dy[i], *(x[i] for x in d.channel)])
+
+    def single(seed: int, steps: int, skip: int = 0) -> np.ndarray:
+        s = EnvStreams(1, 4, p, user_step=1.5, block=5)
+        for _ in range(skip):  # a single env stepped a while, then reseeded mid-block
+            s.step_draws()
+        s.seed([0], [seed])
+        return np.stack([rows(s.step_draws(), 0) for _ in range(steps)])
+
+    s = EnvStreams(3, 4, p, user_step=1.5, block=5)
+    s.seed(range(3), [10, 11, 12])
+    got: list[list[np.ndarray]] = [[], [], []]
+    for t in range(23):
+        if t == 8:
+            s.seed([1], [99])
+        d = s.step_draws()
+        for i in range(3):
+            got[i].append(rows(d, i))
+    np.testing.assert_array_equal(np.stack(got[0]), single(10, 23))
+    np.testing.assert_array_equal(np.stack(got[2]), single(12, 23))
+    np.testing.assert_array_equal(np.stack(got[1][8:]), single(99, 15))
+    np.testing.assert_array_equal(np.stack(got[1][:8]), single(11, 8))
+    np.testing.assert_array_equal(single(99, 15, skip=3), single(99, 15))
+    # and the splice survives a checkpoint
+    s2 = EnvStreams(3, 4, p, user_step=1.5, block=5)
+    s2.load_state_dict(s.state_dict())
+    for _ in range(12):
+        np.testing.assert_array_equal(np.stack(rows(s2.step_draws(), 1)), np.stack(rows(s.step_draws(), 1)))
 
 
 def test_state_dict_resumes_exactly_and_refuses_another_stream_format():

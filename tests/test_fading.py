@@ -45,14 +45,15 @@ def test_quantile_inverts_the_cdf_in_both_tails(m):
 
 
 @pytest.mark.parametrize("m", [0.5, 3.7, 10.0])
-def test_float32_table_is_within_1e4_db_of_the_exact_quantile(m):
+def test_float32_table_is_within_1e3_db_of_the_exact_quantile(m):
     e = np.random.default_rng(0).standard_exponential(50_000).astype(np.float32)
     e = np.concatenate([e, np.float32([1e-30, 1e-8, 30.0])])
     nlos_db, delta_db = fading_db(e, m)
     assert nlos_db.dtype == np.float32
     exact_los_db = 10 * np.log10(gamma_quantile_from_exp(m, e.astype(np.float64)) / m)
     np.testing.assert_allclose(nlos_db, 10 * np.log10(e.astype(np.float64)), atol=2e-5)
-    assert np.max(np.abs(nlos_db + delta_db - exact_los_db)) < 1e-4
+    err = np.abs(nlos_db + delta_db - exact_los_db)
+    assert np.max(err) < 1e-3 and np.mean(err) < 3e-4  # nearest of 2¹⁸ points: 3.5e-4 neper apart
 
 
 def test_los_gain_is_unit_mean_gamma_distributed():

@@ -56,6 +56,7 @@ class EnvState:
     t: np.ndarray  # [B] slots elapsed in the episode
     rss_hist: np.ndarray  # [B, n, K] float32 normalised RSS, newest last
     last_action: np.ndarray  # [B, 3] the executed (clipped) action
+    inside: np.ndarray  # [B, K] bool: the user is in the cluster disk (then its walk is reflected at the rim)
 
 
 def observation_size(cfg: EnvConfig) -> int:
@@ -78,8 +79,9 @@ class UAVBSVectorEnv(VectorEnv):
         c = self.cfg
         self._lo = np.array([-c.area_half_width, -c.area_half_width, c.h_min])
         self._hi = np.array([c.area_half_width, c.area_half_width, c.h_max])
+        self._lo_col, self._hi_col = self._lo[:, None], self._hi[:, None]  # for [3, B] arrays
         self._center = np.array(c.cluster_center, dtype=float)
-        self._angle_scale = np.array([math.pi, math.pi / 2])  # action → (azimuth, polar) − offset
+        self._angle_scale = np.array([[math.pi], [math.pi / 2]])  # action → (azimuth, polar) − offset
         self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (observation_size(c),), np.float32)
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
@@ -88,10 +90,12 @@ class UAVBSVectorEnv(VectorEnv):
         k, n = c.num_users, c.history
         self.state = EnvState(
             np.zeros((num_envs, 3)), np.zeros((num_envs, k, 2)), np.zeros(num_envs, np.int64),
-            np.zeros((num_envs, n, k), np.float32), np.zeros((num_envs, 3)),
+            np.zeros((num_envs, n, k), np.float32), np.zeros((num_envs, 3)), np.zeros((num_envs, k), bool),
         )  # fmt: skip
         self._r_both = np.empty((2, num_envs, k), np.float32)  # r of agent and heuristic links
         self._h_both = np.empty((2, num_envs, 1), np.float32)  # their heights
+        # what is summed over the users, in one einsum: both rates, the uplink SNR in dB and linear
+        self._per_user = np.empty((4, num_envs, k), np.float32)
         self._needs_reset = True
 
     # ------------------------------------------------------------------ reset
@@ -147,27 +151,31 @@ class UAVBSVectorEnv(VectorEnv):
         """Draw new users, UAV start and the first RSS for envs `ids`: the per-env draws
         loop (each env has its own generator), the link arithmetic runs once for all."""
         c, s, k, n = self.cfg, self.state, self.cfg.num_users, len(ids)
-        draws = np.empty((n, 6, k))  # per env: user radius, user angle, then the channel's four
+        # one uniform fill per env (the per-env calls are the loop's cost), shaped for all at
+        # once: user radius and angle, LoS, the two Box–Muller halves, the two fading draws
+        # ([7, K] per env), then the UAV start (3, used when `start` is random)
+        draws = np.empty((n, 7 * k + 3))
         for j, i in enumerate(ids):
-            rng = self.streams.reset_rngs[i]
-            # users uniform in the disk: radius R·sqrt(U), angle 2πU
-            draws[j, 0], draws[j, 1] = rng.random(k), rng.random(k)
-            if uav is not None:
-                s.uav[i] = uav[i]
-            elif c.start == "random":
-                s.uav[i] = self._lo + (self._hi - self._lo) * rng.random(3)
-            else:
-                s.uav[i] = c.start
-            draws[j, 2], draws[j, 3] = rng.random(k), rng.standard_normal(k)
-            draws[j, 4], draws[j, 5] = rng.standard_exponential(k), rng.standard_exponential(k)
-        rad, ang = c.cluster_radius * np.sqrt(draws[:, 0]), 2 * math.pi * draws[:, 1]
+            self.streams.reset_rngs[i].random(out=draws[j])
+        u = draws[:, : 7 * k].reshape(n, 7, k)
+        if uav is not None:
+            s.uav[ids] = uav[ids]
+        elif c.start == "random":
+            s.uav[ids] = self._lo + (self._hi - self._lo) * draws[:, 7 * k :]
+        else:
+            s.uav[ids] = c.start
+        # users uniform in the disk: radius R·sqrt(U), angle 2πU
+        rad, ang = c.cluster_radius * np.sqrt(u[:, 0]), 2 * math.pi * u[:, 1]
         drawn = self._center + np.stack([rad * np.cos(ang), rad * np.sin(ang)], -1)
         s.users[ids] = drawn if users is None else users[ids]
+        rel = s.users[ids] - self._center
+        s.inside[ids] = np.einsum("ijk,ijk->ij", rel, rel) <= c.cluster_radius**2
         start = s.uav[ids]
         r = np.hypot(s.users[ids, :, 0] - start[:, 0:1], s.users[ids, :, 1] - start[:, 1:2])
+        z = np.sqrt(-2.0 * np.log1p(-u[:, 3])) * np.cos(2 * math.pi * u[:, 4])  # Box–Muller
         tiny = np.finfo(np.float64).tiny  # an Exp(1) draw of exactly 0 would be a −inf dB fade
-        up, down = (fading_db(np.maximum(x, tiny), c.nakagami_m) for x in (draws[:, 4], draws[:, 5]))
-        channel = ChannelDraws(los_elevation_threshold(self.radio, draws[:, 2]), draws[:, 3], *up, *down)
+        up, down = (fading_db(np.maximum(-np.log1p(-x), tiny), c.nakagami_m) for x in (u[:, 5], u[:, 6]))
+        channel = ChannelDraws(los_elevation_threshold(self.radio, u[:, 2]), z, *up, *down)
         links = evaluate_links(self.radio, start[:, 2:3], r, channel)
         s.t[ids] = 0
         s.rss_hist[ids] = ((links.snr_db - OBS_OFFSET_DB) / OBS_SCALE_DB)[:, None, :]
@@ -186,77 +194,87 @@ class UAVBSVectorEnv(VectorEnv):
         a = np.asarray(actions, dtype=np.float64).reshape(b, 3)
         if not math.isfinite(a.sum()) and not np.isfinite(a).all():  # the sum is one cheap call
             raise ValueError("actions: must be finite")
-        # -- action: clip to [-1, 1], penalise the overshoot (SPEC §3)
-        over = np.abs(a)
-        over -= 1.0
-        np.maximum(over, 0.0, out=over)
-        speed_violation = over[:, 0]
-        angle_violation = over[:, 1] + over[:, 2]
-        ac = np.minimum(np.maximum(a, -1.0), 1.0)
-        speed = ac[:, 0] * (0.5 * (c.v_max - c.v_min)) + (c.v_min + 0.5 * (c.v_max - c.v_min))
-        angles = ac[:, 1:] * self._angle_scale + self._angle_scale  # azimuth [0, 2π], polar [0, π]
+        # -- action: clip to [-1, 1], penalise the overshoot |a| − 1 (SPEC §3). In [3, B] rows:
+        # numpy broadcasts over contiguous rows ~2× faster than over the columns of [B, 3].
+        at = np.ascontiguousarray(a.T)
+        ac = np.minimum(np.maximum(at, -1.0), 1.0)
+        over = at - ac
+        np.abs(over, out=over)
+        speed_violation = over[0]
+        angle_violation = over[1] + over[2]
+        speed = ac[0] * (0.5 * (c.v_max - c.v_min)) + (c.v_min + 0.5 * (c.v_max - c.v_min))
+        angles = ac[1:] * self._angle_scale + self._angle_scale  # azimuth [0, 2π], polar [0, π]
         sin, cos = np.sin(angles), np.cos(angles)
-        move = np.empty((b, 3))  # in turn: the unit velocity, the displacement, the unclipped
+        move = np.empty((3, b))  # in turn: the unit velocity, the displacement, the unclipped
         # position, and after the clip into the area and the band, the overshoot in metres
-        np.multiply(sin[:, 1], cos[:, 0], out=move[:, 0])
-        np.multiply(sin[:, 1], sin[:, 0], out=move[:, 1])
-        move[:, 2] = cos[:, 1]
-        move *= (speed * c.dt)[:, None]
-        move += s.uav
-        s.uav = np.minimum(np.maximum(move, self._lo), self._hi)
-        move -= s.uav
-        boundary_violation = np.abs(move).sum(-1)
-        boundary_violation /= c.v_max * c.dt
+        np.multiply(sin[1], cos[0], out=move[0])
+        np.multiply(sin[1], sin[0], out=move[1])
+        move[2] = cos[1]
+        move *= speed * c.dt
+        move += s.uav.T
+        uav = np.minimum(np.maximum(move, self._lo_col), self._hi_col)  # [3, B]; the state keeps its .T
+        s.uav = uav.T
+        move -= uav
+        np.abs(move, out=move)
+        boundary_violation = np.add(move[0], move[1])
+        boundary_violation += move[2]
+        boundary_violation *= 1.0 / (c.v_max * c.dt)
         # -- users: a random step each, reflected back into the disk at its rim
         step = self.streams.step_draws()
         draws = step.channel
         rel_x = s.users[..., 0] - self._center[0]  # relative to the cluster centre
         rel_y = s.users[..., 1] - self._center[1]
-        radius2 = c.cluster_radius**2
-        r2 = rel_x * rel_x
-        r2 += rel_y * rel_y
-        inside_before = r2 <= radius2
         rel_x += step.user_dx
         rel_y += step.user_dy
         r2 = rel_x * rel_x
         r2 += rel_y * rel_y
-        out = r2 > radius2
-        out &= inside_before
-        if out.any():  # radial mirror at the rim: r -> 2R - r (only the few users that crossed)
-            rx, ry = rel_x[out], rel_y[out]
-            r_out = np.sqrt(rx * rx + ry * ry)
-            scale = np.maximum(2 * c.cluster_radius - r_out, 0.0) / r_out
-            rel_x[out], rel_y[out] = rx * scale, ry * scale
-            r2[out] = (r_out * scale) ** 2
+        r_user = np.sqrt(r2)
+        # radial mirror at the rim, r -> 2R - r, for the users that were inside and crossed it:
+        # as a scale of every position (1 for the others), cheaper than indexing the few
+        out = r_user > c.cluster_radius
+        out &= s.inside
+        mirror = 2 * c.cluster_radius - r_user
+        np.maximum(mirror, 0.0, out=mirror)
+        mirror /= np.maximum(r_user, 1e-300)
+        mirror -= 1.0
+        mirror *= out
+        mirror += 1.0
+        rel_x *= mirror
+        rel_y *= mirror
+        r_user *= mirror
+        s.inside |= r_user <= c.cluster_radius
         np.add(rel_x, self._center[0], out=s.users[..., 0])
         np.add(rel_y, self._center[1], out=s.users[..., 1])
         # -- channel: agent (row 0) and heuristic (row 1) under the same draws, in float32;
         # the row axis leads, so the [B, K] draws broadcast over it at full speed
         r_both, h_both = self._r_both, self._h_both
-        rel_x -= (s.uav[:, 0] - self._center[0])[:, None]
-        rel_y -= (s.uav[:, 1] - self._center[1])[:, None]
+        uav_x, uav_y = uav[0] - self._center[0], uav[1] - self._center[1]  # relative to the centre
+        rel_x -= uav_x[:, None]
+        rel_y -= uav_y[:, None]
         rel_x *= rel_x
         rel_y *= rel_y
         rel_x += rel_y
         np.sqrt(rel_x, out=r_both[0])
-        np.sqrt(r2, out=r_both[1])
-        h_both[0, :, 0] = s.uav[:, 2]
-        max_r = np.sqrt(r2.max(-1))  # the max of a contiguous float64 row is cheaper
+        r_both[1] = r_user
+        h_both[0, :, 0] = uav[2]
+        max_r = np.ascontiguousarray(r_user.T).max(0)  # a max down [K, B] columns: 3× faster than along rows of K
         height_for_radius(max_r, c.beamwidth, c.h_min, c.h_max, out=h_both[1, :, 0])
         ls = large_scale(radio, h_both, r_both, draws.los_elevation, draws.z_shadow)
-        rates = downlink_rates(radio, ls, draws.fade_down_db, draws.fade_down_los_delta_db, k)
+        per_user = self._per_user
+        rates = downlink_rates(radio, ls, draws.fade_down_db, draws.fade_down_los_delta_db, k, out=per_user[:2])
         agent = LargeScale(ls.los[0], ls.los_f[0], ls.db[0])
         # the heuristic needs no uplink
-        snr_db = uplink_snr_db(radio, agent, draws.fade_up_db, draws.fade_up_los_delta_db)
+        snr_db = uplink_snr_db(radio, agent, draws.fade_up_db, draws.fade_up_los_delta_db, out=per_user[2])
+        np.multiply(snr_db, np.float32(math.log(10) / 10), out=per_user[3])
+        np.exp(per_user[3], out=per_user[3])  # the linear SNR: float32 holds ±380 dB
         # Sums over the K users: einsum's contiguous reduction is ~3× faster than `sum` on rows
         # this short, and (unlike a matmul) sums each row the same way whatever B is.
-        sums = np.einsum("ijk->ij", rates).astype(np.float64)  # [2, B]
+        sums = np.einsum("ijk->ij", per_user).astype(np.float64)  # [4, B]
         sum_rate, heur_sum_rate = sums[0], sums[1]
-        rate = rates[0]
+        rate = rates[0].copy()  # the buffer is rewritten next step
         # -- reward (SPEC §3)
-        snr_lin = np.exp(snr_db * np.float32(math.log(10) / 10))  # float32 holds ±380 dB
-        snr_lin_sum = np.einsum("ij->i", snr_lin).astype(np.float64)
-        rss_term = np.einsum("ij->i", snr_db).astype(np.float64) if c.rss_term == "db" else snr_lin_sum
+        snr_lin_sum = sums[3]
+        rss_term = sums[2] if c.rss_term == "db" else snr_lin_sum
         total = c.snr_weight * rss_term
         total += sum_rate
         delta_a = speed_violation + angle_violation
@@ -267,14 +285,13 @@ class UAVBSVectorEnv(VectorEnv):
             reward = total - c.penalty_coef * delta_a
         # -- bookkeeping, observation
         s.t += 1
-        s.last_action = ac
+        s.last_action = ac.T
         if c.history > 1:
             s.rss_hist[:, :-1] = s.rss_hist[:, 1:].copy()
         np.multiply(snr_db - np.float32(OBS_OFFSET_DB), np.float32(1 / OBS_SCALE_DB), out=s.rss_hist[:, -1])
-        uav = s.uav  # a fresh array every step, so these views stay valid
-        info: dict[str, Any] = {
-            "x": uav[:, 0], "y": uav[:, 1], "h": uav[:, 2],
-            "speed": speed, "distance": np.hypot(uav[:, 0] - self._center[0], uav[:, 1] - self._center[1]),
+        info: dict[str, Any] = {  # `uav` is a fresh array every step, so these views stay valid
+            "x": uav[0], "y": uav[1], "h": uav[2],
+            "speed": speed, "distance": np.hypot(uav_x, uav_y),
             "rss_dbm": snr_db.astype(np.float64) + radio.noise_dbm, "rate": rate, "sum_rate": sum_rate,
             "heuristic_sum_rate": heur_sum_rate, "delta_r": sum_rate / heur_sum_rate,
             "log_sum_snr": np.log10(snr_lin_sum), "speed_violation": speed_violation,

@@ -10,9 +10,8 @@ largest cost of an env step) by a table lookup of a few vectorised operations.
 
 The quantile is computed once per `m` in float64 (series and continued fraction for the
 regularised incomplete gamma, Newton on ln x) and tabulated in dB against `ln e`, where it
-is smooth and, in both tails, asymptotically linear; linear interpolation in float32 then
-errs by < 1e-4 dB (tested), far below the float32 link arithmetic's own resolution at the
-RSS levels of the scenario.
+is smooth and, in both tails, asymptotically linear; the lookup at the nearest point of a
+fine grid errs by < 1e-3 dB (tested), three orders below the LoS gain's own spread.
 """
 
 from __future__ import annotations
@@ -95,56 +94,50 @@ def gamma_quantile_from_exp(a: float, e: np.ndarray) -> np.ndarray:
     return np.exp(s)
 
 
-_SCALE = (_N - 1) / (_Y1 - _Y0)  # grid points per neper
-_I0 = round(-_Y0 * _SCALE)  # grid index of ln e = 0
+_FINE = 2**18  # points of the lookup grid: 3.5e-4 neper apart
+_SCALE = (_FINE - 1) / (_Y1 - _Y0)  # lookup grid points per neper
+_OFFSET = 0.5 - _Y0 * _SCALE  # ln e ↦ its fractional grid index + ½, so truncation rounds to nearest
 
 
 @dataclass(frozen=True)
 class NakagamiTable:
     """LoS − NLoS gain in dB, 10·log10(F_Γ⁻¹(1 − e^{−e}) / m) − 10·log10(e), against ln e.
 
-    Stored rotated by `_I0`, so that the grid index of ln e is simply floor(ln e · scale),
-    negative below ln e = 0: numpy's indexing reads negative indices from the end, which is
-    where the rotation put the lower half. That saves an offset per lookup.
+    Looked up at the nearest of `_FINE` points (three numpy calls per lookup, against eight for
+    interpolation): the gain changes by at most 4.4 dB per neper, so rounding to the nearest
+    point errs by < 8e-4 dB, and the points themselves (linear interpolation in float64 of the
+    exact quantile on a coarser grid of `_N` points) by < 1e-4 dB. For scale: the LoS gain's own
+    spread at m = 10 is 1.4 dB and the shadowing's several dB.
     """
 
     m: float
-    values_db: np.ndarray  # [N] float32, rotated: values_db[i mod N] at ln e = i / scale
-    slopes_db: np.ndarray  # [N] float32, the change to the next grid point
+    values_db: np.ndarray  # [_FINE] float32 at ln e = _Y0 + i / _SCALE
 
     def los_delta_db(self, ln_e: np.ndarray, clamp: bool = True) -> np.ndarray:
         """LoS gain − NLoS gain in dB for draws given as ln e (any shape, float32 in and out).
 
-        Linear interpolation in a few in-place numpy calls; callers batch ~10 k values per
-        call, where per-call overhead is amortised and temporaries stay below malloc's mmap
-        threshold (larger arrays were 2× slower per value here). `clamp=False` skips the
-        clamp into the grid, for callers whose ln e already lies in [−87, 4].
+        Callers batch ~10 k values per call, where per-call overhead is amortised and
+        temporaries stay below malloc's mmap threshold (larger arrays were 2× slower per
+        value here). `clamp=False` skips the clamp into the grid, for callers whose ln e
+        already lies in [−87, 4].
         """
         f = ln_e.dtype.type
-        t = ln_e * f(_SCALE)  # fractional grid index, relative to ln e = 0
+        t = ln_e * f(_SCALE)
+        t += f(_OFFSET)
         if clamp:
-            np.maximum(t, f(-_I0), out=t)
-            np.minimum(t, f(_N - 1 - _I0), out=t)
-        floor = np.floor(t)
-        i = floor.astype(np.intp)
-        t -= floor  # the interpolation weight
-        value = self.values_db[i]  # indexing, not `take`: numpy's take is ~5× slower on negative indices
-        step = self.slopes_db[i]
-        step *= t
-        value += step
-        return value
+            np.maximum(t, f(0.0), out=t)
+            np.minimum(t, f(_FINE - 1), out=t)
+        return self.values_db[t.astype(np.intp)]
 
 
 @functools.lru_cache(maxsize=16)
 def nakagami_table(m: float) -> NakagamiTable:
-    """The table for shape m (computed once per process and m, ~30 ms)."""
-    y = (np.arange(_N) - _I0) / _SCALE  # the grid, from ≈ _Y0 to ≈ _Y1, with 0 on it
+    """The table for shape m (computed once per process and m, ~40 ms)."""
+    y = np.linspace(_Y0, _Y1, _N)  # the exact quantile on a coarse grid ...
     db = DB_PER_NEPER * (np.log(gamma_quantile_from_exp(m, np.exp(y)) / m) - y)
-    values = db.astype(np.float32)
-    slopes = np.append(np.diff(values), np.float32(0.0)).astype(np.float32)
-    values, slopes = np.roll(values, -_I0), np.roll(slopes, -_I0)  # index i ↦ ln e = i / scale
-    values.flags.writeable = slopes.flags.writeable = False
-    return NakagamiTable(m, values, slopes)
+    values = np.interp(_Y0 + np.arange(_FINE) / _SCALE, y, db).astype(np.float32)  # ... and on the fine
+    values.flags.writeable = False
+    return NakagamiTable(m, values)
 
 
 def fading_db_from_log(ln_e: np.ndarray, m: float, clamp: bool = True) -> tuple[np.ndarray, np.ndarray]:

@@ -170,6 +170,43 @@ def los_elevation_threshold(p: RadioParams, u: np.ndarray) -> np.ndarray:
     return logit
 
 
+class _LinkConstants(NamedTuple):
+    """The scalars of the dB link arithmetic, in one dtype (so float32 arrays stay float32)."""
+
+    neg_c_nlos_deg: np.generic  # −c_N·180/π: ln σ_N = ln a_N − c_N·θ with θ in radians
+    log_a_nlos: np.generic
+    los_log_sigma: np.generic  # ln(a_L/a_N), the LoS change of ln σ when c_L = c_N
+    los_c_deg: np.generic  # (c_N − c_L)·180/π, the LoS change of the θ slope
+    los_mu: np.generic  # μ_L − μ_N
+    main_lobe_elevation: np.generic  # π/2 − w/2
+    main_lobe_db: np.generic  # 10·log10(G/g)
+    base_db: np.generic  # 10·log10(g) − 10·log10(FSPL at 1 m) − μ_N
+    uplink_db: np.generic  # 10·log10(P_user/σ²)
+    downlink_db: np.generic  # 10·log10(P_uav/σ²), before the 1/K power share
+    db_to_neper: np.generic  # ln 10 / 10
+    minus_ten: np.generic
+
+
+def _constants(p: RadioParams, dtype: np.dtype) -> _LinkConstants:
+    """The constants of `p` in `dtype`, cached on `p` itself (hashing the frozen dataclass for
+    an lru_cache cost ~2 µs per call, a tenth of a step at B = 1)."""
+    cache = p.__dict__.setdefault("_link_constants", {})  # not a field: eq, hash and repr ignore it
+    if dtype.char not in cache:
+        cache[dtype.char] = _make_constants(p, dtype)
+    return cache[dtype.char]
+
+
+def _make_constants(p: RadioParams, dtype: np.dtype) -> _LinkConstants:
+    f, deg = dtype.type, 180.0 / math.pi
+    fspl_1m_db = 20 * math.log10(4.0 * math.pi * p.carrier_frequency / SPEED_OF_LIGHT)
+    return _LinkConstants(*map(f, (
+        -p.c_nlos * deg, math.log(p.a_nlos), math.log(p.a_los / p.a_nlos), (p.c_nlos - p.c_los) * deg,
+        p.mu_los - p.mu_nlos, math.pi / 2 - p.beamwidth / 2, 10 * math.log10(p.side_lobe_ratio),
+        10 * math.log10(p.side_gain) - fspl_1m_db - p.mu_nlos, 10 * math.log10(p.user_power / p.noise_w),
+        10 * math.log10(p.uav_power / p.noise_w), math.log(10) / 10, -10.0,
+    )))  # fmt: skip
+
+
 class LargeScale(NamedTuple):
     """What up- and downlink share: the LoS state and G / (FSPL·χ) in dB."""
 
@@ -190,51 +227,61 @@ def large_scale(
     selections by the LoS mask are `b + (a − b)·mask`, several times faster in numpy than
     `np.where` with scalar branches.
     """
-    f = np.result_type(h, r).type  # scalars in the inputs' dtype keep float32 from promoting
-    deg = 180.0 / math.pi
     elev = np.arctan2(h, r)  # radians; θ = deg·elev
-    full = np.broadcast(elev, los_elevation, z_shadow).shape
-    if elev.shape != full:  # e.g. the oracle: many draws per point; in-place updates need it
-        elev = np.broadcast_to(elev, full)
+    k = _constants(p, elev.dtype)  # scalars in the inputs' dtype keep float32 from promoting
+    full = elev.shape
+    n = len(full)  # draws that fit the trailing axes of elev broadcast into it (the env's case)
+    if full[n - los_elevation.ndim :] != los_elevation.shape or full[n - z_shadow.ndim :] != z_shadow.shape:
+        full = np.broadcast_shapes(full, los_elevation.shape, z_shadow.shape)  # e.g. the oracle
+        elev = np.broadcast_to(elev, full)  # in-place updates need the full shape
     los = elev > los_elevation
     lf = los.astype(elev.dtype)
-    log_sigma = elev * f(-p.c_nlos * deg)
-    log_sigma += f(math.log(p.a_nlos))
+    log_sigma = elev * k.neg_c_nlos_deg
+    log_sigma += k.log_a_nlos
     if p.c_los == p.c_nlos:  # high-rise and dense-urban: the LoS change of ln σ is a constant
-        log_sigma += lf * f(math.log(p.a_los / p.a_nlos))
+        log_sigma += lf * k.los_log_sigma
     else:
-        log_sigma += lf * (elev * f((p.c_nlos - p.c_los) * deg) + f(math.log(p.a_los / p.a_nlos)))
+        log_sigma += lf * (elev * k.los_c_deg + k.los_log_sigma)
     excess = np.exp(log_sigma, out=log_sigma)
     excess *= z_shadow
-    excess += lf * f(p.mu_los - p.mu_nlos)
-    fspl_1m_db = 10 * math.log10(free_space_loss(np.float64(1.0), p.carrier_frequency))
-    db = np.add(r * r, h * h)
-    db = np.log10(db)
-    db *= f(-10.0)  # −10·log10(FSPL(d)) up to a constant, d² = h² + r²
+    excess += lf * k.los_mu
+    db = np.log10(np.add(r * r, h * h))
+    db *= k.minus_ten  # −10·log10(FSPL(d)) up to a constant, d² = h² + r²
     db = db - excess if db.shape != full else np.subtract(db, excess, out=db)
-    db += (elev > f(math.pi / 2 - p.beamwidth / 2)) * f(10 * math.log10(p.side_lobe_ratio))
-    db += f(10 * math.log10(p.side_gain) - fspl_1m_db - p.mu_nlos)
+    db += (elev > k.main_lobe_elevation) * k.main_lobe_db
+    db += k.base_db
     return LargeScale(los, lf, db)
 
 
-def uplink_snr_db(p: RadioParams, ls: LargeScale, fade_db: np.ndarray, los_delta_db: np.ndarray) -> np.ndarray:
+def uplink_snr_db(
+    p: RadioParams, ls: LargeScale, fade_db: np.ndarray, los_delta_db: np.ndarray, out: np.ndarray | None = None
+) -> np.ndarray:
     """10·log10(rss/σ²) = 10·log10(P·G·h_up / (FSPL·χ·σ²)), h_up Nakagami (LoS) or Exp (NLoS)."""
-    f = ls.db.dtype.type
-    out = ls.db + fade_db
+    out = np.add(ls.db, fade_db, out=out)
     out += ls.los_f * los_delta_db
-    out += f(10 * math.log10(p.user_power / p.noise_w))
+    out += _constants(p, ls.db.dtype).uplink_db
     return out
 
 
 def downlink_rates(
-    p: RadioParams, ls: LargeScale, fade_db: np.ndarray, los_delta_db: np.ndarray, num_users: int
+    p: RadioParams,
+    ls: LargeScale,
+    fade_db: np.ndarray,
+    los_delta_db: np.ndarray,
+    num_users: int,
+    out: np.ndarray | None = None,
 ) -> np.ndarray:
     """R_k = (1/K)·log2(1 + (P/K)·G·h_down / (FSPL·χ·σ²)) bit/s/Hz."""
-    f = ls.db.dtype.type
-    snr_db = ls.db + fade_db
+    k = _constants(p, ls.db.dtype)
+    snr_db = np.add(ls.db, fade_db, out=out)
     snr_db += ls.los_f * los_delta_db
-    snr_db += f(10 * math.log10(p.uav_power / num_users / p.noise_w))
-    return downlink_rate(np.exp(snr_db * f(math.log(10) / 10)), num_users)
+    snr_db += k.downlink_db - 10 * math.log10(num_users)  # a Python float keeps the dtype (NEP 50)
+    snr_db *= k.db_to_neper
+    snr = np.exp(snr_db, out=snr_db)
+    snr += 1.0
+    rate = np.log2(snr, out=snr)
+    rate /= num_users
+    return rate
 
 
 def evaluate_links(
