@@ -100,6 +100,9 @@ def print_env_table(rows: list[dict[str, float]]) -> None:
 # the policy step; `uavbs bench learning` checks what they cost.
 FAST: dict[str, object] = {"fvp_fraction": 0.1, "fvp_matmul": "bfloat16", "value_matmul": "bfloat16",
                            "concurrent_value_fit": True}  # fmt: skip
+# sb3-contrib's algorithmic choices where the paper's differ: λ-return value targets, a free
+# (state-independent) log σ and orthogonal init.
+SB3_CHOICES: dict[str, object] = {"value_target": "lambda_returns", "log_std": "parameter", "init": "orthogonal"}
 
 
 def _paper_trial(**trpo: object) -> object:
@@ -181,7 +184,7 @@ def _time_sb3_iterations(model: object, iterations: int) -> list[dict[str, float
     return [t for t in times if "update" in t]
 
 
-def bench_trpo(iterations: int = 3, threads: int = 1) -> list[dict[str, object]]:
+def bench_trpo(iterations: int = 5, threads: int = 1) -> list[dict[str, object]]:
     """Seconds per iteration (N = 10 000, paper nets) of uavbs and sb3-contrib, same process."""
     import torch
 
@@ -195,7 +198,7 @@ def bench_trpo(iterations: int = 3, threads: int = 1) -> list[dict[str, object]]
         ("uavbs (FVP on 10% of the batch)", {"fvp_fraction": 0.1}),
         ("uavbs (FVP on 10%, bfloat16 value fit)", {"fvp_fraction": 0.1, "value_matmul": "bfloat16"}),
         ("uavbs (FAST: FVP on 10%, bfloat16 FVP and value fit, concurrent)", FAST),
-        ("uavbs (FAST, λ-returns, free σ)", {**FAST, "value_target": "lambda_returns", "log_std": "parameter"}),
+        ("uavbs (FAST, sb3's choices: λ-returns, free σ, orthogonal init)", {**FAST, **SB3_CHOICES}),
     ):
         tr = LocalTrainer(_paper_trial(**extra))
         torch.set_num_threads(threads)

@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import pandas as pd
 
-from uavbs.bench import FAST, learning_curves
+from uavbs.bench import FAST, SB3_CHOICES, learning_curves
 
 # (env id, iterations, steps per env, envs, γ, λ, env kwargs): Pendulum as the field knows it,
 # and the paper's high-rise task at the paper's batch of 10 000.
@@ -31,12 +31,7 @@ VARIANTS = {
     "uavbs (fast: FVP 10%, bf16)": FAST,
     "uavbs (λ-returns, free σ, fast)": {"value_target": "lambda_returns", "log_std": "parameter", **FAST},
     # all three of sb3's choices (λ-returns, free σ, orthogonal init), with the speed options
-    "uavbs (sb3's choices, fast)": {
-        "value_target": "lambda_returns",
-        "log_std": "parameter",
-        "init": "orthogonal",
-        **FAST,
-    },
+    "uavbs (sb3's choices, fast)": {**SB3_CHOICES, **FAST},
 }
 
 

@@ -17,9 +17,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "env":
         bench.print_env_table(bench.bench_env(repeats=args.repeats))
     elif args.what == "trpo":
-        bench.print_trpo_table(bench.bench_trpo(args.iterations, args.threads), args.threads)
+        bench.print_trpo_table(bench.bench_trpo(args.iterations or 5, args.threads), args.threads)
     elif args.what == "trial":
-        bench.print_trial_table(bench.bench_trial(args.iterations))
+        bench.print_trial_table(bench.bench_trial(args.iterations or 3))
     elif args.what == "grid":
         r = bench.bench_grid()
         print(f"2 trials on 2 cores: parallel {r['parallel']:.1f} s, one after the other {r['sequential']:.1f} s, "
@@ -204,7 +204,9 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="speed benchmarks (ratios within one run)")
     b.add_argument("what", choices=["env", "trpo", "trial", "grid", "learning"], help="what to benchmark")
     b.add_argument("--repeats", type=int, default=5, help="env: episodes timed per batch size (median)")
-    b.add_argument("--iterations", type=int, default=3, help="trpo/trial: timed iterations (after a warm-up)")
+    b.add_argument(
+        "--iterations", type=int, help="trpo (default 5) / trial (default 3): timed iterations after a warm-up"
+    )
     b.add_argument("--threads", type=int, default=1, help="trpo: torch threads for both implementations")
     b.add_argument("--seeds", type=int, default=3, help="learning: seeds per curve")
     b.add_argument("--out", default="docs", help="learning: where the CSV and PNG go")
