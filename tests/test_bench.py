@@ -14,3 +14,23 @@ def test_bench_env_rows_are_consistent(capsys):
     bench.print_env_table(rows)
     out = capsys.readouterr().out
     assert "| vector | 8 |" in out and "of which random inputs" in out
+
+
+def test_learning_summary_pairs_seeds_and_gives_a_t_interval():
+    # two implementations on 3 seeds, uavbs = sb3 + (10, 20, 30) at every iteration: the paired
+    # difference is 20 with std 10, so the 95% interval is 20 ± 4.30·10/√3
+    import pandas as pd
+
+    from uavbs.benchplots import summarise
+
+    rows = []
+    for seed, offset in enumerate((10.0, 20.0, 30.0)):
+        for it in range(1, 11):
+            base = 100.0 * seed + it
+            for impl, ret in (("sb3-contrib", base), ("uavbs", base + offset)):
+                rows.append({"task": "T", "impl": impl, "seed": seed, "iteration": it, "episode_return": ret})
+    table = summarise(pd.DataFrame(rows))
+    line = next(x for x in table.splitlines() if x.startswith("| T | uavbs |"))
+    half = 4.30 * 10.0 / 3**0.5
+    assert f"+20.0 [{20 - half:+.1f}, {20 + half:+.1f}]" in line
+    assert line.count("+20.0 [") == 2  # final and all iterations: the offset is the same in both
