@@ -1,6 +1,6 @@
 """The benchmarks run and report consistent numbers (their speed targets are not tested here)."""
 
-from uavbs import bench
+from uavbs.tools import bench
 
 
 def test_bench_env_rows_are_consistent(capsys):
@@ -21,7 +21,7 @@ def test_learning_summary_pairs_seeds_and_gives_a_t_interval():
     # difference is 20 with std 10, so the 95% interval is 20 ± 4.30·10/√3
     import pandas as pd
 
-    from uavbs.benchplots import summarise
+    from uavbs.tools.bench_learning import summarise
 
     rows = []
     for seed, offset in enumerate((10.0, 20.0, 30.0)):

@@ -132,7 +132,7 @@ def test_two_node_cluster_trial_uses_both_nodes():
     from ray.cluster_utils import Cluster
 
     from uavbs.config import TrialConfig
-    from uavbs.distributed import RayTrial
+    from uavbs.system.ray_trial import RayTrial
 
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
     cluster.add_node(num_cpus=1)

@@ -8,11 +8,11 @@ import pytest
 import ray
 import torch
 
-from uavbs import schema as S
-from uavbs.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
 from uavbs.config import TrialConfig
-from uavbs.distributed import RayTrial, TrialCallbacks
-from uavbs.faults import CrashingWorker, HangingWorker
+from uavbs.system import schema
+from uavbs.system.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
+from uavbs.system.faults import CrashingWorker, HangingWorker
+from uavbs.system.ray_trial import RayTrial, TrialCallbacks
 
 pytestmark = pytest.mark.ray
 
@@ -51,23 +51,23 @@ def test_record_batch_schema_round_trip():
     rng = np.random.default_rng(0)
     n, od, ad = 12, 5, 3
     cols = {
-        S.OBS: rng.normal(size=(n, od)), S.ACTION: rng.normal(size=(n, ad)), S.NEXT_OBS: rng.normal(size=(n, od)),
-        S.LOG_PROB: rng.normal(size=n), S.REWARD: rng.normal(size=n), S.TERMINATED: rng.random(n) < 0.2,
-        S.TRUNCATED: rng.random(n) < 0.2, S.CUT: rng.random(n) < 0.2, S.ENV_INDEX: np.arange(n) % 4,
-        S.EPISODE_ID: np.arange(n), S.STEP: np.arange(n), S.VERSION: np.zeros(n),
-        S.EPISODE_RETURN: np.full(n, np.nan), "delta_r": rng.random(n),
+        schema.OBS: rng.normal(size=(n, od)), schema.ACTION: rng.normal(size=(n, ad)), schema.NEXT_OBS: rng.normal(size=(n, od)),
+        schema.LOG_PROB: rng.normal(size=n), schema.REWARD: rng.normal(size=n), schema.TERMINATED: rng.random(n) < 0.2,
+        schema.TRUNCATED: rng.random(n) < 0.2, schema.CUT: rng.random(n) < 0.2, schema.ENV_INDEX: np.arange(n) % 4,
+        schema.EPISODE_ID: np.arange(n), schema.STEP: np.arange(n), schema.VERSION: np.zeros(n),
+        schema.EPISODE_RETURN: np.full(n, np.nan), "delta_r": rng.random(n),
     }  # fmt: skip
-    rb = S.to_record_batch(cols, od, ad)
-    assert rb.schema.equals(S.trajectory_schema(od, ad))
+    rb = schema.to_record_batch(cols, od, ad)
+    assert rb.schema.equals(schema.trajectory_schema(od, ad))
     sink = pa.BufferOutputStream()  # through Arrow IPC, as Ray's object store carries it
     with pa.ipc.new_stream(sink, rb.schema) as w:
         w.write_batch(rb)
     back = pa.ipc.open_stream(sink.getvalue()).read_next_batch()
-    b = S.to_batch([back])
-    torch.testing.assert_close(b.obs, torch.tensor(cols[S.OBS], dtype=torch.float32))
-    torch.testing.assert_close(b.actions, torch.tensor(cols[S.ACTION], dtype=torch.float32))
-    assert b.terminated.tolist() == cols[S.TERMINATED].tolist()
-    assert b.env_ids.tolist() == cols[S.ENV_INDEX].tolist()
+    b = schema.to_batch([back])
+    torch.testing.assert_close(b.obs, torch.tensor(cols[schema.OBS], dtype=torch.float32))
+    torch.testing.assert_close(b.actions, torch.tensor(cols[schema.ACTION], dtype=torch.float32))
+    assert b.terminated.tolist() == cols[schema.TERMINATED].tolist()
+    assert b.env_ids.tolist() == cols[schema.ENV_INDEX].tolist()
     assert back.column("x").null_count == n  # telemetry absent -> nulls
     assert np.allclose(back.column("delta_r").to_numpy(), cols["delta_r"], atol=1e-7)
 

@@ -10,8 +10,8 @@ from gymnasium.utils.env_checker import check_env
 
 import uavbs  # noqa: F401  (registers the env)
 from uavbs.config import ConfigError
-from uavbs.env import TELEMETRY_PER_USER, TELEMETRY_SCALARS, UAVBSEnv, UAVBSVectorEnv
-from uavbs.radio import RadioParams, antenna_gain, free_space_loss, los_probability, shadowing_std
+from uavbs.sim.env import TELEMETRY_PER_USER, TELEMETRY_SCALARS, UAVBSEnv, UAVBSVectorEnv
+from uavbs.sim.radio import RadioParams, antenna_gain, free_space_loss, los_probability, shadowing_std
 
 HOVER = np.array([-1.0, 0.0, 0.0])  # speed v_min = 0
 
@@ -222,7 +222,7 @@ def test_los_frequency_and_rss_statistics_match_the_model(radio):
 def test_stream_draws_have_their_distributions():
     # Box–Muller normals, the user step (heading uniform, length U[0, u_max·Δt]) and the
     # LoS threshold, straight from the per-env streams of a 64-env batch.
-    from uavbs.streams import EnvStreams
+    from uavbs.sim.streams import EnvStreams
 
     p = RadioParams.from_name("urban")
     s = EnvStreams(64, 10, p, user_step=1.5)
@@ -250,7 +250,7 @@ def test_stream_values_depend_only_on_the_seed_and_the_steps_since_seeding():
     # An env reseeded mid-block (spliced in out of phase with the block) and the envs around
     # it see exactly what single streams seeded the same way see, across several refills; a
     # reseed of every env mid-block restarts the block.
-    from uavbs.streams import EnvStreams
+    from uavbs.sim.streams import EnvStreams
 
     p = RadioParams.from_name("high-rise")
 

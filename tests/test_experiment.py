@@ -17,7 +17,7 @@ GRID = "  env.radio: [high-rise, suburban]\n  seed: [0, 1]\n"
 
 def _train(cfg: Path, storage: Path, *extra: str, timeout: float = 600) -> subprocess.CompletedProcess:
     env = {**os.environ, "RAY_ADDRESS": "", "PYTHONUNBUFFERED": "1"}
-    return subprocess.run([sys.executable, "-m", "uavbs.cli", "train", str(cfg), "--storage", str(storage), *extra],
+    return subprocess.run([sys.executable, "-m", "uavbs.tools.cli", "train", str(cfg), "--storage", str(storage), *extra],
                           capture_output=True, text=True, timeout=timeout, env=env)  # fmt: skip
 
 
@@ -72,7 +72,7 @@ def test_interrupted_experiment_resumes_without_lost_or_duplicated_rows(tmp_path
     cfg.write_text(tiny_experiment("long", 12, grid=GRID))
     storage = tmp_path / "res"
     env = {**os.environ, "RAY_ADDRESS": "", "PYTHONUNBUFFERED": "1"}
-    cmd = [sys.executable, "-m", "uavbs.cli", "train", str(cfg), "--storage", str(storage)]
+    cmd = [sys.executable, "-m", "uavbs.tools.cli", "train", str(cfg), "--storage", str(storage)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, start_new_session=True)
     metrics = storage / "long" / "metrics"
     deadline = time.time() + 300

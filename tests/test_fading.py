@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from uavbs.fading import fading_db, gamma_quantile_from_exp, log_regularized_gamma
+from uavbs.sim.fading import fading_db, gamma_quantile_from_exp, log_regularized_gamma
 
 
 def erlang_log_p_q(m: int, x: float) -> tuple[float, float]:

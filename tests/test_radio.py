@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from uavbs.radio import (
+from uavbs.sim.radio import (
     RADIO_TABLE,
     ChannelDraws,
     RadioParams,

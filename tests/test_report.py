@@ -3,7 +3,7 @@
 import numpy as np
 import pandas as pd
 
-from uavbs.report import write_report
+from uavbs.tools.report import write_report
 
 
 def _experiment(root, name, groups, iterations=20):

@@ -4,7 +4,7 @@ import pandas as pd
 import pyarrow as pa
 import pytest
 
-from uavbs.results import TrialWriter, fetch_experiment, read_table
+from uavbs.system.results import TrialWriter, fetch_experiment, read_table
 
 
 def _eval_batch(n=3):

@@ -7,18 +7,17 @@ import pytest
 import torch
 
 from uavbs.config import TrialConfig, TRPOConfig
-from uavbs.nets import GaussianPolicy, gaussian_kl, gaussian_log_prob
-from uavbs.trpo import (
-    Batch,
-    TRPOLearner,
-    compute_gae,
-    conjugate_gradient,
+from uavbs.learn.batch import Batch
+from uavbs.learn.fisher import (
     fisher_vector_product_analytic,
     fisher_vector_product_double_backprop,
     flat_params,
     set_flat_params,
-    trust_region_step,
 )
+from uavbs.learn.gae import compute_gae
+from uavbs.learn.nets import GaussianPolicy, gaussian_kl, gaussian_log_prob
+from uavbs.learn.trpo import TRPOLearner
+from uavbs.learn.trust_region import conjugate_gradient, trust_region_step
 
 
 def brute_force_gae(rewards, values, next_values, terminated, truncated, cut, env_ids, gamma, lam, boot=True):
@@ -238,7 +237,7 @@ def test_trpo_learns_the_bandit():
 
 
 def test_learning_smoke_pendulum_via_trainer():
-    from uavbs.trainer import LocalTrainer
+    from uavbs.system.local_trial import LocalTrainer
 
     cfg = TrialConfig.model_validate({
         "seed": 0, "rollout": {"env_id": "Pendulum-v1", "num_workers": 1, "num_envs_per_worker": 10},
@@ -250,7 +249,7 @@ def test_learning_smoke_pendulum_via_trainer():
 
 
 def test_value_normalization_rescale_keeps_v_exactly():
-    from uavbs.nets import ValueNet
+    from uavbs.learn.nets import ValueNet
 
     torch.manual_seed(0)
     value = ValueNet(3, TRPOConfig(hidden_sizes=(8,))).double()
@@ -279,8 +278,8 @@ def test_next_state_values_reuse_equals_a_forward_over_next_obs():
     # 3 envs interleaved in time-major rows; env 1 truncates at t = 2 (next_obs is its final
     # obs, not the next row's); the last row of each env is cut; one row's next_obs is
     # tampered with, so reuse must notice and fall back to a forward pass.
-    from uavbs.nets import ValueNet
-    from uavbs.trpo import next_state_values
+    from uavbs.learn.gae import next_state_values
+    from uavbs.learn.nets import ValueNet
 
     torch.manual_seed(0)
     steps, envs, dim = 5, 3, 4
@@ -305,8 +304,8 @@ def test_next_state_values_reuse_equals_a_forward_over_next_obs():
 
 @pytest.mark.parametrize("activation", ["tanh", "relu"])
 def test_hand_written_value_gradients_equal_autograd(activation):
-    from uavbs.nets import ValueNet
-    from uavbs.trpo import mlp_regression_grads
+    from uavbs.learn.nets import ValueNet
+    from uavbs.learn.value_fit import mlp_regression_grads
 
     torch.manual_seed(1)
     value = ValueNet(5, TRPOConfig(hidden_sizes=(16, 12), activation=activation)).double()
@@ -321,8 +320,8 @@ def test_hand_written_value_gradients_equal_autograd(activation):
 
 
 def test_bfloat16_value_gradients_are_close_to_float32():
-    from uavbs.nets import ValueNet
-    from uavbs.trpo import mlp_regression_grads
+    from uavbs.learn.nets import ValueNet
+    from uavbs.learn.value_fit import mlp_regression_grads
 
     torch.manual_seed(2)
     value = ValueNet(10, TRPOConfig())  # the paper's 400-300 net: its middle layer runs low
@@ -355,7 +354,7 @@ def test_bfloat16_fvp_is_close_to_float32_and_cg_still_solves():
 @pytest.mark.parametrize(("fraction", "floor", "want"), [(0.1, 50, 200), (0.1, 500, 500), (0.1, 5000, 2000),
                                                          (1.0, 5000, 2000)])  # fmt: skip
 def test_fvp_subsample_has_its_fraction_and_floor(monkeypatch, fraction, floor, want):
-    import uavbs.trpo as trpo_module
+    import uavbs.learn.trpo as trpo_module
 
     seen = []
     real = trpo_module.fisher_vector_product_analytic
@@ -373,7 +372,7 @@ def test_fvp_subsample_has_its_fraction_and_floor(monkeypatch, fraction, floor, 
 def test_orthogonal_init_has_the_baselines_gains():
     # init: orthogonal -> trunk W·Wᵀ = 2·I (gain √2), policy mean head gain 0.01, value head 1,
     # zero biases; the default keeps PyTorch's init (not orthogonal).
-    from uavbs.nets import ValueNet
+    from uavbs.learn.nets import ValueNet
 
     cfg = TRPOConfig(hidden_sizes=(16, 8), init="orthogonal", log_std="parameter")
     torch.manual_seed(0)

@@ -13,7 +13,7 @@ ENV_ID = "uavbs/UAVBS-v0"
 if ENV_ID not in registry:
     register(
         id=ENV_ID,
-        entry_point="uavbs.env:UAVBSEnv",
-        vector_entry_point="uavbs.env:UAVBSVectorEnv",
+        entry_point="uavbs.sim.env:UAVBSEnv",
+        vector_entry_point="uavbs.sim.env:UAVBSVectorEnv",
         disable_env_checker=False,
     )

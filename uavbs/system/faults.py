@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from uavbs.distributed import RolloutWorker
+from uavbs.system.ray_trial import RolloutWorker
 
 
 def _first_time(kind: str, index: int) -> bool:

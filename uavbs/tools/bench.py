@@ -33,8 +33,8 @@ def bench_env(batch_sizes: tuple[int, ...] = (1, 16, 256, 4096), loop_envs: int 
     """
     import torch
 
-    from uavbs.env import UAVBSEnv, UAVBSVectorEnv
-    from uavbs.streams import EnvStreams
+    from uavbs.sim.env import UAVBSEnv, UAVBSVectorEnv
+    from uavbs.sim.streams import EnvStreams
 
     torch.set_num_threads(1)
     rows = []
@@ -188,7 +188,7 @@ def bench_trpo(iterations: int = 5, threads: int = 1) -> list[dict[str, object]]
     """Seconds per iteration (N = 10 000, paper nets) of uavbs and sb3-contrib, same process."""
     import torch
 
-    from uavbs.trainer import LocalTrainer
+    from uavbs.system.local_trial import LocalTrainer
 
     torch.set_num_threads(threads)
     rows: list[dict[str, object]] = []
@@ -241,7 +241,7 @@ def learning_curves(env_id: str, seeds: int, iterations: int, n_steps: int, n_en
     import torch
 
     from uavbs.config import TrialConfig
-    from uavbs.trainer import LocalTrainer
+    from uavbs.system.local_trial import LocalTrainer
 
     out: list[dict[str, object]] = []
     for seed in range(seeds):
@@ -284,8 +284,8 @@ def bench_trial(iterations: int = 3) -> list[dict[str, object]]:
     import ray
     import torch
 
-    from uavbs.distributed import RayTrial
-    from uavbs.trainer import LocalTrainer
+    from uavbs.system.local_trial import LocalTrainer
+    from uavbs.system.ray_trial import RayTrial
 
     rows: list[dict[str, object]] = []
 
@@ -330,7 +330,7 @@ def bench_grid(iterations: int = 8) -> dict[str, float]:
     import tempfile
 
     from uavbs.config import ExperimentConfig
-    from uavbs.experiment import ensure_ray, run_experiment
+    from uavbs.system.experiment import ensure_ray, run_experiment
 
     ensure_ray()
     base = {"trpo": {"iterations": iterations, "batch_size": 10000, "fvp_fraction": 0.2},

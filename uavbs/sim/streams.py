@@ -22,7 +22,7 @@ generator here) and is shaped by exact methods:
 - LoS: the elevation above which the link is LoS, p_L⁻¹(u) (inversion: LoS ⟺ u < p_L(θ));
 - shadowing: standard normals by Box–Muller from pairs (u₁, u₂);
 - fading: Exp(1) = −ln(1 − u) by inversion, and from it the NLoS gain and the coupled LoS
-  Nakagami-m gain in dB (`uavbs.fading`).
+  Nakagami-m gain in dB (`uavbs.sim.fading`).
 The Box–Muller radius and Exp(1) use the float64 uniforms (53 bits), so the tails are kept:
 |z| reaches 8.6 σ and Exp(1) values go down to 1e-16; the rest is rounded to float32 (24 bits;
 a u rounded up to 1 is a user step of the full length, or a sure NLoS, as u → 1 would be).
@@ -36,8 +36,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from uavbs.fading import DB_PER_NEPER, nakagami_table
-from uavbs.radio import ChannelDraws, RadioParams, los_elevation_threshold
+from uavbs.sim.fading import DB_PER_NEPER, nakagami_table
+from uavbs.sim.radio import ChannelDraws, RadioParams, los_elevation_threshold
 
 # Generators spawned per env, in this order: one for resets, one for the step draws.
 _RESET, _STEP = range(2)

@@ -23,8 +23,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from uavbs.config import EnvConfig, env_config
-from uavbs.fading import fading_db
-from uavbs.radio import (
+from uavbs.sim.fading import fading_db
+from uavbs.sim.radio import (
     ChannelDraws,
     LargeScale,
     RadioParams,
@@ -34,8 +34,8 @@ from uavbs.radio import (
     los_elevation_threshold,
     uplink_snr_db,
 )
-from uavbs.reference import height_for_radius
-from uavbs.streams import EnvStreams
+from uavbs.sim.reference import height_for_radius
+from uavbs.sim.streams import EnvStreams
 
 OBS_OFFSET_DB, OBS_SCALE_DB = 100.0, 30.0  # observation = (snr_db − 100) / 30, order one
 

@@ -18,7 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from uavbs.config import RADIO_NAMES, EnvConfig
-from uavbs.fading import fading_db
+from uavbs.sim.fading import fading_db
 
 SPEED_OF_LIGHT = 299_792_458.0
 
@@ -136,7 +136,7 @@ class ChannelDraws(NamedTuple):
     """The randomness of one slot, per user; leading shape `(..., K)`.
 
     Up- and downlink share the LoS draw and the shadowing (large scale) and have their
-    own small-scale fading. Each fading comes from one Exp(1) draw e (`uavbs.fading`):
+    own small-scale fading. Each fading comes from one Exp(1) draw e (`uavbs.sim.fading`):
     the NLoS (Rayleigh) gain is e, the LoS (Nakagami-m) gain its Gamma quantile, so two
     positions in different LoS states still share the draw (common random numbers).
     They are carried in dB, as the link arithmetic wants them.

@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import pandas as pd
 
-from uavbs.bench import FAST, SB3_CHOICES, learning_curves
+from uavbs.tools.bench import FAST, SB3_CHOICES, learning_curves
 
 # (env id, iterations, steps per env, envs, γ, λ, env kwargs): Pendulum as the field knows it,
 # and the paper's high-rise task at the paper's batch of 10 000.

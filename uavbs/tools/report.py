@@ -167,7 +167,7 @@ def first_fraction_mean(m: pd.DataFrame, metric: str, fraction: float = 0.1) -> 
 
 def oracle_table(radios: list[str], draws: int = 3) -> pd.DataFrame:
     from uavbs.config import EnvConfig
-    from uavbs.reference import oracle_hover
+    from uavbs.sim.reference import oracle_hover
 
     rows = []
     for radio in radios:

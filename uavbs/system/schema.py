@@ -12,7 +12,7 @@ import numpy as np
 import pyarrow as pa
 import torch
 
-from uavbs.trpo import Batch
+from uavbs.learn.batch import Batch
 
 # SPEC §4 per-step scalars that the metrics need (present for uavbs envs, null otherwise).
 TELEMETRY = (

@@ -7,12 +7,12 @@ import os
 import sys
 from typing import Any
 
-from uavbs.checkpoint import CheckpointError
 from uavbs.config import ConfigError
+from uavbs.system.checkpoint import CheckpointError
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from uavbs import bench
+    from uavbs.tools import bench
 
     if args.what == "env":
         bench.print_env_table(bench.bench_env(repeats=args.repeats))
@@ -25,7 +25,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         print(f"2 trials on 2 cores: parallel {r['parallel']:.1f} s, one after the other {r['sequential']:.1f} s, "
               f"ratio {r['ratio']:.2f} (target ≤ 0.6)")  # fmt: skip
     elif args.what == "learning":
-        from uavbs.benchplots import run_learning_comparison
+        from uavbs.tools.bench_learning import run_learning_comparison
 
         run_learning_comparison(args.out, seeds=args.seeds, only=args.only)
     return 0
@@ -35,7 +35,7 @@ def _cmd_oracle(args: argparse.Namespace) -> int:
     import numpy as np
 
     from uavbs.config import RADIO_NAMES, EnvConfig
-    from uavbs.reference import oracle_hover
+    from uavbs.sim.reference import oracle_hover
 
     print(f"oracle vs heuristic, {args.draws} user draws of K=10 per radio (mean ± std)")
     print("| radio | heuristic sum-rate | oracle sum-rate | oracle / heuristic | oracle h (m) |")
@@ -66,7 +66,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from uavbs.config import load_experiment
 
     exp = load_experiment(args.config, args.set)  # every trial validates before Ray starts
-    from uavbs.experiment import ensure_ray, run_experiment
+    from uavbs.system.experiment import ensure_ray, run_experiment
 
     ensure_ray()
     trials = run_experiment(exp, args.config, args.storage, resume=args.resume)
@@ -144,7 +144,7 @@ def _cmd_stop(args: argparse.Namespace) -> int:
 
 
 def _cmd_fetch(args: argparse.Namespace) -> int:
-    from uavbs.results import fetch_experiment
+    from uavbs.system.results import fetch_experiment
 
     n = fetch_experiment(args.storage, args.experiment, args.to)
     print(f"fetched {n} files of '{args.experiment}' into {os.path.join(args.to, args.experiment)}")
@@ -152,7 +152,7 @@ def _cmd_fetch(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from uavbs.report import write_report
+    from uavbs.tools.report import write_report
 
     path = write_report(args.results, args.out, smooth=args.smooth, oracle_draws=args.oracle_draws)
     print(path.read_text())

@@ -1,7 +1,7 @@
 """The trial loop without Ray: sample → update → load weights, one metrics row per iteration.
 
 Used by the benchmarks (as the baseline Ray must not slow down) and by tests. The Ray trial
-(`uavbs.distributed`) runs the same `Sampler` and `TRPOLearner`.
+(`uavbs.system.ray_trial`) runs the same `Sampler` and `TRPOLearner`.
 """
 
 from __future__ import annotations
@@ -12,10 +12,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from uavbs import schema as S
 from uavbs.config import TrialConfig
-from uavbs.sampler import Sampler
-from uavbs.trpo import TRPOLearner
+from uavbs.learn.trpo import TRPOLearner
+from uavbs.system import schema
+from uavbs.system.sampler import Sampler
 
 
 def split_batch(batch_size: int, num_workers: int, envs_per_worker: int) -> list[int]:
@@ -60,7 +60,7 @@ class LocalTrainer:
         t0 = time.perf_counter()
         batches = [s.sample(k) for s, k in zip(self.samplers, self.steps, strict=True)]
         t1 = time.perf_counter()
-        stats = self.learner.update(S.to_batch(batches)).as_dict()
+        stats = self.learner.update(schema.to_batch(batches)).as_dict()
         t2 = time.perf_counter()
         if stats["accepted"]:  # as the learner actor: a new version only for a new policy
             self.version += 1
@@ -71,7 +71,7 @@ class LocalTrainer:
         self.iteration += 1
         env_steps = sum(s.env_steps for s in self.samplers)
         times = {"sample": t1 - t0, "update": t2 - t1, "broadcast": t3 - t2, "iteration": t3 - t0}
-        return iteration_row(self.iteration, S.batch_means(batches), stats, env_steps, times)
+        return iteration_row(self.iteration, schema.batch_means(batches), stats, env_steps, times)
 
 
 def worker_seed(seed: int, worker: int) -> int:

@@ -15,15 +15,15 @@ import pyarrow as pa
 import torch
 
 from uavbs import ENV_ID
-from uavbs import schema as S
 from uavbs.config import EnvConfig, TRPOConfig
-from uavbs.nets import GaussianPolicy, gaussian_log_prob
+from uavbs.learn.nets import GaussianPolicy, gaussian_log_prob
+from uavbs.system import schema
 
 
 def make_vector_env(env_id: str, env_cfg: EnvConfig, num_envs: int) -> gym.vector.VectorEnv:
     """The natively batched uavbs env, or any registered Box-action env (sync, same-step reset)."""
     if env_id == ENV_ID:
-        from uavbs.env import UAVBSVectorEnv
+        from uavbs.sim.env import UAVBSVectorEnv
 
         return UAVBSVectorEnv(num_envs, config=env_cfg)
     return gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="sync",
@@ -77,13 +77,13 @@ class Sampler:
         """Step every env `num_steps` times; rows are time-major (t0 e0, t0 e1, …)."""
         b, T = self.num_envs, num_steps
         cols: dict[str, Any] = {
-            S.OBS: np.empty((T, b, self.obs_dim), np.float32),
-            S.ACTION: np.empty((T, b, self.act_dim), np.float32),
-            S.NEXT_OBS: np.empty((T, b, self.obs_dim), np.float32),
-            S.LOG_PROB: np.empty((T, b), np.float32), S.REWARD: np.empty((T, b), np.float32),
-            S.TERMINATED: np.empty((T, b), bool), S.TRUNCATED: np.empty((T, b), bool),
-            S.EPISODE_ID: np.empty((T, b), np.int64), S.STEP: np.empty((T, b), np.int32),
-            S.EPISODE_RETURN: np.full((T, b), np.nan, np.float32),
+            schema.OBS: np.empty((T, b, self.obs_dim), np.float32),
+            schema.ACTION: np.empty((T, b, self.act_dim), np.float32),
+            schema.NEXT_OBS: np.empty((T, b, self.obs_dim), np.float32),
+            schema.LOG_PROB: np.empty((T, b), np.float32), schema.REWARD: np.empty((T, b), np.float32),
+            schema.TERMINATED: np.empty((T, b), bool), schema.TRUNCATED: np.empty((T, b), bool),
+            schema.EPISODE_ID: np.empty((T, b), np.int64), schema.STEP: np.empty((T, b), np.int32),
+            schema.EPISODE_RETURN: np.full((T, b), np.nan, np.float32),
         }  # fmt: skip
         tele: dict[str, np.ndarray] = {}
         for t in range(T):
@@ -95,17 +95,17 @@ class Sampler:
                 next_obs = obs.copy()
                 done = info["_final_obs"]
                 next_obs[done] = np.stack([np.asarray(x, np.float32).reshape(-1) for x in info["final_obs"][done]])
-            cols[S.OBS][t], cols[S.ACTION][t], cols[S.LOG_PROB][t] = self.obs, action, logp
-            cols[S.REWARD][t], cols[S.TERMINATED][t], cols[S.TRUNCATED][t] = reward, term, trunc
-            cols[S.NEXT_OBS][t], cols[S.EPISODE_ID][t], cols[S.STEP][t] = next_obs, self.episode_ids, self.steps
-            for name in S.TELEMETRY:
+            cols[schema.OBS][t], cols[schema.ACTION][t], cols[schema.LOG_PROB][t] = self.obs, action, logp
+            cols[schema.REWARD][t], cols[schema.TERMINATED][t], cols[schema.TRUNCATED][t] = reward, term, trunc
+            cols[schema.NEXT_OBS][t], cols[schema.EPISODE_ID][t], cols[schema.STEP][t] = next_obs, self.episode_ids, self.steps
+            for name in schema.TELEMETRY:
                 if name in info:
                     tele.setdefault(name, np.empty((T, b), np.float32))[t] = info[name]
             self.returns += reward
             self.steps += 1
             ended = term | trunc
             if ended.any():
-                cols[S.EPISODE_RETURN][t, ended] = self.returns[ended]
+                cols[schema.EPISODE_RETURN][t, ended] = self.returns[ended]
                 self.returns[ended] = 0.0
                 self.steps[ended] = 0
                 self.episode_ids[ended] = self._next_episode[ended]
@@ -115,10 +115,10 @@ class Sampler:
         cut = np.zeros((T, b), bool)
         cut[-1] = True
         flat = {k: v.reshape(T * b, *v.shape[2:]) for k, v in {**cols, **tele}.items()}
-        flat[S.CUT] = cut.reshape(-1)
-        flat[S.ENV_INDEX] = np.tile(np.arange(b, dtype=np.int32) + self.env_offset, T)
-        flat[S.VERSION] = np.full(T * b, self.version, np.int32)
-        return S.to_record_batch(flat, self.obs_dim, self.act_dim)
+        flat[schema.CUT] = cut.reshape(-1)
+        flat[schema.ENV_INDEX] = np.tile(np.arange(b, dtype=np.int32) + self.env_offset, T)
+        flat[schema.VERSION] = np.full(T * b, self.version, np.int32)
+        return schema.to_record_batch(flat, self.obs_dim, self.act_dim)
 
     def state_dict(self) -> dict[str, Any]:
         """Everything to continue these streams exactly (uavbs envs); tensors and plain values."""
@@ -153,7 +153,7 @@ class Sampler:
         env = make_vector_env(self.env_id, self.env_cfg, episodes)
         obs, _ = env.reset(seed=seed)
         obs = np.asarray(obs, np.float32).reshape(episodes, -1)
-        rows: dict[str, list[np.ndarray]] = {name: [] for name in S.EVAL_COLUMNS}
+        rows: dict[str, list[np.ndarray]] = {name: [] for name in schema.EVAL_COLUMNS}
         alive = np.ones(episodes, bool)
         returns = np.zeros(episodes)
         t = 0
@@ -163,13 +163,13 @@ class Sampler:
             obs = np.asarray(obs, np.float32).reshape(episodes, -1)
             returns += reward * alive
             idx = np.flatnonzero(alive)
-            rows[S.EVAL_EPISODE].append(idx)
-            rows[S.STEP].append(np.full(idx.size, t))
-            rows[S.REWARD].append(np.asarray(reward)[idx])
-            for name in S.TELEMETRY:
+            rows[schema.EVAL_EPISODE].append(idx)
+            rows[schema.STEP].append(np.full(idx.size, t))
+            rows[schema.REWARD].append(np.asarray(reward)[idx])
+            for name in schema.TELEMETRY:
                 rows[name].append(np.asarray(info[name])[idx] if name in info else np.full(idx.size, np.nan))
             alive &= ~(term | trunc)
             t += 1
         out = {k: np.concatenate(v) for k, v in rows.items()}
-        out[S.EVAL_RETURN] = returns[out[S.EVAL_EPISODE]]
-        return S.eval_record_batch(out)
+        out[schema.EVAL_RETURN] = returns[out[schema.EVAL_EPISODE]]
+        return schema.eval_record_batch(out)

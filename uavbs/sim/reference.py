@@ -15,7 +15,7 @@ from typing import NamedTuple
 import numpy as np
 
 from uavbs.config import EnvConfig
-from uavbs.radio import RadioParams, draw_channel, evaluate_links
+from uavbs.sim.radio import RadioParams, draw_channel, evaluate_links
 
 
 def heuristic_height(

@@ -20,12 +20,12 @@ import ray
 import torch
 from ray.exceptions import ActorUnavailableError, GetTimeoutError, RayActorError, RayTaskError
 
-from uavbs import schema as S
-from uavbs.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from uavbs.config import TrialConfig
-from uavbs.sampler import Sampler
-from uavbs.trainer import iteration_row, split_batch, worker_seed
-from uavbs.trpo import TRPOLearner
+from uavbs.learn.trpo import TRPOLearner
+from uavbs.system import schema
+from uavbs.system.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from uavbs.system.local_trial import iteration_row, split_batch, worker_seed
+from uavbs.system.sampler import Sampler
 
 DRIVER_CPUS = 0.01  # the trial's driver loop; taken out of the learner's `learner_cpus`
 
@@ -85,8 +85,8 @@ class LearnerActor:
 
     def update(self, *batches: pa.RecordBatch) -> tuple[dict[str, Any], dict[str, Any], float]:
         """(batch means, TRPO stats, seconds to publish the new weights)."""
-        means = S.batch_means(list(batches))
-        stats = self.learner.update(S.to_batch(list(batches))).as_dict()
+        means = schema.batch_means(list(batches))
+        stats = self.learner.update(schema.to_batch(list(batches))).as_dict()
         t0 = time.perf_counter()
         if stats["accepted"]:
             self.version += 1

@@ -4,7 +4,7 @@ Tune provides what a scheduler must not get wrong: a placement group per trial (
 trial's learner and workers are reserved together), retries that resume from the trial's
 last checkpoint (`FailureConfig`), and experiment restore (`--resume`: finished trials
 are not rerun, unfinished ones continue from their checkpoints). Hand-written here: the
-parquet results (`uavbs.results`), the one-line-per-trial progress log, and the
+parquet results (`uavbs.system.results`), the one-line-per-trial progress log, and the
 `trials` table.
 """
 
@@ -26,7 +26,7 @@ import yaml
 from ray import tune
 
 from uavbs.config import ExperimentConfig, TrialConfig, expand_grid
-from uavbs.results import CONFIG, TRIALS, TrialWriter, filesystem, rows_to_table, write_atomic
+from uavbs.system.results import CONFIG, TRIALS, TrialWriter, filesystem, rows_to_table, write_atomic
 
 TUNE_DIR = "tune"
 PROGRESS_EVERY_S = 10.0  # a progress line per trial at most this often (and on every finish)
@@ -63,8 +63,8 @@ def run_trial(config: dict[str, Any]) -> None:
     import torch
     from ray.tune import Checkpoint
 
-    from uavbs.checkpoint import load_checkpoint
-    from uavbs.distributed import RayTrial, TrialCallbacks
+    from uavbs.system.checkpoint import load_checkpoint
+    from uavbs.system.ray_trial import RayTrial, TrialCallbacks
 
     torch.set_num_threads(1)
     config = config["trial"]  # the grid point Tune chose (see `run_experiment`)
@@ -170,7 +170,7 @@ def read_trials(storage: str, experiment: str) -> list[dict[str, Any]]:
 def _resources(cfg: TrialConfig) -> tune.PlacementGroupFactory:
     """Bundle 0 runs the trial driver (Tune's trainable), bundle 1 the learner, then one per worker;
     in all `learner_cpus + num_workers·worker_cpus` CPUs (1 by default)."""
-    from uavbs.distributed import DRIVER_CPUS, learner_actor_cpus
+    from uavbs.system.ray_trial import DRIVER_CPUS, learner_actor_cpus
 
     r = cfg.rollout
     bundles = [{"CPU": DRIVER_CPUS}, {"CPU": learner_actor_cpus(cfg)}] + [{"CPU": r.worker_cpus}] * max(

@@ -1,0 +1,171 @@
+"""TRPO (SPEC §5, the paper's Algorithm 1 corrected): `TRPOLearner` composes the pure functions
+of `gae`, `fisher`, `trust_region` and `value_fit` into `update(batch) -> UpdateStats`. No Ray in here.
+"""
+
+from __future__ import annotations
+
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass
+
+import torch
+
+from uavbs.config import TRPOConfig
+from uavbs.learn.batch import Batch
+from uavbs.learn.fisher import (
+    fisher_vector_product_analytic,
+    fisher_vector_product_double_backprop,
+    flat_params,
+)
+from uavbs.learn.gae import compute_gae, next_state_values
+from uavbs.learn.nets import GaussianPolicy, ValueNet, gaussian_entropy, gaussian_kl, gaussian_log_prob
+from uavbs.learn.trust_region import conjugate_gradient, line_search, trust_region_step
+from uavbs.learn.value_fit import fit_value
+
+
+@dataclass
+class UpdateStats:
+    accepted: bool = False
+    rejected_reason: str = ""
+    kl: float = 0.0
+    expected_improvement: float = 0.0
+    actual_improvement: float = 0.0
+    line_search_steps: int = 0
+    step_frac: float = 0.0
+    entropy: float = 0.0
+    policy_std: float = 0.0
+    value_loss_before: float = 0.0
+    value_loss_after: float = 0.0
+    explained_variance: float = 0.0
+    grad_norm: float = 0.0
+    advantage_mean: float = 0.0
+    time_gae: float = 0.0
+    time_policy: float = 0.0
+    time_value: float = 0.0
+
+    def as_dict(self) -> dict[str, float | bool | str]:
+        return asdict(self)
+
+
+class TRPOLearner:
+    """Both nets, the value optimiser and `update(batch)`; CPU, one process, no Ray."""
+
+    def __init__(self, obs_dim: int, act_dim: int, cfg: TRPOConfig, seed: int = 0):
+        torch.manual_seed(seed)
+        self.cfg = cfg
+        self.policy = GaussianPolicy(obs_dim, act_dim, cfg)
+        self.value = ValueNet(obs_dim, cfg)
+        self.value_opt = torch.optim.Adam(self.value.parameters(), lr=cfg.value_lr, fused=True)
+        self.generator = torch.Generator().manual_seed(seed + 1)  # the policy step's (FVP subsample)
+        self.value_generator = torch.Generator().manual_seed(seed + 2)  # the value fit's minibatches
+
+    def update(self, batch: Batch) -> UpdateStats:
+        cfg, stats = self.cfg, UpdateStats()
+        t0 = time.perf_counter()
+        floats = (batch.obs, batch.actions, batch.log_probs, batch.rewards, batch.next_obs)
+        if not all(bool(torch.isfinite(x).all()) for x in floats):
+            stats.rejected_reason = "non-finite values in the batch"
+            return stats
+        with torch.no_grad():
+            values = self.value(batch.obs)
+            next_values = next_state_values(self.value, batch, values)
+        adv_np, ret_np = compute_gae(
+            batch.rewards.double().numpy(), values.double().numpy(), next_values.double().numpy(),
+            batch.terminated.numpy(), batch.truncated.numpy(), batch.cut.numpy(), batch.env_ids.numpy(),
+            cfg.gamma, cfg.gae_lambda, cfg.bootstrap_truncation,
+        )  # fmt: skip
+        adv = torch.as_tensor(adv_np, dtype=torch.float32)
+        if cfg.value_target == "lambda_returns":  # TD(λ) targets: Â + V(s)
+            ret_np = adv_np + values.double().numpy()
+        returns = torch.as_tensor(ret_np, dtype=torch.float32)
+        stats.advantage_mean = float(adv.mean())
+        if cfg.normalize_advantages and adv.numel() > 1:
+            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        if not (torch.isfinite(adv).all() and torch.isfinite(returns).all()):
+            stats.rejected_reason = "non-finite advantages or returns"
+            return stats
+        stats.time_gae = time.perf_counter() - t0
+
+        # Given Â and R̂, the policy step and the value fit touch disjoint state (policy vs value
+        # net, optimiser, generator), so with two or more torch threads they can run at once,
+        # one thread each: measured faster than running each on both threads in turn.
+        self.value.update_stats(returns)
+        low = None if cfg.value_matmul == "float32" else torch.bfloat16
+
+        def value_fit() -> tuple[float, float, float]:
+            t = time.perf_counter()
+            v, opt, gen = self.value, self.value_opt, self.value_generator
+            before, after = fit_value(v, opt, batch.obs, returns, cfg.value_epochs, cfg.value_minibatch, gen,
+                                      predictions=values, low=low)  # fmt: skip
+            return before, after, time.perf_counter() - t
+
+        threads = torch.get_num_threads()
+        t1 = time.perf_counter()
+        if cfg.concurrent_value_fit and threads >= 2:
+            torch.set_num_threads(1)  # process-wide: both threads' ops run single-threaded
+            try:
+                with ThreadPoolExecutor(1, thread_name_prefix="uavbs-value-fit") as pool:
+                    fit = pool.submit(value_fit)
+                    self._policy_step(batch, adv, stats)
+                    stats.time_policy = time.perf_counter() - t1
+                    before, after, stats.time_value = fit.result()
+            finally:
+                torch.set_num_threads(threads)
+        else:
+            self._policy_step(batch, adv, stats)
+            stats.time_policy = time.perf_counter() - t1
+            before, after, stats.time_value = value_fit()
+        stats.value_loss_before, stats.value_loss_after = before, after
+        var = float(returns.var())
+        stats.explained_variance = 1.0 - float((returns - values).var()) / var if var > 0 else 0.0
+        return stats
+
+    def _policy_step(self, batch: Batch, adv: torch.Tensor, stats: UpdateStats) -> None:
+        cfg, policy = self.cfg, self.policy
+        params = list(policy.parameters())
+        old = flat_params(policy)
+        mu, ls = policy(batch.obs)  # at θ_old: the surrogate's graph and π_old in one forward
+        mu_old, ls_old = mu.detach(), ls.detach()
+        stats.entropy = float(gaussian_entropy(ls_old).mean())
+        stats.policy_std = float(torch.exp(ls_old).mean())
+
+        def surrogate_and_kl() -> tuple[float, float]:
+            with torch.no_grad():
+                mu, ls = policy(batch.obs)
+                ratio = torch.exp(gaussian_log_prob(mu, ls, batch.actions) - batch.log_probs)
+                return float((ratio * adv).mean()), float(gaussian_kl(mu_old, ls_old, mu, ls).mean())
+
+        surrogate = (torch.exp(gaussian_log_prob(mu, ls, batch.actions) - batch.log_probs) * adv).mean()
+        g = torch.cat([x.reshape(-1) for x in torch.autograd.grad(surrogate, params)])
+        stats.grad_norm = float(g.norm())
+        if not torch.isfinite(g).all():
+            stats.rejected_reason = "non-finite policy gradient"
+            return
+        fvp_obs = batch.obs
+        if cfg.fvp_fraction < 1.0:
+            n = batch.obs.shape[0]
+            k = min(n, max(cfg.fvp_min_states, int(cfg.fvp_fraction * n)))
+            fvp_obs = batch.obs[torch.randperm(n, generator=self.generator)[:k]] if k < n else batch.obs
+        if cfg.fvp == "analytic":
+            low = None if cfg.fvp_matmul == "float32" else torch.bfloat16
+            fvp = fisher_vector_product_analytic(policy, fvp_obs, low)
+        else:
+            fvp = fisher_vector_product_double_backprop(policy, fvp_obs)
+        x = conjugate_gradient(fvp, g, cfg.cg_iters, cfg.cg_damping, cfg.cg_residual_tol)
+        step = trust_region_step(x, fvp(x) + cfg.cg_damping * x, cfg.max_kl)
+        if step is None or not torch.isfinite(step).all():
+            stats.rejected_reason = "xᵀFx not positive and finite"
+            return
+        stats.expected_improvement = float(g @ step)
+        result = line_search(policy, old, step, surrogate_and_kl, float(surrogate.detach()), cfg.max_kl,
+                             cfg.backtrack_coef, cfg.backtrack_iters)  # fmt: skip
+        stats.accepted, stats.line_search_steps, stats.step_frac = result.accepted, result.steps, result.step_frac
+        stats.expected_improvement *= result.step_frac
+        if result.accepted:
+            stats.kl, stats.actual_improvement = result.kl, result.surrogate_gain
+        else:
+            stats.rejected_reason = "line search found no step"
+
+    # -- weights for the samplers
+    def policy_state(self) -> dict[str, torch.Tensor]:
+        return {k: v.detach().clone() for k, v in self.policy.state_dict().items()}
