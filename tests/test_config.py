@@ -35,7 +35,8 @@ def test_paper_configs_have_the_paper_shape():
 
 def test_grid_is_the_cartesian_product_with_typed_values(tmp_path):
     p = _write(
-        tmp_path, "name: g\ngrid:\n  env.radio: [urban, suburban]\n  seed: [1, 2, 3]\n  trpo.max_kl: [0.01, 1]\n"
+        tmp_path,
+        "name: g\ngrid:\n  env.radio: [urban, suburban]\n  seed: [1, 2, 3]\n  trpo.max_kl: [0.01, 1]\n",
     )
     trials = expand_grid(load_experiment(p), str(p))
     assert len(trials) == 12
@@ -56,8 +57,14 @@ def test_grid_is_the_cartesian_product_with_typed_values(tmp_path):
         ("name: x\ngrid:\n  env.radoi: [urban]\n", ["grid.env.radoi", "did you mean 'radio'"]),
         ("name: x\ngrid:\n  seed: []\n", ["grid.seed", "empty"]),
         ("name: x\ngrid:\n  env.reward: [r1, r3]\n", ["env.reward", "r3"]),
-        ("name: x\nrollout:\n  num_envs_per_worker: 100\ntrpo:\n  batch_size: 50\n", ["batch_size"]),
-        ("name: x\nrollout:\n  num_envs_per_worker: 30\ntrpo:\n  batch_size: 100\n", ["multiple of the 30 envs"]),
+        (
+            "name: x\nrollout:\n  num_envs_per_worker: 100\ntrpo:\n  batch_size: 50\n",
+            ["batch_size"],
+        ),
+        (
+            "name: x\nrollout:\n  num_envs_per_worker: 30\ntrpo:\n  batch_size: 100\n",
+            ["multiple of the 30 envs"],
+        ),
         ("- just\n- a list\n", ["expected a mapping"]),
         ("name: [unclosed\n", ["not valid YAML"]),
         ("env: {}\n", ["name", "Field required"]),
@@ -91,8 +98,12 @@ def test_yaml_is_read_with_a_safe_loader(tmp_path):
 def test_cli_reports_the_error_without_traceback_and_writes_nothing(tmp_path):
     p = _write(tmp_path, "name: bad\nenv:\n  raido: urban\n")
     storage = tmp_path / "results"
-    proc = subprocess.run([sys.executable, "-m", "uavbs.tools.cli", "train", str(p), "--storage", str(storage)],
-                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-m", "uavbs.tools.cli", "train", str(p), "--storage", str(storage)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2
     assert "env.raido" in proc.stderr and "Traceback" not in proc.stderr
     assert not storage.exists()

@@ -50,7 +50,9 @@ class EnvConfig(_Frozen):
     radio: Literal["high-rise", "dense-urban", "urban", "suburban"] = Field(
         "high-rise", description="row of the Al-Hourani table (paper env=0 is high-rise)"
     )
-    beamwidth: float = Field(math.pi / 3, gt=0, lt=math.pi, description="antenna beam-width w (rad)")
+    beamwidth: float = Field(
+        math.pi / 3, gt=0, lt=math.pi, description="antenna beam-width w (rad)"
+    )
     main_lobe_const: float = Field(2.6, gt=0, description="G = const / w^2")
     side_lobe_ratio: float = Field(100.0, ge=1, description="g = G / ratio")
     carrier_frequency: float = Field(2e9, gt=0, description="f_c for free-space loss (Hz)")
@@ -66,7 +68,9 @@ class EnvConfig(_Frozen):
     penalty_coef: float = Field(5.0, ge=0, description="weight of Δ_a in the reward")
     r1_violation_scale: float = Field(0.1, ge=0, description="r1 scales S by this when Δ_a > 0")
     snr_weight: float = Field(0.01, ge=0, description="weight of the SNR term in S")
-    history: int = Field(1, ge=1, description="RSS vectors stacked; n > 1 also adds the last action")
+    history: int = Field(
+        1, ge=1, description="RSS vectors stacked; n > 1 also adds the last action"
+    )
     observe_position: bool = Field(False, description="append the UAV's normalised (x, y, h)")
 
     @model_validator(mode="after")
@@ -85,7 +89,9 @@ class EnvConfig(_Frozen):
         if self.start != "random":
             x, y, h = self.start
             if max(abs(x), abs(y)) > L or not self.h_min <= h <= self.h_max:
-                raise ValueError(f"start {self.start} lies outside the search area or altitude band")
+                raise ValueError(
+                    f"start {self.start} lies outside the search area or altitude band"
+                )
         return self
 
 
@@ -111,15 +117,19 @@ class TRPOConfig(_Frozen):
     )
     fvp_fraction: float = Field(1.0, gt=0, le=1, description="fraction of the batch used for FVP")
     fvp_min_states: int = Field(
-        1000, ge=1, description="the FVP subsample never has fewer states (a few hundred made Pendulum unstable)"
+        1000,
+        ge=1,
+        description="the FVP subsample never has fewer states (a few hundred made Pendulum unstable)",
     )
     fvp_matmul: Literal["float32", "bfloat16"] = Field(
-        "float32", description="analytic FVP: hidden-to-hidden matmuls in bfloat16 (mixed precision) or float32"
+        "float32",
+        description="analytic FVP: hidden-to-hidden matmuls in bfloat16 (mixed precision) or float32",
     )
     hidden_sizes: tuple[int, ...] = Field((400, 300), min_length=1, description="trunk widths")
     activation: Literal["tanh", "relu"] = Field("tanh", description="hidden activation")
     log_std: Literal["state", "parameter"] = Field(
-        "state", description="log-std head: state-dependent (the paper's) or a free vector (sb3's choice)"
+        "state",
+        description="log-std head: state-dependent (the paper's) or a free vector (sb3's choice)",
     )
     init: Literal["torch", "orthogonal"] = Field(
         "torch",
@@ -132,7 +142,8 @@ class TRPOConfig(_Frozen):
     value_epochs: int = Field(5, ge=1, description="value-fit epochs per iteration")
     value_minibatch: int = Field(256, ge=1, description="value-fit minibatch")
     value_matmul: Literal["float32", "bfloat16"] = Field(
-        "float32", description="value fit: hidden-to-hidden matmuls in bfloat16 (mixed precision) or float32"
+        "float32",
+        description="value fit: hidden-to-hidden matmuls in bfloat16 (mixed precision) or float32",
     )
     concurrent_value_fit: bool = Field(
         False,
@@ -140,12 +151,16 @@ class TRPOConfig(_Frozen):
         "thread (same numbers; faster when the two take similar time, e.g. fvp_fraction 0.1)",
     )
     value_target: Literal["returns", "lambda_returns"] = Field(
-        "returns", description="V regresses the paper's rewards-to-go R̂, or the λ-returns Â + V (lower variance)"
+        "returns",
+        description="V regresses the paper's rewards-to-go R̂, or the λ-returns Â + V (lower variance)",
     )
     value_normalization: bool = Field(
-        True, description="fit V on running-standardised returns, PopArt-preserved (false: the paper's raw fit)"
+        True,
+        description="fit V on running-standardised returns, PopArt-preserved (false: the paper's raw fit)",
     )
-    value_norm_rate: float = Field(0.1, gt=0, le=1, description="per-batch rate of the running return stats")
+    value_norm_rate: float = Field(
+        0.1, gt=0, le=1, description="per-batch rate of the running return stats"
+    )
 
     @model_validator(mode="after")
     def _consistent(self) -> TRPOConfig:
@@ -160,18 +175,26 @@ class RolloutConfig(_Frozen):
     env_id: str = Field("uavbs/UAVBS-v0", description="gymnasium id; any Box-action env works")
     num_workers: int = Field(1, ge=1, description="Ray rollout actors per trial")
     num_envs_per_worker: int = Field(100, ge=1, description="envs each worker steps as one batch")
-    sample_timeout_s: float = Field(300.0, gt=0, description="a worker slower than this is restarted")
-    max_worker_restarts: int = Field(3, ge=0, description="restarts per worker before the trial fails")
+    sample_timeout_s: float = Field(
+        300.0, gt=0, description="a worker slower than this is restarted"
+    )
+    max_worker_restarts: int = Field(
+        3, ge=0, description="restarts per worker before the trial fails"
+    )
     # Sampling and learning alternate within a trial, so half a CPU each keeps one trial
     # on one core and lets two trials share a 2-core laptop.
     worker_cpus: float = Field(0.5, gt=0, description="Ray CPUs reserved per rollout worker")
-    learner_cpus: float = Field(0.5, gt=0, description="Ray CPUs reserved for the learner (and trial driver)")
+    learner_cpus: float = Field(
+        0.5, gt=0, description="Ray CPUs reserved for the learner (and trial driver)"
+    )
 
 
 class EvalConfig(_Frozen):
     """Deterministic evaluation episodes (SPEC §6)."""
 
-    eval_every: int = Field(50, ge=0, description="iterations between evaluations; 0 = only at the end")
+    eval_every: int = Field(
+        50, ge=0, description="iterations between evaluations; 0 = only at the end"
+    )
     episodes: int = Field(2, ge=1, description="mean-action episodes per evaluation")
     seed: int = Field(10_000, ge=0, description="held-out seed of the evaluation envs")
 
@@ -182,15 +205,23 @@ class CheckpointConfig(_Frozen):
     checkpoint_every: int = Field(25, ge=1, description="iterations between checkpoints")
 
 
-class TrialConfig(_Frozen):
-    """Everything one (config, seed) training run needs."""
+class _Sections(_Frozen):
+    """The sections of a trial; an experiment file has them too, as the base of its grid."""
 
-    seed: int = Field(0, ge=0, description="trial seed; every stream derives from it")
+    seed: int = Field(
+        0,
+        ge=0,
+        description="trial seed; every stream derives from it (a grid over `seed` overrides it)",
+    )
     env: EnvConfig = Field(default_factory=EnvConfig)
     trpo: TRPOConfig = Field(default_factory=TRPOConfig)
     rollout: RolloutConfig = Field(default_factory=RolloutConfig)
     evaluation: EvalConfig = Field(default_factory=EvalConfig)
     checkpoint: CheckpointConfig = Field(default_factory=CheckpointConfig)
+
+
+class TrialConfig(_Sections):
+    """Everything one (config, seed) training run needs."""
 
     @model_validator(mode="after")
     def _consistent(self) -> TrialConfig:
@@ -245,22 +276,18 @@ def env_config(**kwargs: Any) -> EnvConfig:
 # ---------------------------------------------------------------- experiments (YAML)
 
 
-class ExperimentConfig(_Frozen):
-    """One YAML file: a name, base trial settings and a grid of dotted-path overrides."""
+class ExperimentConfig(_Sections):
+    """One YAML file: a name, base trial settings (the sections) and a grid of dotted-path overrides."""
 
     name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$", description="experiment folder name")
-    seed: int = Field(0, ge=0, description="base seed (a grid over `seed` overrides it)")
-    env: EnvConfig = Field(default_factory=EnvConfig)
-    trpo: TRPOConfig = Field(default_factory=TRPOConfig)
-    rollout: RolloutConfig = Field(default_factory=RolloutConfig)
-    evaluation: EvalConfig = Field(default_factory=EvalConfig)
-    checkpoint: CheckpointConfig = Field(default_factory=CheckpointConfig)
     grid: dict[str, list[Any]] = Field(default_factory=dict, description="dotted path -> values")
     max_concurrent_trials: int = Field(0, ge=0, description="0 = as many as the CPUs allow")
-    trial_retries: int = Field(2, ge=0, description="Tune retries of a failed trial (from checkpoint)")
+    trial_retries: int = Field(
+        2, ge=0, description="Tune retries of a failed trial (from checkpoint)"
+    )
 
     def base(self) -> dict[str, Any]:
-        return self.model_dump(include={"seed", "env", "trpo", "rollout", "evaluation", "checkpoint"})
+        return self.model_dump(include=set(_Sections.model_fields))
 
 
 def set_dotted(data: dict[str, Any], path: str, value: Any) -> None:

@@ -47,7 +47,9 @@ class GaussianPolicy(nn.Module):
         self.trunk = mlp([obs_dim, *cfg.hidden_sizes], cfg.activation)
         self.mean = nn.Linear(cfg.hidden_sizes[-1], act_dim)
         self.log_std: nn.Module = (
-            nn.Linear(cfg.hidden_sizes[-1], act_dim) if cfg.log_std == "state" else FreeLogStd(act_dim)
+            nn.Linear(cfg.hidden_sizes[-1], act_dim)
+            if cfg.log_std == "state"
+            else FreeLogStd(act_dim)
         )
         self.log_std_min, self.log_std_max = cfg.log_std_min, cfg.log_std_max
         # Small heads: the first policy is near N(0, I), whatever the observation scale.
@@ -66,9 +68,8 @@ class GaussianPolicy(nn.Module):
 class ValueNet(nn.Module):
     """V(s) = μ_R + σ_R·f(s): the trunk shape and a scalar head on normalised returns.
 
-    Returns of this task are ~10² – 10³; regressing them directly with Adam (lr 1e-3)
-    saturates the tanh units and V collapses to a constant (measured: explained variance
-    0.00 over 100 iterations). So the head predicts standardised returns, and when the
+    Returns of this task are 10²–10³; regressed directly with Adam (lr 1e-3) they saturate
+    the tanh units and V collapses to a constant. So the head predicts standardised returns, and when the
     running (μ_R, σ_R) move, the head is rescaled so that V itself is unchanged (PopArt,
     van Hasselt et al. 2016). With `normalize=False`, μ_R = 0 and σ_R = 1 stay fixed.
     """
@@ -111,17 +112,27 @@ class ValueNet(nn.Module):
         self.head.bias.mul_(old_std).add_(old_mean - self.ret_mean).div_(new_std)
 
 
-def gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+def gaussian_log_prob(
+    mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor
+) -> torch.Tensor:
     """log N(a; μ, σ²) summed over action dimensions."""
     z = (actions - mean) * torch.exp(-log_std)
-    return (-0.5 * z * z - log_std - 0.5 * torch.log(torch.tensor(2 * torch.pi, dtype=mean.dtype))).sum(-1)
+    return (
+        -0.5 * z * z - log_std - 0.5 * torch.log(torch.tensor(2 * torch.pi, dtype=mean.dtype))
+    ).sum(-1)
 
 
-def gaussian_kl(mu0: torch.Tensor, ls0: torch.Tensor, mu1: torch.Tensor, ls1: torch.Tensor) -> torch.Tensor:
+def gaussian_kl(
+    mu0: torch.Tensor, ls0: torch.Tensor, mu1: torch.Tensor, ls1: torch.Tensor
+) -> torch.Tensor:
     """KL(N0 ‖ N1) per state = Σ_i [ls1 − ls0 + (σ0² + (μ0 − μ1)²) / (2σ1²) − 1/2]."""
-    return (ls1 - ls0 + (torch.exp(2 * ls0) + (mu0 - mu1) ** 2) / (2 * torch.exp(2 * ls1)) - 0.5).sum(-1)
+    return (
+        ls1 - ls0 + (torch.exp(2 * ls0) + (mu0 - mu1) ** 2) / (2 * torch.exp(2 * ls1)) - 0.5
+    ).sum(-1)
 
 
 def gaussian_entropy(log_std: torch.Tensor) -> torch.Tensor:
     """H = Σ_i (ls_i + ½·log(2πe)) per state."""
-    return (log_std + 0.5 * (1.0 + torch.log(torch.tensor(2 * torch.pi, dtype=log_std.dtype)))).sum(-1)
+    return (log_std + 0.5 * (1.0 + torch.log(torch.tensor(2 * torch.pi, dtype=log_std.dtype)))).sum(
+        -1
+    )

@@ -7,6 +7,7 @@ from __future__ import annotations
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import torch
 
@@ -18,7 +19,13 @@ from uavbs.learn.fisher import (
     flat_params,
 )
 from uavbs.learn.gae import compute_gae, next_state_values
-from uavbs.learn.nets import GaussianPolicy, ValueNet, gaussian_entropy, gaussian_kl, gaussian_log_prob
+from uavbs.learn.nets import (
+    GaussianPolicy,
+    ValueNet,
+    gaussian_entropy,
+    gaussian_kl,
+    gaussian_log_prob,
+)
 from uavbs.learn.trust_region import conjugate_gradient, line_search, trust_region_step
 from uavbs.learn.value_fit import fit_value
 
@@ -48,16 +55,24 @@ class UpdateStats:
 
 
 class TRPOLearner:
-    """Both nets, the value optimiser and `update(batch)`; CPU, one process, no Ray."""
+    """Both nets, the value optimiser and `update(batch)`; CPU, one process, no Ray.
+
+    `version` counts the accepted updates: the weights' version that samplers are told.
+    """
 
     def __init__(self, obs_dim: int, act_dim: int, cfg: TRPOConfig, seed: int = 0):
         torch.manual_seed(seed)
         self.cfg = cfg
+        self.version = 0
         self.policy = GaussianPolicy(obs_dim, act_dim, cfg)
         self.value = ValueNet(obs_dim, cfg)
         self.value_opt = torch.optim.Adam(self.value.parameters(), lr=cfg.value_lr, fused=True)
-        self.generator = torch.Generator().manual_seed(seed + 1)  # the policy step's (FVP subsample)
-        self.value_generator = torch.Generator().manual_seed(seed + 2)  # the value fit's minibatches
+        self.generator = torch.Generator().manual_seed(
+            seed + 1
+        )  # the policy step's (FVP subsample)
+        self.value_generator = torch.Generator().manual_seed(
+            seed + 2
+        )  # the value fit's minibatches
 
     def update(self, batch: Batch) -> UpdateStats:
         cfg, stats = self.cfg, UpdateStats()
@@ -70,10 +85,17 @@ class TRPOLearner:
             values = self.value(batch.obs)
             next_values = next_state_values(self.value, batch, values)
         adv_np, ret_np = compute_gae(
-            batch.rewards.double().numpy(), values.double().numpy(), next_values.double().numpy(),
-            batch.terminated.numpy(), batch.truncated.numpy(), batch.cut.numpy(), batch.env_ids.numpy(),
-            cfg.gamma, cfg.gae_lambda, cfg.bootstrap_truncation,
-        )  # fmt: skip
+            batch.rewards.double().numpy(),
+            values.double().numpy(),
+            next_values.double().numpy(),
+            batch.terminated.numpy(),
+            batch.truncated.numpy(),
+            batch.cut.numpy(),
+            batch.env_ids.numpy(),
+            cfg.gamma,
+            cfg.gae_lambda,
+            cfg.bootstrap_truncation,
+        )
         adv = torch.as_tensor(adv_np, dtype=torch.float32)
         if cfg.value_target == "lambda_returns":  # TD(λ) targets: Â + V(s)
             ret_np = adv_np + values.double().numpy()
@@ -88,15 +110,24 @@ class TRPOLearner:
 
         # Given Â and R̂, the policy step and the value fit touch disjoint state (policy vs value
         # net, optimiser, generator), so with two or more torch threads they can run at once,
-        # one thread each: measured faster than running each on both threads in turn.
+        # one thread each (docs/performance.md).
         self.value.update_stats(returns)
         low = None if cfg.value_matmul == "float32" else torch.bfloat16
 
         def value_fit() -> tuple[float, float, float]:
             t = time.perf_counter()
             v, opt, gen = self.value, self.value_opt, self.value_generator
-            before, after = fit_value(v, opt, batch.obs, returns, cfg.value_epochs, cfg.value_minibatch, gen,
-                                      predictions=values, low=low)  # fmt: skip
+            before, after = fit_value(
+                v,
+                opt,
+                batch.obs,
+                returns,
+                cfg.value_epochs,
+                cfg.value_minibatch,
+                gen,
+                predictions=values,
+                low=low,
+            )
             return before, after, time.perf_counter() - t
 
         threads = torch.get_num_threads()
@@ -118,6 +149,8 @@ class TRPOLearner:
         stats.value_loss_before, stats.value_loss_after = before, after
         var = float(returns.var())
         stats.explained_variance = 1.0 - float((returns - values).var()) / var if var > 0 else 0.0
+        if stats.accepted:
+            self.version += 1
         return stats
 
     def _policy_step(self, batch: Batch, adv: torch.Tensor, stats: UpdateStats) -> None:
@@ -133,9 +166,13 @@ class TRPOLearner:
             with torch.no_grad():
                 mu, ls = policy(batch.obs)
                 ratio = torch.exp(gaussian_log_prob(mu, ls, batch.actions) - batch.log_probs)
-                return float((ratio * adv).mean()), float(gaussian_kl(mu_old, ls_old, mu, ls).mean())
+                return float((ratio * adv).mean()), float(
+                    gaussian_kl(mu_old, ls_old, mu, ls).mean()
+                )
 
-        surrogate = (torch.exp(gaussian_log_prob(mu, ls, batch.actions) - batch.log_probs) * adv).mean()
+        surrogate = (
+            torch.exp(gaussian_log_prob(mu, ls, batch.actions) - batch.log_probs) * adv
+        ).mean()
         g = torch.cat([x.reshape(-1) for x in torch.autograd.grad(surrogate, params)])
         stats.grad_norm = float(g.norm())
         if not torch.isfinite(g).all():
@@ -145,7 +182,9 @@ class TRPOLearner:
         if cfg.fvp_fraction < 1.0:
             n = batch.obs.shape[0]
             k = min(n, max(cfg.fvp_min_states, int(cfg.fvp_fraction * n)))
-            fvp_obs = batch.obs[torch.randperm(n, generator=self.generator)[:k]] if k < n else batch.obs
+            fvp_obs = (
+                batch.obs[torch.randperm(n, generator=self.generator)[:k]] if k < n else batch.obs
+            )
         if cfg.fvp == "analytic":
             low = None if cfg.fvp_matmul == "float32" else torch.bfloat16
             fvp = fisher_vector_product_analytic(policy, fvp_obs, low)
@@ -157,15 +196,50 @@ class TRPOLearner:
             stats.rejected_reason = "xᵀFx not positive and finite"
             return
         stats.expected_improvement = float(g @ step)
-        result = line_search(policy, old, step, surrogate_and_kl, float(surrogate.detach()), cfg.max_kl,
-                             cfg.backtrack_coef, cfg.backtrack_iters)  # fmt: skip
-        stats.accepted, stats.line_search_steps, stats.step_frac = result.accepted, result.steps, result.step_frac
+        result = line_search(
+            policy,
+            old,
+            step,
+            surrogate_and_kl,
+            float(surrogate.detach()),
+            cfg.max_kl,
+            cfg.backtrack_coef,
+            cfg.backtrack_iters,
+        )
+        stats.accepted, stats.line_search_steps, stats.step_frac = (
+            result.accepted,
+            result.steps,
+            result.step_frac,
+        )
         stats.expected_improvement *= result.step_frac
         if result.accepted:
             stats.kl, stats.actual_improvement = result.kl, result.surrogate_gain
         else:
             stats.rejected_reason = "line search found no step"
 
-    # -- weights for the samplers
     def policy_state(self) -> dict[str, torch.Tensor]:
+        """A copy of the policy's weights, for the samplers."""
         return {k: v.detach().clone() for k, v in self.policy.state_dict().items()}
+
+    def state_dict(self) -> dict[str, Any]:
+        """Nets, optimiser, generators and version: tensors and plain values (`weights_only` loads)."""
+        return {
+            "policy": self.policy.state_dict(),
+            "value": self.value.state_dict(),
+            "value_opt": self.value_opt.state_dict(),
+            "generator": self.generator.get_state(),
+            "value_generator": self.value_generator.get_state(),
+            "version": self.version,
+        }
+
+    def load_state_dict(self, sd: dict[str, Any]) -> None:
+        if "value_generator" not in sd:
+            raise ValueError(
+                "learner state: no 'value_generator' (a checkpoint of an older uavbs version)"
+            )
+        self.policy.load_state_dict(sd["policy"])
+        self.value.load_state_dict(sd["value"])
+        self.value_opt.load_state_dict(sd["value_opt"])
+        self.generator.set_state(sd["generator"])
+        self.value_generator.set_state(sd["value_generator"])
+        self.version = int(sd["version"])

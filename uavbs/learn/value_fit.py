@@ -8,7 +8,11 @@ from uavbs.learn.nets import ValueNet
 
 
 def mlp_regression_grads(
-    linears: list[torch.nn.Linear], tanh: bool, x: torch.Tensor, y: torch.Tensor, low: torch.dtype | None = None
+    linears: list[torch.nn.Linear],
+    tanh: bool,
+    x: torch.Tensor,
+    y: torch.Tensor,
+    low: torch.dtype | None = None,
 ) -> torch.Tensor:
     """L = (1/n)·Σ (f(x) − y)² for the MLP f = W_L·σ(…σ(W_1 x + b_1)…) + b_L, by hand.
 
@@ -16,10 +20,9 @@ def mlp_regression_grads(
     input h_{l−1}: ∂L/∂W_l = g_lᵀ h_{l−1}, ∂L/∂b_l = Σ g_l, g_{l−1} = (g_l W_l) ⊙ σ'(z_{l−1})
     with σ' = 1 − h² (tanh) or [h > 0] (relu) from the cached outputs; no autograd graph.
     `low=torch.bfloat16` runs the three matmuls of every hidden-to-hidden layer (the 400×300
-    one: ~80% of the FLOPs) in bfloat16 with float32 accumulation, ~4× faster here, and
-    everything else in float32: mixed precision, an option (`trpo.value_matmul`).
-    Written for few, fused kernels (addmm, in-place bias and activation, `tanh_backward`),
-    since at minibatch 256 the fresh temporaries cost as much as the arithmetic.
+    one: most of the FLOPs) in bfloat16 with float32 accumulation and everything else in
+    float32 (`trpo.value_matmul`). Few, fused kernels (addmm, in-place bias and activation,
+    `tanh_backward`): at minibatch 256 fresh temporaries cost as much as the arithmetic.
     """
     last = len(linears) - 1
     # each hidden-to-hidden weight cast once per call, used by its forward and backward matmul
@@ -53,10 +56,16 @@ def mlp_regression_grads(
 
 
 def fit_value(
-    value: ValueNet, optimizer: torch.optim.Optimizer, obs: torch.Tensor, targets: torch.Tensor,
-    epochs: int, minibatch: int, generator: torch.Generator, predictions: torch.Tensor | None = None,
+    value: ValueNet,
+    optimizer: torch.optim.Optimizer,
+    obs: torch.Tensor,
+    targets: torch.Tensor,
+    epochs: int,
+    minibatch: int,
+    generator: torch.Generator,
+    predictions: torch.Tensor | None = None,
     low: torch.dtype | None = None,
-) -> tuple[float, float]:  # fmt: skip
+) -> tuple[float, float]:
     """Minimise (1/N)·Σ (V(s_t) − R̂_t)² by Adam on shuffled minibatches, in the value net's
     normalised units ((V − μ_R)/σ_R against (R̂ − μ_R)/σ_R: the same minimiser, a sane
     scale); returns the MSE before and after in the units of R̂. `predictions`: V(obs)
@@ -65,7 +74,9 @@ def fit_value(
     linears = [m for m in value.trunk if isinstance(m, torch.nn.Linear)] + [value.head]
     tanh = isinstance(value.trunk[1], torch.nn.Tanh)
     with torch.no_grad():
-        before = float((((value(obs) if predictions is None else predictions) - targets) ** 2).mean())
+        before = float(
+            (((value(obs) if predictions is None else predictions) - targets) ** 2).mean()
+        )
         scaled = (targets - value.ret_mean) / value.ret_std
     n = obs.shape[0]
     for _ in range(epochs):

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -35,15 +35,26 @@ from uavbs.sim.radio import (
     uplink_snr_db,
 )
 from uavbs.sim.reference import height_for_radius
-from uavbs.sim.streams import EnvStreams
+from uavbs.sim.streams import EnvStreams, StepDraws
 
 OBS_OFFSET_DB, OBS_SCALE_DB = 100.0, 30.0  # observation = (snr_db − 100) / 30, order one
 
 # Telemetry keys of `info` (SPEC §4); per-user ones carry a trailing K axis.
 TELEMETRY_SCALARS = (
-    "x", "y", "h", "speed", "distance", "sum_rate", "heuristic_sum_rate", "delta_r",
-    "log_sum_snr", "speed_violation", "angle_violation", "boundary_violation", "reward",
-)  # fmt: skip
+    "x",
+    "y",
+    "h",
+    "speed",
+    "distance",
+    "sum_rate",
+    "heuristic_sum_rate",
+    "delta_r",
+    "log_sum_snr",
+    "speed_violation",
+    "angle_violation",
+    "boundary_violation",
+    "reward",
+)
 TELEMETRY_PER_USER = ("rss_dbm", "rate", "los")
 
 
@@ -56,7 +67,48 @@ class EnvState:
     t: np.ndarray  # [B] slots elapsed in the episode
     rss_hist: np.ndarray  # [B, n, K] float32 normalised RSS, newest last
     last_action: np.ndarray  # [B, 3] the executed (clipped) action
-    inside: np.ndarray  # [B, K] bool: the user is in the cluster disk (then its walk is reflected at the rim)
+    inside: (
+        np.ndarray
+    )  # [B, K] bool: the user is in the cluster disk (then its walk is reflected at the rim)
+
+
+class Flight(NamedTuple):
+    """The UAV's move in one slot, [B] or [3, B]."""
+
+    uav: np.ndarray  # [3, B] x, y, h after the move (m), a fresh array
+    executed: np.ndarray  # [3, B] the action after the clip into [-1, 1]
+    speed: np.ndarray  # the executed speed (m/s)
+    speed_violation: np.ndarray  # |a_0| − 1 where positive
+    angle_violation: np.ndarray  # the same, summed over the two angles
+    boundary_violation: np.ndarray  # the clip into the area and the band, in units of v_max·Δt
+
+
+class UserOffsets(NamedTuple):
+    """The users after their move, relative to the cluster centre, [B, K]."""
+
+    rel_x: np.ndarray  # m
+    rel_y: np.ndarray
+    r_center: np.ndarray  # distance to the centre (m)
+
+
+class Slot(NamedTuple):
+    """One slot's links of the agent, and the heuristic's sum-rate under the same draws."""
+
+    rate: np.ndarray  # [B, K] bit/s/Hz
+    snr_db: np.ndarray  # [B, K] uplink 10·log10(rss/σ²); a view, valid until the next step
+    los: np.ndarray  # [B, K] bool
+    sum_rate: np.ndarray  # [B]
+    heuristic_sum_rate: np.ndarray
+    snr_db_sum: np.ndarray  # Σ_k snr_db
+    snr_sum: np.ndarray  # Σ_k rss/σ², linear
+
+
+def users_in_disk(
+    center: np.ndarray, radius: float, u_radius: np.ndarray, u_angle: np.ndarray
+) -> np.ndarray:
+    """Users uniform in the disk from two U[0, 1) draws per user: radius R·√u₁, angle 2π·u₂; [..., K, 2]."""
+    rad, ang = radius * np.sqrt(u_radius), 2 * math.pi * u_angle
+    return np.asarray(center) + np.stack([rad * np.cos(ang), rad * np.sin(ang)], -1)
 
 
 def observation_size(cfg: EnvConfig) -> int:
@@ -67,7 +119,10 @@ def observation_size(cfg: EnvConfig) -> int:
 class UAVBSVectorEnv(VectorEnv):
     """`num_envs` UAV-BS envs stepped at once; keyword arguments are `EnvConfig` fields."""
 
-    metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+    metadata: ClassVar[dict[str, Any]] = {
+        "autoreset_mode": AutoresetMode.SAME_STEP,
+        "render_modes": [],
+    }
 
     def __init__(self, num_envs: int = 1, *, _autoreset: bool = True, **kwargs: Any):
         if not isinstance(num_envs, int) or num_envs < 1:
@@ -76,22 +131,31 @@ class UAVBSVectorEnv(VectorEnv):
         self.radio = RadioParams.from_config(self.cfg)
         self.num_envs = num_envs
         self._autoreset = _autoreset
-        c = self.cfg
-        self._lo = np.array([-c.area_half_width, -c.area_half_width, c.h_min])
-        self._hi = np.array([c.area_half_width, c.area_half_width, c.h_max])
+        cfg = self.cfg
+        self._lo = np.array([-cfg.area_half_width, -cfg.area_half_width, cfg.h_min])
+        self._hi = np.array([cfg.area_half_width, cfg.area_half_width, cfg.h_max])
         self._lo_col, self._hi_col = self._lo[:, None], self._hi[:, None]  # for [3, B] arrays
-        self._center = np.array(c.cluster_center, dtype=float)
-        self._angle_scale = np.array([[math.pi], [math.pi / 2]])  # action → (azimuth, polar) − offset
-        self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (observation_size(c),), np.float32)
+        self._center = np.array(cfg.cluster_center, dtype=float)
+        self._center_col = self._center[:, None]
+        self._angle_scale = np.array(
+            [[math.pi], [math.pi / 2]]
+        )  # action → (azimuth, polar) − offset
+        self.single_observation_space = gym.spaces.Box(
+            -np.inf, np.inf, (observation_size(cfg),), np.float32
+        )
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
-        self.streams = EnvStreams(num_envs, c.num_users, self.radio, c.user_speed * c.dt)
-        k, n = c.num_users, c.history
+        self.streams = EnvStreams(num_envs, cfg.num_users, self.radio, cfg.user_speed * cfg.dt)
+        k, n = cfg.num_users, cfg.history
         self.state = EnvState(
-            np.zeros((num_envs, 3)), np.zeros((num_envs, k, 2)), np.zeros(num_envs, np.int64),
-            np.zeros((num_envs, n, k), np.float32), np.zeros((num_envs, 3)), np.zeros((num_envs, k), bool),
-        )  # fmt: skip
+            np.zeros((num_envs, 3)),
+            np.zeros((num_envs, k, 2)),
+            np.zeros(num_envs, np.int64),
+            np.zeros((num_envs, n, k), np.float32),
+            np.zeros((num_envs, 3)),
+            np.zeros((num_envs, k), bool),
+        )
         self._r_both = np.empty((2, num_envs, k), np.float32)  # r of agent and heuristic links
         self._h_both = np.empty((2, num_envs, 1), np.float32)  # their heights
         # what is summed over the users, in one einsum: both rates, the uplink SNR in dB and linear
@@ -113,9 +177,15 @@ class UAVBSVectorEnv(VectorEnv):
         options = dict(options or {})
         unknown = set(options) - {"uav_position", "user_positions", "reset_mask"}
         if unknown:
-            raise ValueError(f"reset options: unknown {sorted(unknown)}; valid: "
-                             "uav_position, user_positions, reset_mask")  # fmt: skip
-        mask = np.ones(b, bool) if options.get("reset_mask") is None else np.asarray(options["reset_mask"], bool)
+            raise ValueError(
+                f"reset options: unknown {sorted(unknown)}; valid: "
+                "uav_position, user_positions, reset_mask"
+            )
+        mask = (
+            np.ones(b, bool)
+            if options.get("reset_mask") is None
+            else np.asarray(options["reset_mask"], bool)
+        )
         if mask.shape != (b,):
             raise ValueError(f"reset options: reset_mask must have shape ({b},), got {mask.shape}")
         ids = np.flatnonzero(mask)
@@ -125,7 +195,9 @@ class UAVBSVectorEnv(VectorEnv):
                 raise ValueError(f"seed: expected an int or {b} seeds, got {len(seeds)}")
             self.streams.seed(ids.tolist(), [seeds[i] for i in ids])
         uav = self._option("uav_position", options.get("uav_position"), (3,))
-        users = self._option("user_positions", options.get("user_positions"), (self.cfg.num_users, 2))
+        users = self._option(
+            "user_positions", options.get("user_positions"), (self.cfg.num_users, 2)
+        )
         self._reset_envs(ids, uav, users)
         self._needs_reset = False
         return self._observe(), {}
@@ -147,10 +219,12 @@ class UAVBSVectorEnv(VectorEnv):
             raise ValueError(f"reset options: {name} lies outside the search area / altitude band")
         return arr
 
-    def _reset_envs(self, ids: np.ndarray, uav: np.ndarray | None, users: np.ndarray | None) -> None:
+    def _reset_envs(
+        self, ids: np.ndarray, uav: np.ndarray | None, users: np.ndarray | None
+    ) -> None:
         """Draw new users, UAV start and the first RSS for envs `ids`: the per-env draws
         loop (each env has its own generator), the link arithmetic runs once for all."""
-        c, s, k, n = self.cfg, self.state, self.cfg.num_users, len(ids)
+        cfg, s, k, n = self.cfg, self.state, self.cfg.num_users, len(ids)
         # one uniform fill per env (the per-env calls are the loop's cost), shaped for all at
         # once: user radius and angle, LoS, the two Box–Muller halves, the two fading draws
         # ([7, K] per env), then the UAV start (3, used when `start` is random)
@@ -160,21 +234,21 @@ class UAVBSVectorEnv(VectorEnv):
         u = draws[:, : 7 * k].reshape(n, 7, k)
         if uav is not None:
             s.uav[ids] = uav[ids]
-        elif c.start == "random":
+        elif cfg.start == "random":
             s.uav[ids] = self._lo + (self._hi - self._lo) * draws[:, 7 * k :]
         else:
-            s.uav[ids] = c.start
-        # users uniform in the disk: radius R·sqrt(U), angle 2πU
-        rad, ang = c.cluster_radius * np.sqrt(u[:, 0]), 2 * math.pi * u[:, 1]
-        drawn = self._center + np.stack([rad * np.cos(ang), rad * np.sin(ang)], -1)
+            s.uav[ids] = cfg.start
+        drawn = users_in_disk(self._center, cfg.cluster_radius, u[:, 0], u[:, 1])
         s.users[ids] = drawn if users is None else users[ids]
         rel = s.users[ids] - self._center
-        s.inside[ids] = np.einsum("ijk,ijk->ij", rel, rel) <= c.cluster_radius**2
+        s.inside[ids] = np.einsum("ijk,ijk->ij", rel, rel) <= cfg.cluster_radius**2
         start = s.uav[ids]
         r = np.hypot(s.users[ids, :, 0] - start[:, 0:1], s.users[ids, :, 1] - start[:, 1:2])
         z = np.sqrt(-2.0 * np.log1p(-u[:, 3])) * np.cos(2 * math.pi * u[:, 4])  # Box–Muller
         tiny = np.finfo(np.float64).tiny  # an Exp(1) draw of exactly 0 would be a −inf dB fade
-        up, down = (fading_db(np.maximum(-np.log1p(-x), tiny), c.nakagami_m) for x in (u[:, 5], u[:, 6]))
+        up, down = (
+            fading_db(np.maximum(-np.log1p(-x), tiny), cfg.nakagami_m) for x in (u[:, 5], u[:, 6])
+        )
         channel = ChannelDraws(los_elevation_threshold(self.radio, u[:, 2]), z, *up, *down)
         links = evaluate_links(self.radio, start[:, 2:3], r, channel)
         s.t[ids] = 0
@@ -183,132 +257,184 @@ class UAVBSVectorEnv(VectorEnv):
 
     # ------------------------------------------------------------------ step
 
-    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        # At the batch sizes that matter (B ~ 256, K = 10) a numpy call costs more than its
-        # arithmetic, so the step is written for few calls: in-place updates, views, and
-        # float32 buffers filled through `out=`.
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        # At B ~ 256 and K = 10 a numpy call costs more than its arithmetic, so each phase is
+        # written for few calls: views, in-place updates, and float32 buffers filled via `out=`.
         if self._needs_reset:
             raise RuntimeError("call reset() before step()")
-        c, s, radio = self.cfg, self.state, self.radio
-        b, k = self.num_envs, c.num_users
-        a = np.asarray(actions, dtype=np.float64).reshape(b, 3)
-        if not math.isfinite(a.sum()) and not np.isfinite(a).all():  # the sum is one cheap call
-            raise ValueError("actions: must be finite")
-        # -- action: clip to [-1, 1], penalise the overshoot |a| − 1 (SPEC §3). In [3, B] rows:
-        # numpy broadcasts over contiguous rows ~2× faster than over the columns of [B, 3].
-        at = np.ascontiguousarray(a.T)
-        ac = np.minimum(np.maximum(at, -1.0), 1.0)
-        over = at - ac
-        np.abs(over, out=over)
-        speed_violation = over[0]
-        angle_violation = over[1] + over[2]
-        speed = ac[0] * (0.5 * (c.v_max - c.v_min)) + (c.v_min + 0.5 * (c.v_max - c.v_min))
-        angles = ac[1:] * self._angle_scale + self._angle_scale  # azimuth [0, 2π], polar [0, π]
-        sin, cos = np.sin(angles), np.cos(angles)
-        move = np.empty((3, b))  # in turn: the unit velocity, the displacement, the unclipped
-        # position, and after the clip into the area and the band, the overshoot in metres
-        np.multiply(sin[1], cos[0], out=move[0])
-        np.multiply(sin[1], sin[0], out=move[1])
-        move[2] = cos[1]
-        move *= speed * c.dt
-        move += s.uav.T
-        uav = np.minimum(np.maximum(move, self._lo_col), self._hi_col)  # [3, B]; the state keeps its .T
-        s.uav = uav.T
-        move -= uav
-        np.abs(move, out=move)
-        boundary_violation = np.add(move[0], move[1])
-        boundary_violation += move[2]
-        boundary_violation *= 1.0 / (c.v_max * c.dt)
-        # -- users: a random step each, reflected back into the disk at its rim
-        step = self.streams.step_draws()
-        draws = step.channel
-        rel_x = s.users[..., 0] - self._center[0]  # relative to the cluster centre
-        rel_y = s.users[..., 1] - self._center[1]
-        rel_x += step.user_dx
-        rel_y += step.user_dy
-        r2 = rel_x * rel_x
-        r2 += rel_y * rel_y
-        r_user = np.sqrt(r2)
-        # radial mirror at the rim, r -> 2R - r, for the users that were inside and crossed it:
-        # as a scale of every position (1 for the others), cheaper than indexing the few
-        out = r_user > c.cluster_radius
-        out &= s.inside
-        mirror = 2 * c.cluster_radius - r_user
-        np.maximum(mirror, 0.0, out=mirror)
-        mirror /= np.maximum(r_user, 1e-300)
-        mirror -= 1.0
-        mirror *= out
-        mirror += 1.0
-        rel_x *= mirror
-        rel_y *= mirror
-        r_user *= mirror
-        s.inside |= r_user <= c.cluster_radius
-        np.add(rel_x, self._center[0], out=s.users[..., 0])
-        np.add(rel_y, self._center[1], out=s.users[..., 1])
-        # -- channel: agent (row 0) and heuristic (row 1) under the same draws, in float32;
-        # the row axis leads, so the [B, K] draws broadcast over it at full speed
-        r_both, h_both = self._r_both, self._h_both
-        uav_x, uav_y = uav[0] - self._center[0], uav[1] - self._center[1]  # relative to the centre
-        rel_x -= uav_x[:, None]
-        rel_y -= uav_y[:, None]
-        rel_x *= rel_x
-        rel_y *= rel_y
-        rel_x += rel_y
-        np.sqrt(rel_x, out=r_both[0])
-        r_both[1] = r_user
-        h_both[0, :, 0] = uav[2]
-        max_r = np.ascontiguousarray(r_user.T).max(0)  # a max down [K, B] columns: 3× faster than along rows of K
-        height_for_radius(max_r, c.beamwidth, c.h_min, c.h_max, out=h_both[1, :, 0])
-        ls = large_scale(radio, h_both, r_both, draws.los_elevation, draws.z_shadow)
-        per_user = self._per_user
-        rates = downlink_rates(radio, ls, draws.fade_down_db, draws.fade_down_los_delta_db, k, out=per_user[:2])
-        agent = LargeScale(ls.los[0], ls.los_f[0], ls.db[0])
-        # the heuristic needs no uplink
-        snr_db = uplink_snr_db(radio, agent, draws.fade_up_db, draws.fade_up_los_delta_db, out=per_user[2])
-        np.multiply(snr_db, np.float32(math.log(10) / 10), out=per_user[3])
-        np.exp(per_user[3], out=per_user[3])  # the linear SNR: float32 holds ±380 dB
-        # Sums over the K users: einsum's contiguous reduction is ~3× faster than `sum` on rows
-        # this short, and (unlike a matmul) sums each row the same way whatever B is.
-        sums = np.einsum("ijk->ij", per_user).astype(np.float64)  # [4, B]
-        sum_rate, heur_sum_rate = sums[0], sums[1]
-        rate = rates[0].copy()  # the buffer is rewritten next step
-        # -- reward (SPEC §3)
-        snr_lin_sum = sums[3]
-        rss_term = sums[2] if c.rss_term == "db" else snr_lin_sum
-        total = c.snr_weight * rss_term
-        total += sum_rate
-        delta_a = speed_violation + angle_violation
-        delta_a += boundary_violation
-        if c.reward == "r1":
-            reward = np.where(delta_a > 0, c.r1_violation_scale * total - c.penalty_coef * delta_a, total)
-        else:
-            reward = total - c.penalty_coef * delta_a
-        # -- bookkeeping, observation
-        s.t += 1
-        s.last_action = ac.T
-        if c.history > 1:
-            s.rss_hist[:, :-1] = s.rss_hist[:, 1:].copy()
-        np.multiply(snr_db - np.float32(OBS_OFFSET_DB), np.float32(1 / OBS_SCALE_DB), out=s.rss_hist[:, -1])
-        info: dict[str, Any] = {  # `uav` is a fresh array every step, so these views stay valid
-            "x": uav[0], "y": uav[1], "h": uav[2],
-            "speed": speed, "distance": np.hypot(uav_x, uav_y),
-            "rss_dbm": snr_db.astype(np.float64) + radio.noise_dbm, "rate": rate, "sum_rate": sum_rate,
-            "heuristic_sum_rate": heur_sum_rate, "delta_r": sum_rate / heur_sum_rate,
-            "log_sum_snr": np.log10(snr_lin_sum), "speed_violation": speed_violation,
-            "angle_violation": angle_violation, "boundary_violation": boundary_violation,
-            "reward": reward, "los": agent.los,
-        }  # fmt: skip
+        flight = self._fly(self._checked(actions))
+        draws = self.streams.step_draws()
+        users = self._move_users(draws)
+        uav_offset = flight.uav[:2] - self._center_col  # the UAV relative to the cluster centre
+        links = self._links(flight.uav[2], uav_offset, users, draws.channel)
+        reward = self._reward(flight, links)
+        self._record(flight, links)
+        info = self._telemetry(flight, uav_offset, links, reward)
         obs = self._observe()
-        terminated = np.zeros(b, bool)
-        truncated = s.t >= c.max_steps
+        terminated = np.zeros(self.num_envs, bool)
+        truncated = self.state.t >= self.cfg.max_steps
         if self._autoreset and truncated.any():
             info["final_obs"], info["_final_obs"] = obs, truncated.copy()
-            s.uav = s.uav.copy()  # the reset writes into it; keep the info views on the final state
+            self.state.uav = (
+                self.state.uav.copy()
+            )  # the reset writes into it; the info keeps the final state
             self._reset_envs(np.flatnonzero(truncated), None, None)
             obs = self._observe()
         elif not self._autoreset and truncated.any():
             self._needs_reset = True
         return obs, reward, terminated, truncated, info
+
+    def _checked(self, actions: np.ndarray) -> np.ndarray:
+        a = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, 3)
+        if not math.isfinite(a.sum()) and not np.isfinite(a).all():  # the sum is one cheap call
+            raise ValueError("actions: must be finite")
+        return a
+
+    def _fly(self, action: np.ndarray) -> Flight:
+        """Clip the action into [-1, 1], map it to a velocity, move and clip into the area (SPEC §3)."""
+        cfg = self.cfg
+        commanded = np.ascontiguousarray(
+            action.T
+        )  # [3, B]: numpy broadcasts faster over rows than columns
+        executed = np.minimum(np.maximum(commanded, -1.0), 1.0)
+        overshoot = np.abs(commanded - executed)
+        speed = executed[0] * (0.5 * (cfg.v_max - cfg.v_min)) + (
+            cfg.v_min + 0.5 * (cfg.v_max - cfg.v_min)
+        )
+        angles = (
+            executed[1:] * self._angle_scale + self._angle_scale
+        )  # azimuth [0, 2π], polar [0, π]
+        sin, cos = np.sin(angles), np.cos(angles)
+        target = np.empty((3, self.num_envs))  # the next position before the clip into the area
+        np.multiply(sin[1], cos[0], out=target[0])
+        np.multiply(sin[1], sin[0], out=target[1])
+        target[2] = cos[1]
+        target *= speed * cfg.dt
+        target += self.state.uav.T
+        uav = np.minimum(np.maximum(target, self._lo_col), self._hi_col)
+        outside_m = np.abs(target - uav)
+        boundary_violation = np.add(outside_m[0], outside_m[1])
+        boundary_violation += outside_m[2]
+        boundary_violation *= 1.0 / (cfg.v_max * cfg.dt)
+        return Flight(
+            uav, executed, speed, overshoot[0], overshoot[1] + overshoot[2], boundary_violation
+        )
+
+    def _move_users(self, draws: StepDraws) -> UserOffsets:
+        """Each user takes its random step; one that leaves the disk is mirrored at the rim, r → 2R − r."""
+        s, radius = self.state, self.cfg.cluster_radius
+        rel_x = s.users[..., 0] - self._center[0]
+        rel_y = s.users[..., 1] - self._center[1]
+        rel_x += draws.user_dx
+        rel_y += draws.user_dy
+        r_sq = rel_x * rel_x
+        r_sq += rel_y * rel_y
+        r_center = np.sqrt(r_sq)
+        crossed = r_center > radius
+        crossed &= s.inside
+        # the mirror as a scale of every position, (2R − r)/r where crossed and 1 elsewhere:
+        # cheaper than indexing the few that crossed
+        scale = 2 * radius - r_center
+        np.maximum(scale, 0.0, out=scale)
+        scale /= np.maximum(r_center, 1e-300)
+        scale -= 1.0
+        scale *= crossed
+        scale += 1.0
+        rel_x *= scale
+        rel_y *= scale
+        r_center *= scale
+        s.inside |= r_center <= radius
+        np.add(rel_x, self._center[0], out=s.users[..., 0])
+        np.add(rel_y, self._center[1], out=s.users[..., 1])
+        return UserOffsets(rel_x, rel_y, r_center)
+
+    def _links(
+        self, uav_h: np.ndarray, uav_offset: np.ndarray, users: UserOffsets, channel: ChannelDraws
+    ) -> Slot:
+        """The agent's links (row 0) and the heuristic's (row 1) under the same draws, in float32."""
+        cfg, radio = self.cfg, self.radio
+        r_both, h_both = self._r_both, self._h_both
+        dx = users.rel_x - uav_offset[0][:, None]
+        dy = users.rel_y - uav_offset[1][:, None]
+        np.sqrt(dx * dx + dy * dy, out=r_both[0])
+        r_both[1] = users.r_center
+        h_both[0, :, 0] = uav_h
+        max_r = np.ascontiguousarray(users.r_center.T).max(
+            0
+        )  # down [K, B] columns, not along rows of K
+        height_for_radius(max_r, cfg.beamwidth, cfg.h_min, cfg.h_max, out=h_both[1, :, 0])
+        ls = large_scale(radio, h_both, r_both, channel.los_elevation, channel.z_shadow)
+        per_user = self._per_user
+        rates = downlink_rates(
+            radio,
+            ls,
+            channel.fade_down_db,
+            channel.fade_down_los_delta_db,
+            cfg.num_users,
+            out=per_user[:2],
+        )
+        agent = LargeScale(ls.los[0], ls.los_f[0], ls.db[0])  # the heuristic needs no uplink
+        snr_db = uplink_snr_db(
+            radio, agent, channel.fade_up_db, channel.fade_up_los_delta_db, out=per_user[2]
+        )
+        snr = np.multiply(snr_db, np.float32(math.log(10) / 10), out=per_user[3])
+        np.exp(snr, out=snr)  # float32 holds ±380 dB
+        # einsum sums each row the same way whatever B is (a matmul would not)
+        sums = np.einsum("ijk->ij", per_user).astype(np.float64)  # [4, B]
+        return Slot(rates[0].copy(), snr_db, agent.los, sums[0], sums[1], sums[2], sums[3])
+
+    def _reward(self, flight: Flight, links: Slot) -> np.ndarray:
+        """r1 or r2 of SPEC §3 from S = Σ_k (R_k + w·snr_k) and Δ_a."""
+        cfg = self.cfg
+        total = cfg.snr_weight * (links.snr_db_sum if cfg.rss_term == "db" else links.snr_sum)
+        total += links.sum_rate
+        delta_a = flight.speed_violation + flight.angle_violation
+        delta_a += flight.boundary_violation
+        if cfg.reward == "r1":
+            return np.where(
+                delta_a > 0, cfg.r1_violation_scale * total - cfg.penalty_coef * delta_a, total
+            )
+        return total - cfg.penalty_coef * delta_a
+
+    def _record(self, flight: Flight, links: Slot) -> None:
+        """The state's clock, last action and RSS history."""
+        s = self.state
+        s.uav = flight.uav.T
+        s.t += 1
+        s.last_action = flight.executed.T
+        if self.cfg.history > 1:
+            s.rss_hist[:, :-1] = s.rss_hist[:, 1:].copy()
+        np.multiply(
+            links.snr_db - np.float32(OBS_OFFSET_DB),
+            np.float32(1 / OBS_SCALE_DB),
+            out=s.rss_hist[:, -1],
+        )
+
+    def _telemetry(
+        self, flight: Flight, uav_offset: np.ndarray, links: Slot, reward: np.ndarray
+    ) -> dict[str, Any]:
+        """The SPEC §4 `info`; `flight.uav` is a fresh array every step, so its views stay valid."""
+        uav = flight.uav
+        return {
+            "x": uav[0],
+            "y": uav[1],
+            "h": uav[2],
+            "speed": flight.speed,
+            "distance": np.hypot(uav_offset[0], uav_offset[1]),
+            "rss_dbm": links.snr_db.astype(np.float64) + self.radio.noise_dbm,
+            "rate": links.rate,
+            "sum_rate": links.sum_rate,
+            "heuristic_sum_rate": links.heuristic_sum_rate,
+            "delta_r": links.sum_rate / links.heuristic_sum_rate,
+            "log_sum_snr": np.log10(links.snr_sum),
+            "speed_violation": flight.speed_violation,
+            "angle_violation": flight.angle_violation,
+            "boundary_violation": flight.boundary_violation,
+            "reward": reward,
+            "los": links.los,
+        }
 
     def state_dict(self) -> dict[str, Any]:
         """The mutable state and the random streams, as tensors and plain values (for
@@ -325,11 +451,11 @@ class UAVBSVectorEnv(VectorEnv):
         self._needs_reset = bool(sd["needs_reset"])
 
     def _observe(self) -> np.ndarray:
-        c, s = self.cfg, self.state
+        cfg, s = self.cfg, self.state
         parts = [s.rss_hist.reshape(self.num_envs, -1)]
-        if c.history > 1:
+        if cfg.history > 1:
             parts.append(s.last_action)
-        if c.observe_position:
+        if cfg.observe_position:
             parts.append(2.0 * (s.uav - self._lo) / (self._hi - self._lo) - 1.0)
         if len(parts) == 1:
             return parts[0].copy()

@@ -32,9 +32,22 @@ RADIO_TABLE: dict[str, tuple[float, float, float, float, float, float, float, fl
 assert tuple(RADIO_TABLE) == RADIO_NAMES
 
 
+# The `EnvConfig` fields that `RadioParams` carries beside the table row (their defaults live there).
+CONFIG_FIELDS = (
+    "beamwidth",
+    "main_lobe_const",
+    "side_lobe_ratio",
+    "carrier_frequency",
+    "noise_dbm",
+    "uav_power",
+    "user_power",
+    "nakagami_m",
+)
+
+
 @dataclass(frozen=True)
 class RadioParams:
-    """Frozen radio constants of one environment (SPEC §2)."""
+    """Frozen radio constants of one environment (SPEC §2): a table row and the `CONFIG_FIELDS`."""
 
     name: str
     phi: float
@@ -45,14 +58,14 @@ class RadioParams:
     a_nlos: float
     c_los: float
     c_nlos: float
-    beamwidth: float = math.pi / 3
-    main_lobe_const: float = 2.6
-    side_lobe_ratio: float = 100.0
-    carrier_frequency: float = 2e9
-    noise_dbm: float = -170.0
-    uav_power: float = 1.0
-    user_power: float = 1.0
-    nakagami_m: float = 10.0
+    beamwidth: float
+    main_lobe_const: float
+    side_lobe_ratio: float
+    carrier_frequency: float
+    noise_dbm: float
+    uav_power: float
+    user_power: float
+    nakagami_m: float
 
     @property
     def main_gain(self) -> float:
@@ -70,22 +83,17 @@ class RadioParams:
 
     @classmethod
     def from_name(cls, name: str, **overrides: float) -> RadioParams:
+        """The row `name` with the `EnvConfig` defaults, or `overrides` of its radio fields."""
         if name not in RADIO_TABLE:
             raise ValueError(f"radio: unknown radio {name!r}; valid: {', '.join(RADIO_NAMES)}")
-        return cls(name, *RADIO_TABLE[name], **overrides)
+        return cls.from_config(EnvConfig(radio=name, **overrides))
 
     @classmethod
     def from_config(cls, cfg: EnvConfig) -> RadioParams:
-        return cls.from_name(
+        return cls(
             cfg.radio,
-            beamwidth=cfg.beamwidth,
-            main_lobe_const=cfg.main_lobe_const,
-            side_lobe_ratio=cfg.side_lobe_ratio,
-            carrier_frequency=cfg.carrier_frequency,
-            noise_dbm=cfg.noise_dbm,
-            uav_power=cfg.uav_power,
-            user_power=cfg.user_power,
-            nakagami_m=cfg.nakagami_m,
+            *RADIO_TABLE[cfg.radio],
+            **{name: getattr(cfg, name) for name in CONFIG_FIELDS},
         )
 
 
@@ -109,7 +117,9 @@ def los_probability(theta_deg: np.ndarray, phi: float, psi: float) -> np.ndarray
     return 1.0 / (1.0 + phi * np.exp(-psi * (theta_deg - phi)))
 
 
-def shadowing_std(theta_deg: np.ndarray, a: float | np.ndarray, c: float | np.ndarray) -> np.ndarray:
+def shadowing_std(
+    theta_deg: np.ndarray, a: float | np.ndarray, c: float | np.ndarray
+) -> np.ndarray:
     """σ_ξ = a_ξ·exp(−c_ξ·θ) dB, θ in degrees."""
     return a * np.exp(-c * theta_deg)
 
@@ -188,8 +198,7 @@ class _LinkConstants(NamedTuple):
 
 
 def _constants(p: RadioParams, dtype: np.dtype) -> _LinkConstants:
-    """The constants of `p` in `dtype`, cached on `p` itself (hashing the frozen dataclass for
-    an lru_cache cost ~2 µs per call, a tenth of a step at B = 1)."""
+    """The constants of `p` in `dtype`, cached on `p` itself (an lru_cache would hash the dataclass per call)."""
     cache = p.__dict__.setdefault("_link_constants", {})  # not a field: eq, hash and repr ignore it
     if dtype.char not in cache:
         cache[dtype.char] = _make_constants(p, dtype)
@@ -199,12 +208,25 @@ def _constants(p: RadioParams, dtype: np.dtype) -> _LinkConstants:
 def _make_constants(p: RadioParams, dtype: np.dtype) -> _LinkConstants:
     f, deg = dtype.type, 180.0 / math.pi
     fspl_1m_db = 20 * math.log10(4.0 * math.pi * p.carrier_frequency / SPEED_OF_LIGHT)
-    return _LinkConstants(*map(f, (
-        -p.c_nlos * deg, math.log(p.a_nlos), math.log(p.a_los / p.a_nlos), (p.c_nlos - p.c_los) * deg,
-        p.mu_los - p.mu_nlos, math.pi / 2 - p.beamwidth / 2, 10 * math.log10(p.side_lobe_ratio),
-        10 * math.log10(p.side_gain) - fspl_1m_db - p.mu_nlos, 10 * math.log10(p.user_power / p.noise_w),
-        10 * math.log10(p.uav_power / p.noise_w), math.log(10) / 10, -10.0,
-    )))  # fmt: skip
+    return _LinkConstants(
+        *map(
+            f,
+            (
+                -p.c_nlos * deg,
+                math.log(p.a_nlos),
+                math.log(p.a_los / p.a_nlos),
+                (p.c_nlos - p.c_los) * deg,
+                p.mu_los - p.mu_nlos,
+                math.pi / 2 - p.beamwidth / 2,
+                10 * math.log10(p.side_lobe_ratio),
+                10 * math.log10(p.side_gain) - fspl_1m_db - p.mu_nlos,
+                10 * math.log10(p.user_power / p.noise_w),
+                10 * math.log10(p.uav_power / p.noise_w),
+                math.log(10) / 10,
+                -10.0,
+            ),
+        )
+    )
 
 
 class LargeScale(NamedTuple):
@@ -231,7 +253,10 @@ def large_scale(
     k = _constants(p, elev.dtype)  # scalars in the inputs' dtype keep float32 from promoting
     full = elev.shape
     n = len(full)  # draws that fit the trailing axes of elev broadcast into it (the env's case)
-    if full[n - los_elevation.ndim :] != los_elevation.shape or full[n - z_shadow.ndim :] != z_shadow.shape:
+    if (
+        full[n - los_elevation.ndim :] != los_elevation.shape
+        or full[n - z_shadow.ndim :] != z_shadow.shape
+    ):
         full = np.broadcast_shapes(full, los_elevation.shape, z_shadow.shape)  # e.g. the oracle
         elev = np.broadcast_to(elev, full)  # in-place updates need the full shape
     los = elev > los_elevation
@@ -254,7 +279,11 @@ def large_scale(
 
 
 def uplink_snr_db(
-    p: RadioParams, ls: LargeScale, fade_db: np.ndarray, los_delta_db: np.ndarray, out: np.ndarray | None = None
+    p: RadioParams,
+    ls: LargeScale,
+    fade_db: np.ndarray,
+    los_delta_db: np.ndarray,
+    out: np.ndarray | None = None,
 ) -> np.ndarray:
     """10·log10(rss/σ²) = 10·log10(P·G·h_up / (FSPL·χ·σ²)), h_up Nakagami (LoS) or Exp (NLoS)."""
     out = np.add(ls.db, fade_db, out=out)
@@ -299,7 +328,12 @@ def evaluate_links(
     snr_db = uplink_snr_db(p, ls, draws.fade_up_db, draws.fade_up_los_delta_db)
     f = ls.db.dtype.type
     rss = np.exp((snr_db + f(10 * math.log10(p.noise_w))) * f(math.log(10) / 10))
-    return Links(ls.los, rss, snr_db, downlink_rates(p, ls, draws.fade_down_db, draws.fade_down_los_delta_db, k))
+    return Links(
+        ls.los,
+        rss,
+        snr_db,
+        downlink_rates(p, ls, draws.fade_down_db, draws.fade_down_los_delta_db, k),
+    )
 
 
 def draw_channel(rng: np.random.Generator, shape: tuple[int, ...], p: RadioParams) -> ChannelDraws:

@@ -34,7 +34,11 @@ def height_for_radius(
 
 
 def expected_sum_rate(
-    radio: RadioParams, points: np.ndarray, users: np.ndarray, draws_seed: int = 0, samples: int = 512
+    radio: RadioParams,
+    points: np.ndarray,
+    users: np.ndarray,
+    draws_seed: int = 0,
+    samples: int = 512,
 ) -> np.ndarray:
     """E[Σ_k R_k] at each hover point `points` [P, 3] for users [K, 2], by Monte Carlo.
 

@@ -1,31 +1,13 @@
 """Independent per-env random streams, drawn in blocks so that `step` needs no env loop.
 
-Every env owns its own generators (from `SeedSequence(seed)`: one for resets, one for the
-step draws), so a vector env of B envs seeded `s, s+1, …` reproduces B single envs seeded
-the same way, value for value. Drawing per env per step would need a Python loop over envs;
-instead, each env's step generator fills a block of `BLOCK` future steps at once (one call),
-and `step` reads one row of the stacked, already shaped blocks.
-
-Layouts, chosen so that every numpy call runs over long contiguous rows (numpy's per-row
-cost on rows of K = 10 values was 2–3× its arithmetic):
-- an env's block of uniforms is quantity-major, [quantity, step, user]: the headings of all
-  its `BLOCK` steps, then the step lengths, and so on. So the values an env sees depend on
-  `BLOCK` (part of `FORMAT`), not on the batch size or on when the env was seeded: an env
-  reseeded mid-block starts its stream afresh and is spliced in, `phase` steps out of step
-  with the block (see `seed`), and sees exactly what a freshly built single env would.
-- the shaped draws are step-major, [step, quantity, env, user], so a step's eight [B, K]
-  inputs are contiguous views.
-
-All of a step's randomness comes from 6K uniforms per env (drawn by SFC64, numpy's fastest
-generator here) and is shaped by exact methods:
-- user move: heading 2πu, distance u·u_max·Δt, as (dx, dy);
-- LoS: the elevation above which the link is LoS, p_L⁻¹(u) (inversion: LoS ⟺ u < p_L(θ));
-- shadowing: standard normals by Box–Muller from pairs (u₁, u₂);
-- fading: Exp(1) = −ln(1 − u) by inversion, and from it the NLoS gain and the coupled LoS
-  Nakagami-m gain in dB (`uavbs.sim.fading`).
-The Box–Muller radius and Exp(1) use the float64 uniforms (53 bits), so the tails are kept:
-|z| reaches 8.6 σ and Exp(1) values go down to 1e-16; the rest is rounded to float32 (24 bits;
-a u rounded up to 1 is a user step of the full length, or a sure NLoS, as u → 1 would be).
+Every env owns its generators (`SeedSequence(seed)`: one for resets, one for the step draws), so
+a vector env of B envs seeded s, s+1, … reproduces B single envs seeded the same way, value for
+value. Each env's step generator fills a block of `BLOCK` future steps in one call (quantity-major,
+so the values depend on `BLOCK`, part of `FORMAT`); `step` reads one [B, K] row of the shaped
+block. An env reseeded mid-block is spliced in out of phase and sees what a fresh env would.
+A step's 6K uniforms per env are shaped by exact methods: a user move (heading, length), LoS by
+inversion of p_L, Box–Muller normals for the shadowing, and Exp(1) by inversion with the coupled
+Nakagami gain (`uavbs.sim.fading`); docs/performance.md tells why the layouts are as they are.
 """
 
 from __future__ import annotations
@@ -51,8 +33,10 @@ DX, DY, LOS, Z, FADE_UP, FADE_DOWN, DELTA_UP, DELTA_DOWN = range(8)
 def _plain(state: dict) -> dict:
     """A bit generator's state with its arrays (SFC64 keeps a uint64[4]) as lists of ints, so
     that checkpoints load with `torch.load(weights_only=True)`; the setters accept lists."""
-    return {k: _plain(v) if isinstance(v, dict) else v.tolist() if isinstance(v, np.ndarray) else v
-            for k, v in state.items()}  # fmt: skip
+    return {
+        k: _plain(v) if isinstance(v, dict) else v.tolist() if isinstance(v, np.ndarray) else v
+        for k, v in state.items()
+    }
 
 
 class StepDraws(NamedTuple):
@@ -71,8 +55,20 @@ class EnvStreams:
     other lengths give other (equally valid) streams.
     """
 
-    def __init__(self, num_envs: int, num_users: int, radio: RadioParams, user_step: float, block: int = BLOCK):
-        self.num_envs, self.k, self.radio, self.user_step = num_envs, num_users, radio, float(user_step)
+    def __init__(
+        self,
+        num_envs: int,
+        num_users: int,
+        radio: RadioParams,
+        user_step: float,
+        block: int = BLOCK,
+    ):
+        self.num_envs, self.k, self.radio, self.user_step = (
+            num_envs,
+            num_users,
+            radio,
+            float(user_step),
+        )
         self.block = c = block
         b, k = num_envs, num_users
         self._pairs = (c + 1) // 2  # Box–Muller makes normals in pairs: steps t and t + ⌈c/2⌉
@@ -80,9 +76,13 @@ class EnvStreams:
         # Box–Muller radii and angles (⌈c/2⌉·K each) and the two Exp(1) (c·K each), float64
         self._values = (5 * c + 2 * self._pairs) * k
         self._per = max(1, _CHUNK_VALUES // (k * c))  # envs filled and shaped together
-        self._scratch = np.empty((min(b, self._per), self._values))  # their uniforms, while in cache
+        self._scratch = np.empty(
+            (min(b, self._per), self._values)
+        )  # their uniforms, while in cache
         self._derived = np.empty((c, 8, b, k), np.float32)
-        self._rows = [self._views(self._derived[t]) for t in range(c)]  # the buffer is only written in place
+        self._rows = [
+            self._views(self._derived[t]) for t in range(c)
+        ]  # the buffer is only written in place
         self._gens: list[list[np.random.Generator]] = [[] for _ in range(b)]
         self.reset_rngs: list[np.random.Generator] = [np.random.default_rng(0)] * b
         self._cursor = c  # next block row to hand out; c = empty
@@ -97,7 +97,10 @@ class EnvStreams:
         ids = list(env_ids)
         for i, s in zip(ids, seeds, strict=True):
             reset_seq, step_seq = np.random.SeedSequence(s).spawn(2)
-            gens = [np.random.Generator(np.random.PCG64(reset_seq)), np.random.Generator(np.random.SFC64(step_seq))]
+            gens = [
+                np.random.Generator(np.random.PCG64(reset_seq)),
+                np.random.Generator(np.random.SFC64(step_seq)),
+            ]
             self.reset_rngs[i] = gens[_RESET]
             self._gens[i] = gens
         p = self._cursor
@@ -153,10 +156,16 @@ class EnvStreams:
 
     def load_state_dict(self, state: dict) -> None:
         fmt = state.get("format", "pcg64-1")
-        shape = tuple(state["derived"].shape) if "derived" in state else tuple(state.get("uniform", ()).shape)
+        shape = (
+            tuple(state["derived"].shape)
+            if "derived" in state
+            else tuple(state.get("uniform", ()).shape)
+        )
         if fmt != FORMAT or shape != self._derived.shape:
-            raise ValueError(f"env streams: saved as {fmt!r} {shape}; this uavbs reads {FORMAT!r} "
-                             f"{self._derived.shape} (a checkpoint of another uavbs version or env shape)")  # fmt: skip
+            raise ValueError(
+                f"env streams: saved as {fmt!r} {shape}; this uavbs reads {FORMAT!r} "
+                f"{self._derived.shape} (a checkpoint of another uavbs version or env shape)"
+            )
         for gens, states in zip(self._gens, state["gens"], strict=True):
             for g, st in zip(gens, states, strict=True):
                 g.bit_generator.state = st
@@ -183,7 +192,9 @@ class EnvStreams:
 
         # (order="C": numpy would otherwise lay the results out like the strided inputs)
         heading = np.multiply(steps_first(uniform[:, :ck], c), 2 * math.pi, dtype=f4, order="C")
-        dist = np.multiply(steps_first(uniform[:, ck : 2 * ck], c), self.user_step, dtype=f4, order="C")
+        dist = np.multiply(
+            steps_first(uniform[:, ck : 2 * ck], c), self.user_step, dtype=f4, order="C"
+        )
         np.multiply(dist, np.cos(heading), out=out[:, DX])
         np.multiply(dist, np.sin(heading, out=heading), out=out[:, DY])
         los_u = steps_first(uniform[:, 2 * ck : 3 * ck], c).astype(f4, order="C")
@@ -201,13 +212,19 @@ class EnvStreams:
         # Exp(1) e = −ln(1 − u) by inversion, used as ln e; u = 0 (p = 2⁻⁵³) would give −∞.
         # ln e ∈ [−87, 3.7], inside the fading table's grid, so its clamp can be skipped.
         # (e in float64, rounded once to float32, which keeps its relative precision; ln in float32)
-        e = uniform[:, 3 * ck + 2 * pk :].reshape(n, 2, c, k).transpose(2, 1, 0, 3)  # [c, up/down, n, K]
+        e = (
+            uniform[:, 3 * ck + 2 * pk :].reshape(n, 2, c, k).transpose(2, 1, 0, 3)
+        )  # [c, up/down, n, K]
         e = np.negative(e, order="C")
         ln_e = np.negative(np.log1p(e, out=e), dtype=f4)
         np.log(ln_e, out=ln_e)
         np.maximum(ln_e, f4(-87.0), out=ln_e)
-        np.multiply(ln_e, f4(DB_PER_NEPER), out=out[:, FADE_UP : FADE_DOWN + 1])  # the NLoS gain e in dB
-        out[:, DELTA_UP : DELTA_DOWN + 1] = nakagami_table(self.radio.nakagami_m).los_delta_db(ln_e, clamp=False)
+        np.multiply(
+            ln_e, f4(DB_PER_NEPER), out=out[:, FADE_UP : FADE_DOWN + 1]
+        )  # the NLoS gain e in dB
+        out[:, DELTA_UP : DELTA_DOWN + 1] = nakagami_table(self.radio.nakagami_m).los_delta_db(
+            ln_e, clamp=False
+        )
 
     @staticmethod
     def _views(d: np.ndarray) -> StepDraws:

@@ -62,8 +62,12 @@ def load_checkpoint(path: str | os.PathLike, expect_workers: int | None = None) 
     try:
         state = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises several kinds for a truncated or foreign file
-        raise CheckpointError(f"{p}: not a readable uavbs checkpoint ({type(err).__name__}: {err})") from None
-    missing = {"iteration", "env_steps", "learner", "workers", "config"} - set(state if isinstance(state, dict) else {})
+        raise CheckpointError(
+            f"{p}: not a readable uavbs checkpoint ({type(err).__name__}: {err})"
+        ) from None
+    missing = {"iteration", "env_steps", "learner", "workers", "config"} - set(
+        state if isinstance(state, dict) else {}
+    )
     if missing:
         raise CheckpointError(f"{p}: malformed checkpoint, missing {sorted(missing)}")
     if expect_workers is not None and len(state["workers"]) != expect_workers:

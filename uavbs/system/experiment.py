@@ -17,7 +17,6 @@ import shutil
 import sys
 import tempfile
 import time
-from pathlib import Path
 from typing import Any
 
 import pyarrow as pa
@@ -26,12 +25,29 @@ import yaml
 from ray import tune
 
 from uavbs.config import ExperimentConfig, TrialConfig, expand_grid
-from uavbs.system.results import CONFIG, TRIALS, TrialWriter, filesystem, rows_to_table, write_atomic
+from uavbs.system.results import (
+    CONFIG,
+    TRIALS,
+    TrialWriter,
+    filesystem,
+    resolve_storage,
+    rows_to_table,
+    write_atomic,
+)
 
 TUNE_DIR = "tune"
 PROGRESS_EVERY_S = 10.0  # a progress line per trial at most this often (and on every finish)
 # Metrics reported to Tune (and shown in the progress log); the full rows go to parquet.
-REPORTED = ("iteration", "env_steps", "reward", "delta_r", "distance", "h", "episode_return", "time_iteration")
+REPORTED = (
+    "iteration",
+    "env_steps",
+    "reward",
+    "delta_r",
+    "distance",
+    "h",
+    "episode_return",
+    "time_iteration",
+)
 
 
 def trial_id(index: int, point: dict[str, Any]) -> str:
@@ -44,7 +60,12 @@ def trial_id(index: int, point: dict[str, Any]) -> str:
 def trial_columns(tid: str, point: dict[str, Any], cfg: TrialConfig) -> dict[str, Any]:
     """Columns added to every row: trial id, the main config facts, every grid key (typed)."""
     dumped = cfg.model_dump()
-    cols: dict[str, Any] = {"trial_id": tid, "seed": cfg.seed, "radio": cfg.env.radio, "reward_fn": cfg.env.reward}
+    cols: dict[str, Any] = {
+        "trial_id": tid,
+        "seed": cfg.seed,
+        "radio": cfg.env.radio,
+        "reward_fn": cfg.env.reward,
+    }
     for key in point:
         node: Any = dumped
         for part in key.split("."):
@@ -53,28 +74,25 @@ def trial_columns(tid: str, point: dict[str, Any], cfg: TrialConfig) -> dict[str
     return cols
 
 
-def _latest_file(ckpt_dir: str) -> str | None:
-    files = sorted(Path(ckpt_dir).glob("checkpoint_*.pt"))
-    return str(files[-1]) if files else None
-
-
 def run_trial(config: dict[str, Any]) -> None:
     """The Tune function trainable: one RayTrial, its parquet writer and Tune reports."""
     import torch
     from ray.tune import Checkpoint
 
-    from uavbs.system.checkpoint import load_checkpoint
+    from uavbs.system.checkpoint import latest_checkpoint, load_checkpoint
     from uavbs.system.ray_trial import RayTrial, TrialCallbacks
 
     torch.set_num_threads(1)
     config = config["trial"]  # the grid point Tune chose (see `run_experiment`)
     cfg = TrialConfig.model_validate_json(config["trial_json"])
-    writer = TrialWriter(config["storage"], config["experiment"], config["trial_id"], config["columns"])
+    writer = TrialWriter(
+        config["storage"], config["experiment"], config["trial_id"], config["columns"]
+    )
     resume_from = None
     ckpt = tune.get_checkpoint()
     if ckpt is not None:
         local = ckpt.to_directory()
-        resume_from = _latest_file(local)
+        resume_from = latest_checkpoint(local)
     if resume_from:
         writer.truncate_after(int(load_checkpoint(resume_from)["iteration"]))
     else:
@@ -89,7 +107,9 @@ def run_trial(config: dict[str, Any]) -> None:
         shutil.copy(path, out)
         pending["checkpoint"] = Checkpoint.from_directory(out)
 
-    callbacks = TrialCallbacks(on_row=writer.add_row, on_eval=writer.add_eval, on_checkpoint=on_checkpoint)
+    callbacks = TrialCallbacks(
+        on_row=writer.add_row, on_eval=writer.add_eval, on_checkpoint=on_checkpoint
+    )
     try:
         while trial.iteration < cfg.trpo.iterations:
             row = trial.step(callbacks)
@@ -115,20 +135,28 @@ class ProgressLog(tune.Callback):
     def on_trial_start(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
         self.started.setdefault(self._tid(trial), time.time())
 
-    def on_trial_result(self, iteration: int, trials: list, trial: Any, result: dict, **info: Any) -> None:
+    def on_trial_result(
+        self, iteration: int, trials: list, trial: Any, result: dict, **info: Any
+    ) -> None:
         tid = self._tid(trial)
         rec = self.trials[tid]
         rec.update({k: result.get(k) for k in REPORTED if k in result})
         rec["status"] = "RUNNING"
         now = time.time()
         total = result.get("iterations_total", 0)
-        if now - self.last_print.get(tid, 0.0) >= PROGRESS_EVERY_S or result.get("iteration") == total:
+        if (
+            now - self.last_print.get(tid, 0.0) >= PROGRESS_EVERY_S
+            or result.get("iteration") == total
+        ):
             self.last_print[tid] = now
             it = result.get("iteration", 0)
             eta = (total - it) * float(result.get("time_iteration") or 0.0)
-            print(f"[{time.strftime('%H:%M:%S')}] {tid}: iteration {it}/{total} "
-                  f"delta_r={result.get('delta_r', float('nan')):.3f} reward={result.get('reward', float('nan')):.3f} "
-                  f"ETA {eta / 60:.1f} min", flush=True)  # fmt: skip
+            print(
+                f"[{time.strftime('%H:%M:%S')}] {tid}: iteration {it}/{total} "
+                f"delta_r={result.get('delta_r', float('nan')):.3f} reward={result.get('reward', float('nan')):.3f} "
+                f"ETA {eta / 60:.1f} min",
+                flush=True,
+            )
 
     def _finish(self, trial: Any, status: str, error: str = "") -> None:
         tid = self._tid(trial)
@@ -136,8 +164,11 @@ class ProgressLog(tune.Callback):
         rec["status"], rec["error"] = status, error
         rec["wall_time_s"] = time.time() - self.started.get(tid, time.time())
         write_trials(self.storage, self.exp.name, self.trials)
-        print(f"[{time.strftime('%H:%M:%S')}] {tid}: {status}" + (f" ({error.splitlines()[0]})" if error else ""),
-              flush=True)  # fmt: skip
+        print(
+            f"[{time.strftime('%H:%M:%S')}] {tid}: {status}"
+            + (f" ({error.splitlines()[0]})" if error else ""),
+            flush=True,
+        )
 
     def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
         self._finish(trial, "TERMINATED")
@@ -153,7 +184,10 @@ def _dirname(trial: Any) -> str:
 
 def write_trials(storage: str, experiment: str, trials: dict[str, dict[str, Any]]) -> None:
     fs, root = filesystem(storage)
-    rows = [{"trial_id": tid, **{k: v for k, v in rec.items() if k != "columns"}} for tid, rec in trials.items()]
+    rows = [
+        {"trial_id": tid, **{k: v for k, v in rec.items() if k != "columns"}}
+        for tid, rec in trials.items()
+    ]
     write_atomic(fs, f"{root}/{experiment}/{TRIALS}", rows_to_table(rows))
 
 
@@ -173,76 +207,111 @@ def _resources(cfg: TrialConfig) -> tune.PlacementGroupFactory:
     from uavbs.system.ray_trial import DRIVER_CPUS, learner_actor_cpus
 
     r = cfg.rollout
-    bundles = [{"CPU": DRIVER_CPUS}, {"CPU": learner_actor_cpus(cfg)}] + [{"CPU": r.worker_cpus}] * max(
-        1, r.num_workers
-    )
+    bundles = [{"CPU": DRIVER_CPUS}, {"CPU": learner_actor_cpus(cfg)}] + [
+        {"CPU": r.worker_cpus}
+    ] * max(1, r.num_workers)
     return tune.PlacementGroupFactory(bundles)
 
 
-def run_experiment(exp: ExperimentConfig, source: str, storage: str, resume: bool = False) -> dict[str, dict]:
+def run_experiment(
+    exp: ExperimentConfig, source: str, storage: str, resume: bool = False
+) -> dict[str, dict]:
     """Run (or `resume`) every trial of `exp`; results under `<storage>/<exp.name>/`."""
     points = expand_grid(exp, source)
     fs, root = filesystem(storage)
     exp_dir = f"{root}/{exp.name}"
     tune_path = f"{exp_dir}/{TUNE_DIR}"
-    tune_storage = storage if "://" in storage else os.path.abspath(storage)
-    tune_storage = f"{tune_storage.rstrip('/')}/{exp.name}"
+    tune_storage = f"{resolve_storage(storage).rstrip('/')}/{exp.name}"
     exists = fs.get_file_info(tune_path).type != pa.fs.FileType.NotFound
     if exists and not resume:
-        raise SystemExit(f"error: {exp_dir} already holds experiment '{exp.name}': pass --resume to continue it, "
-                         "or choose another name / --storage (nothing was changed)")  # fmt: skip
-    resolved = yaml.safe_dump(json.loads(exp.model_dump_json()), sort_keys=False)
+        raise SystemExit(
+            f"error: {exp_dir} already holds experiment '{exp.name}': pass --resume to continue it, "
+            "or choose another name / --storage (nothing was changed)"
+        )
+    dumped = json.loads(exp.model_dump_json())
+    resolved = yaml.safe_dump({"name": dumped.pop("name"), **dumped}, sort_keys=False)
     previous: dict[str, dict[str, Any]] = {}
     if exists:
         with fs.open_input_stream(f"{exp_dir}/{CONFIG}") as f:
             if f.read().decode() != resolved:
-                raise SystemExit(f"error: {source}: differs from the config experiment '{exp.name}' was started "
-                                 f"with ({exp_dir}/{CONFIG}); --resume needs the same config "
-                                 "(nothing was changed)")  # fmt: skip
+                raise SystemExit(
+                    f"error: {source}: differs from the config experiment '{exp.name}' was started "
+                    f"with ({exp_dir}/{CONFIG}); --resume needs the same config "
+                    "(nothing was changed)"
+                )
         previous = {r["trial_id"]: r for r in read_trials(storage, exp.name)}
     trials: dict[str, dict[str, Any]] = {}
     configs = []
     for i, (point, cfg) in enumerate(points):
         tid = trial_id(i, point)
         cols = trial_columns(tid, point, cfg)
-        trials[tid] = {**{k: v for k, v in cols.items() if k != "trial_id"}, "status": "PENDING",
-                       "config": cfg.model_dump_json()}  # fmt: skip
+        trials[tid] = {
+            **{k: v for k, v in cols.items() if k != "trial_id"},
+            "status": "PENDING",
+            "config": cfg.model_dump_json(),
+        }
         trials[tid].update({k: v for k, v in previous.get(tid, {}).items() if k != "trial_id"})
-        configs.append({"trial_id": tid, "trial_json": cfg.model_dump_json(), "columns": cols,
-                        "storage": storage, "experiment": exp.name})  # fmt: skip
+        configs.append(
+            {
+                "trial_id": tid,
+                "trial_json": cfg.model_dump_json(),
+                "columns": cols,
+                "storage": storage,
+                "experiment": exp.name,
+            }
+        )
     resources = _resources(points[0][1])
-    need, have = resources.required_resources.get("CPU", 0.0), ray.cluster_resources().get("CPU", 0.0)
+    need, have = (
+        resources.required_resources.get("CPU", 0.0),
+        ray.cluster_resources().get("CPU", 0.0),
+    )
     if need > have + 1e-9:
         r = points[0][1].rollout
-        raise SystemExit(f"error: {source}: one trial needs {need:g} CPUs (rollout.learner_cpus {r.learner_cpus:g} + "
-                         f"num_workers {r.num_workers} × worker_cpus {r.worker_cpus:g}) but the cluster has "
-                         f"{have:g}; nothing was started")  # fmt: skip
+        raise SystemExit(
+            f"error: {source}: one trial needs {need:g} CPUs (rollout.learner_cpus {r.learner_cpus:g} + "
+            f"num_workers {r.num_workers} × worker_cpus {r.worker_cpus:g}) but the cluster has "
+            f"{have:g}; nothing was started"
+        )
     write_atomic(fs, f"{exp_dir}/{CONFIG}", resolved.encode())
     write_trials(storage, exp.name, trials)
     trainable = tune.with_resources(run_trial, resources)
     log = ProgressLog(exp, storage, trials)
     if exists and resume and tune.Tuner.can_restore(tune_path):
-        tuner = tune.Tuner.restore(tune_path, trainable=trainable, resume_unfinished=True, resume_errored=True,
-                                   param_space={"trial": tune.grid_search(configs)})  # fmt: skip
+        tuner = tune.Tuner.restore(
+            tune_path,
+            trainable=trainable,
+            resume_unfinished=True,
+            resume_errored=True,
+            param_space={"trial": tune.grid_search(configs)},
+        )
         # Tuner.restore keeps the pickled RunConfig of the original run: attach this run's log.
         tuner._local_tuner.get_run_config().callbacks = [log]
     else:
         tuner = tune.Tuner(
             trainable,
             param_space={"trial": tune.grid_search(configs)},
-            tune_config=tune.TuneConfig(max_concurrent_trials=exp.max_concurrent_trials or None,
-                                        trial_dirname_creator=_dirname),
-            run_config=tune.RunConfig(name=TUNE_DIR, storage_path=tune_storage, verbose=0, callbacks=[log],
-                                      failure_config=tune.FailureConfig(max_failures=exp.trial_retries),
-                                      checkpoint_config=tune.CheckpointConfig(num_to_keep=2)),
-        )  # fmt: skip
+            tune_config=tune.TuneConfig(
+                max_concurrent_trials=exp.max_concurrent_trials or None,
+                trial_dirname_creator=_dirname,
+            ),
+            run_config=tune.RunConfig(
+                name=TUNE_DIR,
+                storage_path=tune_storage,
+                verbose=0,
+                callbacks=[log],
+                failure_config=tune.FailureConfig(max_failures=exp.trial_retries),
+                checkpoint_config=tune.CheckpointConfig(num_to_keep=2),
+            ),
+        )
     results = tuner.fit()
     for res in results:
         tid = res.config.get("trial", {}).get("trial_id")
         if tid and tid in trials:
             trials[tid]["status"] = "ERROR" if res.error else "TERMINATED"
             trials[tid]["error"] = str(res.error)[-2000:] if res.error else ""
-            trials[tid].update({k: res.metrics.get(k) for k in REPORTED if k in (res.metrics or {})})
+            trials[tid].update(
+                {k: res.metrics.get(k) for k in REPORTED if k in (res.metrics or {})}
+            )
     write_trials(storage, exp.name, trials)
     return trials
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 import time
 from typing import Any
 
-import numpy as np
 import torch
 
 from uavbs.config import TrialConfig
@@ -26,8 +25,13 @@ def split_batch(batch_size: int, num_workers: int, envs_per_worker: int) -> list
     return [steps] * num_workers
 
 
-def iteration_row(iteration: int, means: dict[str, float], stats: dict[str, Any],
-                  env_steps: int, times: dict[str, float]) -> dict[str, Any]:  # fmt: skip
+def iteration_row(
+    iteration: int,
+    means: dict[str, float],
+    stats: dict[str, Any],
+    env_steps: int,
+    times: dict[str, float],
+) -> dict[str, Any]:
     """One metrics row: batch means (SPEC §4), `trpo_*` stats and `time_*` seconds."""
     row: dict[str, Any] = {"iteration": iteration, "env_steps": env_steps}
     row.update(means)
@@ -42,19 +46,14 @@ class LocalTrainer:
     def __init__(self, cfg: TrialConfig):
         torch.set_num_threads(1)
         self.cfg = cfg
-        n = cfg.rollout.num_workers
-        e = cfg.rollout.num_envs_per_worker
-        self.samplers = [
-            Sampler(cfg.rollout.env_id, cfg.env, cfg.trpo, e, seed=worker_seed(cfg.seed, w), env_offset=w * e)
-            for w in range(n)
-        ]
+        n, e = cfg.rollout.num_workers, cfg.rollout.num_envs_per_worker
+        self.samplers = [Sampler.for_worker(cfg, w) for w in range(n)]
         s0 = self.samplers[0]
         self.learner = TRPOLearner(s0.obs_dim, s0.act_dim, cfg.trpo, seed=cfg.seed)
         self.steps = split_batch(cfg.trpo.batch_size, n, e)
         self.iteration = 0
-        self.version = 0
         for s in self.samplers:
-            s.set_weights(self.learner.policy_state(), self.version)
+            s.set_weights(self.learner.policy_state(), self.learner.version)
 
     def iterate(self) -> dict[str, Any]:
         t0 = time.perf_counter()
@@ -63,17 +62,11 @@ class LocalTrainer:
         stats = self.learner.update(schema.to_batch(batches)).as_dict()
         t2 = time.perf_counter()
         if stats["accepted"]:  # as the learner actor: a new version only for a new policy
-            self.version += 1
             state = self.learner.policy_state()
             for s in self.samplers:
-                s.set_weights(state, self.version)
+                s.set_weights(state, self.learner.version)
         t3 = time.perf_counter()
         self.iteration += 1
         env_steps = sum(s.env_steps for s in self.samplers)
         times = {"sample": t1 - t0, "update": t2 - t1, "broadcast": t3 - t2, "iteration": t3 - t0}
         return iteration_row(self.iteration, schema.batch_means(batches), stats, env_steps, times)
-
-
-def worker_seed(seed: int, worker: int) -> int:
-    """Independent seeds per worker, derived from the trial seed."""
-    return int(np.random.SeedSequence([seed, worker]).generate_state(1)[0])

@@ -24,7 +24,7 @@ from uavbs.config import TrialConfig
 from uavbs.learn.trpo import TRPOLearner
 from uavbs.system import schema
 from uavbs.system.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from uavbs.system.local_trial import iteration_row, split_batch, worker_seed
+from uavbs.system.local_trial import iteration_row, split_batch
 from uavbs.system.sampler import Sampler
 
 DRIVER_CPUS = 0.01  # the trial's driver loop; taken out of the learner's `learner_cpus`
@@ -39,11 +39,8 @@ class RolloutWorker:
 
     def __init__(self, cfg_json: str, worker_index: int):
         torch.set_num_threads(1)
-        cfg = TrialConfig.model_validate_json(cfg_json)
-        e = cfg.rollout.num_envs_per_worker
         self.index = worker_index
-        self.sampler = Sampler(cfg.rollout.env_id, cfg.env, cfg.trpo, e,
-                               seed=worker_seed(cfg.seed, worker_index), env_offset=worker_index * e)  # fmt: skip
+        self.sampler = Sampler.for_worker(TrialConfig.model_validate_json(cfg_json), worker_index)
 
     def dims(self) -> tuple[int, int]:
         return self.sampler.obs_dim, self.sampler.act_dim
@@ -54,11 +51,15 @@ class RolloutWorker:
     def node_id(self) -> str:
         return ray.get_runtime_context().get_node_id()
 
-    def sample(self, weights: dict[str, torch.Tensor], version: int, num_steps: int) -> pa.RecordBatch:
+    def sample(
+        self, weights: dict[str, torch.Tensor], version: int, num_steps: int
+    ) -> pa.RecordBatch:
         self.sampler.set_weights(weights, version)
         return self.sampler.sample(num_steps)
 
-    def evaluate(self, weights: dict[str, torch.Tensor], version: int, episodes: int, seed: int) -> pa.RecordBatch:
+    def evaluate(
+        self, weights: dict[str, torch.Tensor], version: int, episodes: int, seed: int
+    ) -> pa.RecordBatch:
         self.sampler.set_weights(weights, version)
         return self.sampler.evaluate(episodes, seed)
 
@@ -76,12 +77,11 @@ class LearnerActor:
         torch.set_num_threads(1)
         cfg = TrialConfig.model_validate_json(cfg_json)
         self.learner = TRPOLearner(obs_dim, act_dim, cfg.trpo, seed=cfg.seed)
-        self.version = 0
         self._weights_ref: list[ray.ObjectRef] = [ray.put(self.learner.policy_state())]
 
     def weights(self) -> tuple[int, list[ray.ObjectRef]]:
         """(version, [the one object every worker reads]); the ref is nested so it is not resolved."""
-        return self.version, self._weights_ref
+        return self.learner.version, self._weights_ref
 
     def update(self, *batches: pa.RecordBatch) -> tuple[dict[str, Any], dict[str, Any], float]:
         """(batch means, TRPO stats, seconds to publish the new weights)."""
@@ -89,27 +89,15 @@ class LearnerActor:
         stats = self.learner.update(schema.to_batch(list(batches))).as_dict()
         t0 = time.perf_counter()
         if stats["accepted"]:
-            self.version += 1
             self._weights_ref = [ray.put(self.learner.policy_state())]
         return means, stats, time.perf_counter() - t0
 
     def state_dict(self) -> dict[str, Any]:
-        lr = self.learner
-        return {"policy": lr.policy.state_dict(), "value": lr.value.state_dict(),
-                "value_opt": lr.value_opt.state_dict(), "generator": lr.generator.get_state(),
-                "value_generator": lr.value_generator.get_state(), "version": self.version}  # fmt: skip
+        return self.learner.state_dict()
 
     def load_state_dict(self, sd: dict[str, Any]) -> None:
-        lr = self.learner
-        if "value_generator" not in sd:
-            raise ValueError("learner state: no 'value_generator' (a checkpoint of an older uavbs version)")
-        lr.policy.load_state_dict(sd["policy"])
-        lr.value.load_state_dict(sd["value"])
-        lr.value_opt.load_state_dict(sd["value_opt"])
-        lr.generator.set_state(sd["generator"])
-        lr.value_generator.set_state(sd["value_generator"])
-        self.version = int(sd["version"])
-        self._weights_ref = [ray.put(lr.policy_state())]
+        self.learner.load_state_dict(sd)
+        self._weights_ref = [ray.put(self.learner.policy_state())]
 
 
 @dataclass
@@ -134,17 +122,27 @@ class RayTrial:
     `worker_cls` exists so tests can inject faults with a subclass of `RolloutWorker`.
     """
 
-    def __init__(self, cfg: TrialConfig, checkpoint_dir: str | None = None, resume_from: str | None = None,
-                 worker_cls: type[RolloutWorker] = RolloutWorker):  # fmt: skip
+    def __init__(
+        self,
+        cfg: TrialConfig,
+        checkpoint_dir: str | None = None,
+        resume_from: str | None = None,
+        worker_cls: type[RolloutWorker] = RolloutWorker,
+    ):
         self.cfg = cfg
         self.checkpoint_dir = checkpoint_dir
         cfg_json = cfg.model_dump_json()
         n = cfg.rollout.num_workers
-        remote_worker = ray.remote(num_cpus=cfg.rollout.worker_cpus, max_restarts=cfg.rollout.max_worker_restarts,
-                                   max_task_retries=0)(worker_cls)  # fmt: skip
+        remote_worker = ray.remote(
+            num_cpus=cfg.rollout.worker_cpus,
+            max_restarts=cfg.rollout.max_worker_restarts,
+            max_task_retries=0,
+        )(worker_cls)
         self.slots = [_Slot(remote_worker.remote(cfg_json, w)) for w in range(n)]
         obs_dim, act_dim = ray.get(self.slots[0].actor.dims.remote())
-        self.learner = ray.remote(num_cpus=learner_actor_cpus(cfg))(LearnerActor).remote(cfg_json, obs_dim, act_dim)
+        self.learner = ray.remote(num_cpus=learner_actor_cpus(cfg))(LearnerActor).remote(
+            cfg_json, obs_dim, act_dim
+        )
         self.steps = split_batch(cfg.trpo.batch_size, n, cfg.rollout.num_envs_per_worker)
         self.iteration = 0
         self.env_steps = 0
@@ -157,7 +155,9 @@ class RayTrial:
 
     # ------------------------------------------------------------------ faults
 
-    def _call_all(self, method: str, make_args: Callable[[int], tuple], what: str) -> list[ray.ObjectRef]:
+    def _call_all(
+        self, method: str, make_args: Callable[[int], tuple], what: str
+    ) -> list[ray.ObjectRef]:
         """Call `method` on every worker; a worker that dies or passes the timeout is killed,
         restarted by Ray (its `max_restarts`) and asked again. Returns ready references."""
         timeout = self.cfg.rollout.sample_timeout_s
@@ -181,9 +181,13 @@ class RayTrial:
                     ray.kill(slot.actor, no_restart=False)
                 slot.restarts += 1
                 if slot.restarts > self.cfg.rollout.max_worker_restarts:
-                    raise RuntimeError(f"worker {i} failed {slot.restarts} times during {what}: {reason}")
+                    raise RuntimeError(
+                        f"worker {i} failed {slot.restarts} times during {what}: {reason}"
+                    )
                 self._await_restart(i, timeout)
-                slot.events.append(f"iteration {self.iteration + 1}: worker {i} {reason} during {what}; restarted")
+                slot.events.append(
+                    f"iteration {self.iteration + 1}: worker {i} {reason} during {what}; restarted"
+                )
                 refs[i] = getattr(slot.actor, method).remote(*make_args(i))
         return refs
 
@@ -192,7 +196,9 @@ class RayTrial:
         deadline = time.monotonic() + timeout
         while True:
             try:
-                ray.get(self.slots[i].actor.pid.remote(), timeout=max(1.0, deadline - time.monotonic()))
+                ray.get(
+                    self.slots[i].actor.pid.remote(), timeout=max(1.0, deadline - time.monotonic())
+                )
                 return
             except ActorUnavailableError:  # still restarting
                 if time.monotonic() > deadline:
@@ -205,7 +211,9 @@ class RayTrial:
         cb = callbacks or TrialCallbacks()
         t0 = time.perf_counter()
         version, (weights_ref,) = ray.get(self.learner.weights.remote())
-        batch_refs = self._call_all("sample", lambda i: (weights_ref, version, self.steps[i]), "sampling")
+        batch_refs = self._call_all(
+            "sample", lambda i: (weights_ref, version, self.steps[i]), "sampling"
+        )
         t1 = time.perf_counter()
         means, stats, t_publish = ray.get(self.learner.update.remote(*batch_refs))
         t2 = time.perf_counter()
@@ -223,7 +231,9 @@ class RayTrial:
         last = self.iteration == self.cfg.trpo.iterations
         if last or (ev.eval_every and self.iteration % ev.eval_every == 0):
             cb.on_eval(self.iteration, self.evaluate())
-        if self.checkpoint_dir and (last or self.iteration % self.cfg.checkpoint.checkpoint_every == 0):
+        if self.checkpoint_dir and (
+            last or self.iteration % self.cfg.checkpoint.checkpoint_every == 0
+        ):
             cb.on_checkpoint(self.iteration, self.save(self.checkpoint_dir))
         return row
 
@@ -239,7 +249,9 @@ class RayTrial:
         slot = self.slots[0]
         for attempt in range(self.cfg.rollout.max_worker_restarts + 1):
             try:
-                return ray.get(slot.actor.evaluate.remote(weights_ref, version, ev.episodes, ev.seed))
+                return ray.get(
+                    slot.actor.evaluate.remote(weights_ref, version, ev.episodes, ev.seed)
+                )
             except RayActorError:
                 if attempt == self.cfg.rollout.max_worker_restarts:
                     raise
@@ -249,11 +261,12 @@ class RayTrial:
 
     def save(self, directory: str) -> str:
         state = {
-            "iteration": self.iteration, "env_steps": self.env_steps,
+            "iteration": self.iteration,
+            "env_steps": self.env_steps,
             "learner": ray.get(self.learner.state_dict.remote()),
             "workers": ray.get([s.actor.state_dict.remote() for s in self.slots]),
             "config": self.cfg.model_dump_json(),
-        }  # fmt: skip
+        }
         return save_checkpoint(directory, self.iteration, state)
 
     def _restore(self, path: str) -> None:
@@ -261,7 +274,12 @@ class RayTrial:
         self.iteration, self.env_steps = int(state["iteration"]), int(state["env_steps"])
         try:
             ray.get(self.learner.load_state_dict.remote(state["learner"]))
-            ray.get([s.actor.load_state_dict.remote(w) for s, w in zip(self.slots, state["workers"], strict=True)])
+            ray.get(
+                [
+                    s.actor.load_state_dict.remote(w)
+                    for s, w in zip(self.slots, state["workers"], strict=True)
+                ]
+            )
         except ray.exceptions.RayTaskError as err:  # a state the actors refuse: say which file
             if not isinstance(err.cause, ValueError | KeyError):
                 raise

@@ -16,6 +16,7 @@ trial resumed from checkpoint k deletes any later file, so no row is ever duplic
 
 from __future__ import annotations
 
+import os
 import re
 import uuid
 from typing import Any
@@ -26,15 +27,25 @@ import pyarrow.parquet as pq
 
 METRICS, TRAJECTORIES, TRIALS, CONFIG = "metrics", "trajectories", "trials.parquet", "config.yaml"
 _CHUNK = re.compile(r"^(?P<trial>.+)-(?P<first>\d{6})-(?P<last>\d{6})\.parquet$")
-_EVAL = re.compile(r"^(?P<trial>.+)-(?P<first>\d{6})\.parquet$")  # `first`: the evaluation's iteration
+_EVAL = re.compile(
+    r"^(?P<trial>.+)-(?P<first>\d{6})\.parquet$"
+)  # `first`: the evaluation's iteration
+
+
+def is_uri(storage: str) -> bool:
+    """A pyarrow filesystem URI (`s3://…`, `file://…`) rather than a local folder."""
+    return "://" in storage
+
+
+def resolve_storage(storage: str) -> str:
+    """The storage as another process sees it: a URI as is, a local folder made absolute."""
+    return storage if is_uri(storage) else os.path.abspath(storage)
 
 
 def filesystem(storage: str) -> tuple[pafs.FileSystem, str]:
     """(filesystem, root path) for a local folder or a URI such as `s3://bucket/prefix`."""
-    if "://" in storage:
+    if is_uri(storage):
         return pafs.FileSystem.from_uri(storage)
-    import os
-
     return pafs.LocalFileSystem(), os.path.abspath(storage)
 
 
@@ -88,7 +99,9 @@ class TrialWriter:
             for name, value in reversed(list(self.columns.items())):
                 table = table.add_column(0, name, pa.array([value] * table.num_rows))
             table = table.add_column(0, "iteration", pa.array([it] * table.num_rows, pa.int32()))
-            write_atomic(self.fs, f"{self.dir}/{TRAJECTORIES}/{self.trial_id}-{it:06d}.parquet", table)
+            write_atomic(
+                self.fs, f"{self.dir}/{TRAJECTORIES}/{self.trial_id}-{it:06d}.parquet", table
+            )
         self.evals = []
 
     def truncate_after(self, iteration: int) -> None:
@@ -133,8 +146,6 @@ def fetch_experiment(storage: str, experiment: str, to: str) -> int:
     if fs.get_file_info(src).type != pafs.FileType.Directory:
         raise FileNotFoundError(f"{src}: no experiment '{experiment}' in storage {storage}")
     local = pafs.LocalFileSystem()
-    import os
-
     dst = os.path.abspath(os.path.join(to, experiment))
     count = 0
     for info in fs.get_file_info(pafs.FileSelector(src, recursive=True)):

@@ -15,7 +15,7 @@ import pyarrow as pa
 import torch
 
 from uavbs import ENV_ID
-from uavbs.config import EnvConfig, TRPOConfig
+from uavbs.config import EnvConfig, TrialConfig, TRPOConfig
 from uavbs.learn.nets import GaussianPolicy, gaussian_log_prob
 from uavbs.system import schema
 
@@ -26,8 +26,12 @@ def make_vector_env(env_id: str, env_cfg: EnvConfig, num_envs: int) -> gym.vecto
         from uavbs.sim.env import UAVBSVectorEnv
 
         return UAVBSVectorEnv(num_envs, config=env_cfg)
-    return gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="sync",
-                        vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP})  # fmt: skip
+    return gym.make_vec(
+        env_id,
+        num_envs=num_envs,
+        vectorization_mode="sync",
+        vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP},
+    )
 
 
 def env_dims(env: gym.vector.VectorEnv) -> tuple[int, int]:
@@ -37,11 +41,23 @@ def env_dims(env: gym.vector.VectorEnv) -> tuple[int, int]:
     return int(np.prod(obs_space.shape)), int(np.prod(act_space.shape))
 
 
+def worker_seed(seed: int, worker: int) -> int:
+    """Independent seeds per worker, derived from the trial seed."""
+    return int(np.random.SeedSequence([seed, worker]).generate_state(1)[0])
+
+
 class Sampler:
     """`num_envs` envs whose global ids are `env_offset … env_offset + num_envs − 1`."""
 
-    def __init__(self, env_id: str, env_cfg: EnvConfig, trpo_cfg: TRPOConfig, num_envs: int,
-                 seed: int, env_offset: int = 0):  # fmt: skip
+    def __init__(
+        self,
+        env_id: str,
+        env_cfg: EnvConfig,
+        trpo_cfg: TRPOConfig,
+        num_envs: int,
+        seed: int,
+        env_offset: int = 0,
+    ):
         torch.set_num_threads(1)
         self.env = make_vector_env(env_id, env_cfg, num_envs)
         self.obs_dim, self.act_dim = env_dims(self.env)
@@ -54,10 +70,25 @@ class Sampler:
         obs, _ = self.env.reset(seed=seed)
         self.obs = np.asarray(obs, np.float32).reshape(num_envs, -1)
         self.episode_ids = np.arange(num_envs, dtype=np.int64) + env_offset * 1_000_000
-        self._next_episode = self.episode_ids + 1
+        self._next_episode = (
+            self.episode_ids + num_envs
+        )  # env i numbers its episodes i, i + B, i + 2B, …
         self.steps = np.zeros(num_envs, np.int32)
         self.returns = np.zeros(num_envs)
         self.env_steps = 0
+
+    @classmethod
+    def for_worker(cls, cfg: TrialConfig, worker: int) -> Sampler:
+        """Rollout worker `worker` of a trial: its share of the envs and its own seed."""
+        e = cfg.rollout.num_envs_per_worker
+        return cls(
+            cfg.rollout.env_id,
+            cfg.env,
+            cfg.trpo,
+            e,
+            seed=worker_seed(cfg.seed, worker),
+            env_offset=worker * e,
+        )
 
     def set_weights(self, state: dict[str, torch.Tensor], version: int) -> None:
         if version > self.version:
@@ -80,11 +111,14 @@ class Sampler:
             schema.OBS: np.empty((T, b, self.obs_dim), np.float32),
             schema.ACTION: np.empty((T, b, self.act_dim), np.float32),
             schema.NEXT_OBS: np.empty((T, b, self.obs_dim), np.float32),
-            schema.LOG_PROB: np.empty((T, b), np.float32), schema.REWARD: np.empty((T, b), np.float32),
-            schema.TERMINATED: np.empty((T, b), bool), schema.TRUNCATED: np.empty((T, b), bool),
-            schema.EPISODE_ID: np.empty((T, b), np.int64), schema.STEP: np.empty((T, b), np.int32),
+            schema.LOG_PROB: np.empty((T, b), np.float32),
+            schema.REWARD: np.empty((T, b), np.float32),
+            schema.TERMINATED: np.empty((T, b), bool),
+            schema.TRUNCATED: np.empty((T, b), bool),
+            schema.EPISODE_ID: np.empty((T, b), np.int64),
+            schema.STEP: np.empty((T, b), np.int32),
             schema.EPISODE_RETURN: np.full((T, b), np.nan, np.float32),
-        }  # fmt: skip
+        }
         tele: dict[str, np.ndarray] = {}
         for t in range(T):
             action, logp = self.act(self.obs)
@@ -94,10 +128,24 @@ class Sampler:
             if "final_obs" in info:
                 next_obs = obs.copy()
                 done = info["_final_obs"]
-                next_obs[done] = np.stack([np.asarray(x, np.float32).reshape(-1) for x in info["final_obs"][done]])
-            cols[schema.OBS][t], cols[schema.ACTION][t], cols[schema.LOG_PROB][t] = self.obs, action, logp
-            cols[schema.REWARD][t], cols[schema.TERMINATED][t], cols[schema.TRUNCATED][t] = reward, term, trunc
-            cols[schema.NEXT_OBS][t], cols[schema.EPISODE_ID][t], cols[schema.STEP][t] = next_obs, self.episode_ids, self.steps
+                next_obs[done] = np.stack(
+                    [np.asarray(x, np.float32).reshape(-1) for x in info["final_obs"][done]]
+                )
+            cols[schema.OBS][t], cols[schema.ACTION][t], cols[schema.LOG_PROB][t] = (
+                self.obs,
+                action,
+                logp,
+            )
+            cols[schema.REWARD][t], cols[schema.TERMINATED][t], cols[schema.TRUNCATED][t] = (
+                reward,
+                term,
+                trunc,
+            )
+            cols[schema.NEXT_OBS][t], cols[schema.EPISODE_ID][t], cols[schema.STEP][t] = (
+                next_obs,
+                self.episode_ids,
+                self.steps,
+            )
             for name in schema.TELEMETRY:
                 if name in info:
                     tele.setdefault(name, np.empty((T, b), np.float32))[t] = info[name]
@@ -131,7 +179,7 @@ class Sampler:
             "returns": t(self.returns.copy()),
             "generator": self.generator.get_state(),
             "env_steps": self.env_steps,  # no weights version: a restored worker reloads the current weights
-        }  # fmt: skip
+        }
         if hasattr(self.env, "state_dict"):
             sd["env"] = self.env.state_dict()
         return sd
@@ -139,7 +187,10 @@ class Sampler:
     def load_state_dict(self, sd: dict[str, Any]) -> None:
         """Restore; an env without `state_dict` (a generic gymnasium env) keeps its fresh reset."""
         self.obs, self.episode_ids = sd["obs"].numpy().copy(), sd["episode_ids"].numpy().copy()
-        self._next_episode, self.steps = sd["next_episode"].numpy().copy(), sd["steps"].numpy().copy()
+        self._next_episode, self.steps = (
+            sd["next_episode"].numpy().copy(),
+            sd["steps"].numpy().copy(),
+        )
         self.returns, self.env_steps = sd["returns"].numpy().copy(), int(sd["env_steps"])
         self.generator.set_state(sd["generator"])
         if "env" in sd and hasattr(self.env, "load_state_dict"):
@@ -167,7 +218,9 @@ class Sampler:
             rows[schema.STEP].append(np.full(idx.size, t))
             rows[schema.REWARD].append(np.asarray(reward)[idx])
             for name in schema.TELEMETRY:
-                rows[name].append(np.asarray(info[name])[idx] if name in info else np.full(idx.size, np.nan))
+                rows[name].append(
+                    np.asarray(info[name])[idx] if name in info else np.full(idx.size, np.nan)
+                )
             alive &= ~(term | trunc)
             t += 1
         out = {k: np.concatenate(v) for k, v in rows.items()}

@@ -13,18 +13,18 @@ import pyarrow as pa
 import torch
 
 from uavbs.learn.batch import Batch
+from uavbs.sim.env import TELEMETRY_SCALARS
 
-# SPEC §4 per-step scalars that the metrics need (present for uavbs envs, null otherwise).
-TELEMETRY = (
-    "x", "y", "h", "speed", "distance", "sum_rate", "heuristic_sum_rate", "delta_r",
-    "log_sum_snr", "speed_violation", "angle_violation", "boundary_violation",
-)  # fmt: skip
+# SPEC §4 per-step scalars beside the reward column (present for uavbs envs, null otherwise).
+TELEMETRY = tuple(name for name in TELEMETRY_SCALARS if name != "reward")
 
 OBS, ACTION, NEXT_OBS = "obs", "action", "next_obs"
 LOG_PROB, REWARD = "log_prob", "reward"
 TERMINATED, TRUNCATED, CUT = "terminated", "truncated", "cut"
 ENV_INDEX, EPISODE_ID, STEP, VERSION = "env_index", "episode_id", "step", "weights_version"
-EPISODE_RETURN = "episode_return"  # the finished episode's undiscounted return on its last row, else NaN
+EPISODE_RETURN = (
+    "episode_return"  # the finished episode's undiscounted return on its last row, else NaN
+)
 
 
 EVAL_EPISODE, EVAL_RETURN = "episode", "episode_return"
@@ -34,14 +34,21 @@ EVAL_COLUMNS = (EVAL_EPISODE, STEP, REWARD, *TELEMETRY)
 
 def eval_schema() -> pa.Schema:
     return pa.schema(
-        [pa.field(EVAL_EPISODE, pa.int32()), pa.field(STEP, pa.int32()), pa.field(REWARD, pa.float32()),
-         pa.field(EVAL_RETURN, pa.float32()), *(pa.field(n, pa.float32()) for n in TELEMETRY)]
-    )  # fmt: skip
+        [
+            pa.field(EVAL_EPISODE, pa.int32()),
+            pa.field(STEP, pa.int32()),
+            pa.field(REWARD, pa.float32()),
+            pa.field(EVAL_RETURN, pa.float32()),
+            *(pa.field(n, pa.float32()) for n in TELEMETRY),
+        ]
+    )
 
 
 def eval_record_batch(columns: dict[str, np.ndarray]) -> pa.RecordBatch:
     schema = eval_schema()
-    return pa.RecordBatch.from_arrays([pa.array(columns[f.name], type=f.type) for f in schema], schema=schema)
+    return pa.RecordBatch.from_arrays(
+        [pa.array(columns[f.name], type=f.type) for f in schema], schema=schema
+    )
 
 
 def trajectory_schema(obs_dim: int, act_dim: int) -> pa.Schema:
@@ -105,8 +112,10 @@ def to_batch(batches: list[pa.RecordBatch]) -> Batch:
     """Concatenate workers' record batches into one `trpo.Batch` (float columns zero-copy
     when a single batch is given)."""
     table = pa.Table.from_batches(batches).combine_chunks()
-    col = {name: table.column(name).chunk(0) if table.column(name).num_chunks else table.column(name)
-           for name in table.column_names}  # fmt: skip
+    col = {
+        name: table.column(name).chunk(0) if table.column(name).num_chunks else table.column(name)
+        for name in table.column_names
+    }
     return Batch(
         obs=_t(_np(col[OBS])),
         actions=_t(_np(col[ACTION])),
@@ -126,7 +135,9 @@ def batch_means(batches: list[pa.RecordBatch]) -> dict[str, float]:
     out: dict[str, float] = {"reward": float(np.mean(table.column(REWARD).to_numpy()))}
     for name in TELEMETRY:
         c = table.column(name)
-        out[name] = float(np.mean(c.to_numpy(zero_copy_only=False))) if c.null_count == 0 else float("nan")
+        out[name] = (
+            float(np.mean(c.to_numpy(zero_copy_only=False))) if c.null_count == 0 else float("nan")
+        )
     rets = table.column(EPISODE_RETURN).to_numpy()
     done = rets[~np.isnan(rets)]
     out["episode_return"] = float(done.mean()) if done.size else float("nan")

@@ -23,8 +23,9 @@ def _median_rate(fn: Callable[[], int], repeats: int) -> float:
     return statistics.median(rates)
 
 
-def bench_env(batch_sizes: tuple[int, ...] = (1, 16, 256, 4096), loop_envs: int = 16,
-              repeats: int = 5) -> list[dict[str, float]]:  # fmt: skip
+def bench_env(
+    batch_sizes: tuple[int, ...] = (1, 16, 256, 4096), loop_envs: int = 16, repeats: int = 5
+) -> list[dict[str, float]]:
     """Env-steps/s of the batched env at each batch size and of a Python loop over single envs.
 
     Every repeat runs one whole episode (T steps) after a warm-up of T/2, so each env resets
@@ -33,35 +34,49 @@ def bench_env(batch_sizes: tuple[int, ...] = (1, 16, 256, 4096), loop_envs: int 
     """
     import torch
 
-    from uavbs.sim.env import UAVBSEnv, UAVBSVectorEnv
+    torch.set_num_threads(1)
+    rows = [_bench_vector_env(b, repeats) for b in batch_sizes]
+    rows.append(_bench_env_loop(loop_envs, repeats))
+    return rows
+
+
+def _bench_vector_env(b: int, repeats: int) -> dict[str, float]:
+    from uavbs.sim.env import UAVBSVectorEnv
     from uavbs.sim.streams import EnvStreams
 
-    torch.set_num_threads(1)
-    rows = []
-    for b in batch_sizes:
-        env = UAVBSVectorEnv(b)
-        env.reset(seed=0)
-        steps = env.cfg.max_steps
-        actions = np.random.default_rng(0).uniform(-1, 1, (64, b, 3))
-        for i in range(steps // 2):
+    env = UAVBSVectorEnv(b)
+    env.reset(seed=0)
+    steps = env.cfg.max_steps
+    actions = np.random.default_rng(0).uniform(-1, 1, (64, b, 3))
+    for i in range(steps // 2):
+        env.step(actions[i % 64])
+
+    def run() -> int:
+        for i in range(steps):
             env.step(actions[i % 64])
+        return steps * b
 
-        def run(env: UAVBSVectorEnv = env, steps: int = steps, b: int = b, actions: np.ndarray = actions) -> int:
-            for i in range(steps):
-                env.step(actions[i % 64])
-            return steps * b
+    # the random inputs alone (a separate stream object of the same shape, the same calls)
+    streams = EnvStreams(b, env.cfg.num_users, env.radio, env.cfg.user_speed * env.cfg.dt)
 
-        # the random inputs alone (a separate stream object of the same shape, the same calls)
-        streams = EnvStreams(b, env.cfg.num_users, env.radio, env.cfg.user_speed * env.cfg.dt)
+    def draws() -> int:
+        for _ in range(steps):
+            streams.step_draws()
+        return steps
 
-        def draws(streams: EnvStreams = streams, steps: int = steps) -> int:
-            for _ in range(steps):
-                streams.step_draws()
-            return steps
+    rate, draw_rate = _median_rate(run, repeats), _median_rate(draws, repeats)
+    return {
+        "mode": "vector",
+        "batch": b,
+        "steps_per_s": rate,
+        "step_us": 1e6 * b / rate,
+        "draws_us": 1e6 / draw_rate,
+    }
 
-        rate, draw_rate = _median_rate(run, repeats), _median_rate(draws, repeats)
-        rows.append({"mode": "vector", "batch": b, "steps_per_s": rate, "step_us": 1e6 * b / rate,
-                     "draws_us": 1e6 / draw_rate})  # fmt: skip
+
+def _bench_env_loop(loop_envs: int, repeats: int) -> dict[str, float]:
+    from uavbs.sim.env import UAVBSEnv
+
     singles = [UAVBSEnv() for _ in range(loop_envs)]
     for i, e in enumerate(singles):
         e.reset(seed=i)
@@ -75,8 +90,11 @@ def bench_env(batch_sizes: tuple[int, ...] = (1, 16, 256, 4096), loop_envs: int 
                     e.reset()
         return steps * loop_envs
 
-    rows.append({"mode": "loop of single envs", "batch": loop_envs, "steps_per_s": _median_rate(loop, repeats)})
-    return rows
+    return {
+        "mode": "loop of single envs",
+        "batch": loop_envs,
+        "steps_per_s": _median_rate(loop, repeats),
+    }
 
 
 def print_env_table(rows: list[dict[str, float]]) -> None:
@@ -85,11 +103,17 @@ def print_env_table(rows: list[dict[str, float]]) -> None:
     print("|---|---:|---:|---:|---:|---:|")
     for r in rows:
         parts = f"{r['step_us']:,.0f} | {r['draws_us']:,.0f}" if "step_us" in r else "— | —"
-        print(f"| {r['mode']} | {r['batch']} | {r['steps_per_s']:,.0f} | {r['steps_per_s'] / loop:.1f} | {parts} |")
-    at256 = next((r["steps_per_s"] for r in rows if r["batch"] == 256 and r["mode"] == "vector"), None)
+        print(
+            f"| {r['mode']} | {r['batch']} | {r['steps_per_s']:,.0f} | {r['steps_per_s'] / loop:.1f} | {parts} |"
+        )
+    at256 = next(
+        (r["steps_per_s"] for r in rows if r["batch"] == 256 and r["mode"] == "vector"), None
+    )
     if at256:
-        print(f"\ntarget at B=256: ≥ 800,000 env-steps/s and ≥ 30× the loop; "
-              f"measured {at256:,.0f} ({at256 / loop:.0f}×)")  # fmt: skip
+        print(
+            f"\ntarget at B=256: ≥ 800,000 env-steps/s and ≥ 30× the loop; "
+            f"measured {at256:,.0f} ({at256 / loop:.0f}×)"
+        )
 
 
 # ----------------------------------------------------------------------------- TRPO vs sb3-contrib
@@ -98,18 +122,31 @@ def print_env_table(rows: list[dict[str, float]]) -> None:
 # The speed options together: the FVP on a tenth of the batch, the big matmuls of the FVP and
 # of the value fit in bfloat16 (mixed precision), and (with ≥ 2 threads) the value fit beside
 # the policy step; `uavbs bench learning` checks what they cost.
-FAST: dict[str, object] = {"fvp_fraction": 0.1, "fvp_matmul": "bfloat16", "value_matmul": "bfloat16",
-                           "concurrent_value_fit": True}  # fmt: skip
+FAST: dict[str, object] = {
+    "fvp_fraction": 0.1,
+    "fvp_matmul": "bfloat16",
+    "value_matmul": "bfloat16",
+    "concurrent_value_fit": True,
+}
 # sb3-contrib's algorithmic choices where the paper's differ: λ-return value targets, a free
 # (state-independent) log σ and orthogonal init.
-SB3_CHOICES: dict[str, object] = {"value_target": "lambda_returns", "log_std": "parameter", "init": "orthogonal"}
+SB3_CHOICES: dict[str, object] = {
+    "value_target": "lambda_returns",
+    "log_std": "parameter",
+    "init": "orthogonal",
+}
 
 
 def _paper_trial(**trpo: object) -> object:
     from uavbs.config import TrialConfig
 
-    return TrialConfig.model_validate({"seed": 0, "rollout": {"num_workers": 1, "num_envs_per_worker": 100},
-                                       "trpo": {"batch_size": 10000, **trpo}})  # fmt: skip
+    return TrialConfig.model_validate(
+        {
+            "seed": 0,
+            "rollout": {"num_workers": 1, "num_envs_per_worker": 100},
+            "trpo": {"batch_size": 10000, **trpo},
+        }
+    )
 
 
 class _PassThroughActions:
@@ -131,9 +168,17 @@ class _PassThroughActions:
         return PassThrough(env)
 
 
-def make_sb3(env_id: str, n_envs: int, n_steps: int, seed: int, gamma: float = 0.99, lam: float = 0.94,
-             max_kl: float = 0.02, hidden: tuple[int, ...] = (400, 300),
-             env_kwargs: dict | None = None) -> object:  # fmt: skip
+def make_sb3(
+    env_id: str,
+    n_envs: int,
+    n_steps: int,
+    seed: int,
+    gamma: float = 0.99,
+    lam: float = 0.94,
+    max_kl: float = 0.02,
+    hidden: tuple[int, ...] = (400, 300),
+    env_kwargs: dict | None = None,
+) -> object:
     """sb3-contrib TRPO with uavbs's settings: same nets (tanh), δ (on the same mean KL), λ, γ, CG
     10/0.1, line search 0.8/10, value fit 5 epochs of minibatch 256 at lr 1e-3, normalised advantages."""
     import gymnasium as gym
@@ -154,12 +199,28 @@ def make_sb3(env_id: str, n_envs: int, n_steps: int, seed: int, gamma: float = 0
     # per-dimension KLs, i.e. the mean KL divided by the action dimension d (its Fisher on a
     # log-std is 2/d, not 2). target_kl = δ/d makes both bound the same mean KL δ.
     kl_dims = int(np.prod(venv.action_space.shape))
-    return TRPO("MlpPolicy", venv, n_steps=n_steps, batch_size=256, gamma=gamma, gae_lambda=lam,
-                target_kl=max_kl / kl_dims,
-                cg_max_steps=10, cg_damping=0.1, line_search_shrinking_factor=0.8, line_search_max_iter=10,
-                n_critic_updates=5, learning_rate=1e-3, normalize_advantage=True, seed=seed, device="cpu",
-                policy_kwargs={"net_arch": {"pi": list(hidden), "vf": list(hidden)},
-                               "activation_fn": torch.nn.Tanh})  # fmt: skip
+    return TRPO(
+        "MlpPolicy",
+        venv,
+        n_steps=n_steps,
+        batch_size=256,
+        gamma=gamma,
+        gae_lambda=lam,
+        target_kl=max_kl / kl_dims,
+        cg_max_steps=10,
+        cg_damping=0.1,
+        line_search_shrinking_factor=0.8,
+        line_search_max_iter=10,
+        n_critic_updates=5,
+        learning_rate=1e-3,
+        normalize_advantage=True,
+        seed=seed,
+        device="cpu",
+        policy_kwargs={
+            "net_arch": {"pi": list(hidden), "vf": list(hidden)},
+            "activation_fn": torch.nn.Tanh,
+        },
+    )
 
 
 def _time_sb3_iterations(model: object, iterations: int) -> list[dict[str, float]]:
@@ -179,7 +240,9 @@ def _time_sb3_iterations(model: object, iterations: int) -> list[dict[str, float
         times[-1]["update"] = time.perf_counter() - t0
 
     model.collect_rollouts, model.train = timed_collect, timed_train
-    model.learn(total_timesteps=iterations * model.n_steps * model.n_envs, reset_num_timesteps=False)
+    model.learn(
+        total_timesteps=iterations * model.n_steps * model.n_envs, reset_num_timesteps=False
+    )
     model.collect_rollouts, model.train = collect, train
     return [t for t in times if "update" in t]
 
@@ -196,45 +259,75 @@ def bench_trpo(iterations: int = 5, threads: int = 1) -> list[dict[str, object]]
         ("uavbs (FVP on the full batch)", {}),
         ("uavbs (FVP on 20% of the batch)", {"fvp_fraction": 0.2}),
         ("uavbs (FVP on 10% of the batch)", {"fvp_fraction": 0.1}),
-        ("uavbs (FVP on 10%, bfloat16 value fit)", {"fvp_fraction": 0.1, "value_matmul": "bfloat16"}),
+        (
+            "uavbs (FVP on 10%, bfloat16 value fit)",
+            {"fvp_fraction": 0.1, "value_matmul": "bfloat16"},
+        ),
         ("uavbs (FAST: FVP on 10%, bfloat16 FVP and value fit, concurrent)", FAST),
-        ("uavbs (FAST, sb3's choices: λ-returns, free σ, orthogonal init)", {**FAST, **SB3_CHOICES}),
+        (
+            "uavbs (FAST, sb3's choices: λ-returns, free σ, orthogonal init)",
+            {**FAST, **SB3_CHOICES},
+        ),
     ):
         tr = LocalTrainer(_paper_trial(**extra))
         torch.set_num_threads(threads)
         tr.iterate()  # warm-up
         its = [tr.iterate() for _ in range(iterations)]
-        rows.append({"impl": label, "collect": statistics.median(r["time_sample"] for r in its),
-                     "update": statistics.median(r["time_update"] for r in its),
-                     "policy": statistics.median(r["trpo_time_policy"] for r in its),
-                     "value": statistics.median(r["trpo_time_value"] for r in its),
-                     "iteration": statistics.median(r["time_iteration"] for r in its)})  # fmt: skip
+        rows.append(
+            {
+                "impl": label,
+                "collect": statistics.median(r["time_sample"] for r in its),
+                "update": statistics.median(r["time_update"] for r in its),
+                "policy": statistics.median(r["trpo_time_policy"] for r in its),
+                "value": statistics.median(r["trpo_time_value"] for r in its),
+                "iteration": statistics.median(r["time_iteration"] for r in its),
+            }
+        )
     model = make_sb3("uavbs/UAVBS-v0", n_envs=20, n_steps=500, seed=0)
     torch.set_num_threads(threads)
     _time_sb3_iterations(model, 1)  # warm-up
     its = _time_sb3_iterations(model, iterations)
-    rows.append({"impl": "sb3-contrib TRPO 2.9 (20 envs × 500 steps)",
-                 "collect": statistics.median(t["collect"] for t in its),
-                 "update": statistics.median(t["update"] for t in its),
-                 "iteration": statistics.median(t["collect"] + t["update"] for t in its)})  # fmt: skip
+    rows.append(
+        {
+            "impl": "sb3-contrib TRPO 2.9 (20 envs × 500 steps)",
+            "collect": statistics.median(t["collect"] for t in its),
+            "update": statistics.median(t["update"] for t in its),
+            "iteration": statistics.median(t["collect"] + t["update"] for t in its),
+        }
+    )
     return rows
 
 
 def print_trpo_table(rows: list[dict[str, object]], threads: int) -> None:
     sb3 = rows[-1]["iteration"]
-    print(f"one TRPO iteration, N = 10 000, 400-300 tanh nets, torch threads = {threads} (median of repeats)")
-    print("| implementation | collect (s) | update (s) | of which policy step / value fit (s) | iteration (s) "
-          "| sb3 / this |")  # fmt: skip
+    print(
+        f"one TRPO iteration, N = 10 000, 400-300 tanh nets, torch threads = {threads} (median of repeats)"
+    )
+    print(
+        "| implementation | collect (s) | update (s) | of which policy step / value fit (s) | iteration (s) "
+        "| sb3 / this |"
+    )
     print("|---|---:|---:|---:|---:|---:|")
     for r in rows:
         parts = f"{r['policy']:.2f} / {r['value']:.2f}" if "policy" in r else "—"
-        print(f"| {r['impl']} | {r['collect']:.2f} | {r['update']:.2f} | {parts} | {r['iteration']:.2f} | "
-              f"{sb3 / r['iteration']:.1f}× |")  # fmt: skip
+        print(
+            f"| {r['impl']} | {r['collect']:.2f} | {r['update']:.2f} | {parts} | {r['iteration']:.2f} | "
+            f"{sb3 / r['iteration']:.1f}× |"
+        )
 
 
-def learning_curves(env_id: str, seeds: int, iterations: int, n_steps: int, n_envs: int, gamma: float,
-                    lam: float, env_kwargs: dict | None = None, variants: dict[str, dict] | None = None,
-                    sb3: bool = True) -> list[dict[str, object]]:  # fmt: skip
+def learning_curves(
+    env_id: str,
+    seeds: int,
+    iterations: int,
+    n_steps: int,
+    n_envs: int,
+    gamma: float,
+    lam: float,
+    env_kwargs: dict | None = None,
+    variants: dict[str, dict] | None = None,
+    sb3: bool = True,
+) -> list[dict[str, object]]:
     """Mean return of the episodes finished in each iteration, uavbs vs sb3-contrib, equal samples.
 
     `variants` maps a label to extra `trpo` settings (default: {"uavbs": {}}, the SPEC defaults)."""
@@ -246,17 +339,32 @@ def learning_curves(env_id: str, seeds: int, iterations: int, n_steps: int, n_en
     out: list[dict[str, object]] = []
     for seed in range(seeds):
         for label, extra in (variants if variants is not None else {"uavbs": {}}).items():
-            cfg = TrialConfig.model_validate({
-                "seed": seed, "env": env_kwargs or {},
-                "rollout": {"env_id": env_id, "num_workers": 1, "num_envs_per_worker": n_envs},
-                "trpo": {"batch_size": n_steps * n_envs, "gamma": gamma, "gae_lambda": lam, **extra},
-            })  # fmt: skip
+            cfg = TrialConfig.model_validate(
+                {
+                    "seed": seed,
+                    "env": env_kwargs or {},
+                    "rollout": {"env_id": env_id, "num_workers": 1, "num_envs_per_worker": n_envs},
+                    "trpo": {
+                        "batch_size": n_steps * n_envs,
+                        "gamma": gamma,
+                        "gae_lambda": lam,
+                        **extra,
+                    },
+                }
+            )
             tr = LocalTrainer(cfg)
             torch.set_num_threads(1)
             for it in range(1, iterations + 1):
                 row = tr.iterate()
-                out.append({"impl": label, "seed": seed, "iteration": it, "env_steps": row["env_steps"],
-                            "episode_return": row["episode_return"]})  # fmt: skip
+                out.append(
+                    {
+                        "impl": label,
+                        "seed": seed,
+                        "iteration": it,
+                        "env_steps": row["env_steps"],
+                        "episode_return": row["episode_return"],
+                    }
+                )
         if not sb3:
             continue
         model = make_sb3(env_id, n_envs, n_steps, seed, gamma, lam, env_kwargs=env_kwargs)
@@ -265,8 +373,15 @@ def learning_curves(env_id: str, seeds: int, iterations: int, n_steps: int, n_en
             before = list(model.ep_info_buffer or [])
             model.learn(total_timesteps=n_steps * n_envs, reset_num_timesteps=False)
             rets = [e["r"] for e in _new_episodes(before, model)]
-            out.append({"impl": "sb3-contrib", "seed": seed, "iteration": it, "env_steps": it * n_steps * n_envs,
-                        "episode_return": float(np.mean(rets)) if rets else float("nan")})  # fmt: skip
+            out.append(
+                {
+                    "impl": "sb3-contrib",
+                    "seed": seed,
+                    "iteration": it,
+                    "env_steps": it * n_steps * n_envs,
+                    "episode_return": float(np.mean(rets)) if rets else float("nan"),
+                }
+            )
     return out
 
 
@@ -290,19 +405,33 @@ def bench_trial(iterations: int = 3) -> list[dict[str, object]]:
     rows: list[dict[str, object]] = []
 
     def summarise(label: str, its: list[dict]) -> None:
-        rows.append({"mode": label, **{k: statistics.median(r[f"time_{k}"] for r in its)
-                                       for k in ("sample", "update", "broadcast", "iteration")}})  # fmt: skip
+        rows.append(
+            {
+                "mode": label,
+                **{
+                    k: statistics.median(r[f"time_{k}"] for r in its)
+                    for k in ("sample", "update", "broadcast", "iteration")
+                },
+            }
+        )
 
     for workers in (1, 2):
-        cfg = _paper_trial().model_copy(update={"rollout": _paper_trial().rollout.model_copy(
-            update={"num_workers": workers, "num_envs_per_worker": 100 // workers})})  # fmt: skip
+        cfg = _paper_trial().model_copy(
+            update={
+                "rollout": _paper_trial().rollout.model_copy(
+                    update={"num_workers": workers, "num_envs_per_worker": 100 // workers}
+                )
+            }
+        )
         local = LocalTrainer(cfg)
         torch.set_num_threads(1)
         local.iterate()
         summarise(f"in-process, {workers} sampler(s)", [local.iterate() for _ in range(iterations)])
         if not ray.is_initialized():
             ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-        trial = RayTrial(cfg.model_copy(update={"trpo": cfg.trpo.model_copy(update={"iterations": 10**6})}))
+        trial = RayTrial(
+            cfg.model_copy(update={"trpo": cfg.trpo.model_copy(update={"iterations": 10**6})})
+        )
         try:
             trial.step()
             summarise(f"Ray, {workers} worker(s)", [trial.step() for _ in range(iterations)])
@@ -321,8 +450,10 @@ def print_trial_table(rows: list[dict[str, object]]) -> None:
         if r["mode"].startswith("in-process"):
             base[n] = float(r["iteration"])
         ratio = float(r["iteration"]) / base[n] - 1.0
-        print(f"| {r['mode']} | {r['sample']:.3f} | {r['update']:.3f} | {r['broadcast']:.4f} | "
-              f"{r['iteration']:.3f} | {ratio:+.1%} |")  # fmt: skip
+        print(
+            f"| {r['mode']} | {r['sample']:.3f} | {r['update']:.3f} | {r['broadcast']:.4f} | "
+            f"{r['iteration']:.3f} | {ratio:+.1%} |"
+        )
 
 
 def bench_grid(iterations: int = 8) -> dict[str, float]:
@@ -333,15 +464,19 @@ def bench_grid(iterations: int = 8) -> dict[str, float]:
     from uavbs.system.experiment import ensure_ray, run_experiment
 
     ensure_ray()
-    base = {"trpo": {"iterations": iterations, "batch_size": 10000, "fvp_fraction": 0.2},
-            "rollout": {"num_envs_per_worker": 100}, "evaluation": {"eval_every": 0, "episodes": 1},
-            "checkpoint": {"checkpoint_every": iterations},
-            "grid": {"env.radio": ["high-rise", "suburban"]}}  # fmt: skip
+    base = {
+        "trpo": {"iterations": iterations, "batch_size": 10000, "fvp_fraction": 0.2},
+        "rollout": {"num_envs_per_worker": 100},
+        "evaluation": {"eval_every": 0, "episodes": 1},
+        "checkpoint": {"checkpoint_every": iterations},
+        "grid": {"env.radio": ["high-rise", "suburban"]},
+    }
     out: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as storage:
         for label, concurrent in (("parallel", 0), ("sequential", 1)):
-            exp = ExperimentConfig.model_validate({"name": f"bench-{label}", "max_concurrent_trials": concurrent,
-                                                   **base})  # fmt: skip
+            exp = ExperimentConfig.model_validate(
+                {"name": f"bench-{label}", "max_concurrent_trials": concurrent, **base}
+            )
             t0 = time.perf_counter()
             run_experiment(exp, "bench", storage)
             out[label] = time.perf_counter() - t0

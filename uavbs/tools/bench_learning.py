@@ -10,6 +10,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import pandas as pd
+from scipy import stats
 
 from uavbs.tools.bench import FAST, SB3_CHOICES, learning_curves
 
@@ -29,7 +30,11 @@ VARIANTS = {
     "uavbs (λ-returns)": {"value_target": "lambda_returns"},
     "uavbs (λ-returns, free σ)": {"value_target": "lambda_returns", "log_std": "parameter"},
     "uavbs (fast: FVP 10%, bf16)": FAST,
-    "uavbs (λ-returns, free σ, fast)": {"value_target": "lambda_returns", "log_std": "parameter", **FAST},
+    "uavbs (λ-returns, free σ, fast)": {
+        "value_target": "lambda_returns",
+        "log_std": "parameter",
+        **FAST,
+    },
     # all three of sb3's choices (λ-returns, free σ, orthogonal init), with the speed options
     "uavbs (sb3's choices, fast)": {**SB3_CHOICES, **FAST},
 }
@@ -41,12 +46,26 @@ def run_learning_comparison(out: str, seeds: int = 3, only: str | None = None) -
     outdir = Path(out)
     outdir.mkdir(parents=True, exist_ok=True)
     if only and only != "sb3-contrib" and only not in VARIANTS:
-        raise ValueError(f"--only: unknown variant {only!r}; valid: {', '.join([*VARIANTS, 'sb3-contrib'])}")
+        raise ValueError(
+            f"--only: unknown variant {only!r}; valid: {', '.join([*VARIANTS, 'sb3-contrib'])}"
+        )
     variants = {} if only == "sb3-contrib" else {only: VARIANTS[only]} if only else VARIANTS
     frames = []
     for env_id, iters, n_steps, n_envs, gamma, lam, kwargs in TASKS:
-        df = pd.DataFrame(learning_curves(env_id, seeds, iters, n_steps, n_envs, gamma, lam, kwargs,
-                                          variants=variants, sb3=only in (None, "sb3-contrib")))  # fmt: skip
+        df = pd.DataFrame(
+            learning_curves(
+                env_id,
+                seeds,
+                iters,
+                n_steps,
+                n_envs,
+                gamma,
+                lam,
+                kwargs,
+                variants=variants,
+                sb3=only in (None, "sb3-contrib"),
+            )
+        )
         df["task"] = env_id
         frames.append(df)
         print(f"{env_id}: done", flush=True)
@@ -63,7 +82,9 @@ def run_learning_comparison(out: str, seeds: int = 3, only: str | None = None) -
         for impl, h in g.groupby("impl"):
             curve = h.groupby("env_steps").episode_return.agg(["mean", "std"])
             ax.plot(curve.index, curve["mean"], label=f"{impl} ({h.seed.nunique()} seeds)")
-            ax.fill_between(curve.index, curve["mean"] - curve["std"], curve["mean"] + curve["std"], alpha=0.2)
+            ax.fill_between(
+                curve.index, curve["mean"] - curve["std"], curve["mean"] + curve["std"], alpha=0.2
+            )
         ax.set_title(task)
         ax.set_xlabel("env steps")
         ax.set_ylabel("mean episode return")
@@ -75,17 +96,16 @@ def run_learning_comparison(out: str, seeds: int = 3, only: str | None = None) -
     return outdir / "learning.png"
 
 
-# Student's t, 97.5% quantile, by degrees of freedom (a two-sided 95% interval)
-_T975 = {1: 12.71, 2: 4.30, 3: 3.18, 4: 2.78, 5: 2.57, 6: 2.45, 7: 2.36, 8: 2.31, 9: 2.26, 10: 2.23}
-
-
 def summarise(data: pd.DataFrame) -> str:
     """Per task and implementation, over seeds: the mean of the last 20% of iterations'
     returns, the mean over all iterations (the area under the curve), and for uavbs rows the
     difference to sb3-contrib paired by seed (same seeds, so the same env draws) with a 95%
     t interval: an interval that contains 0 or lies above it means "at least as good"."""
-    lines = ["| task | implementation | seeds | final (last 20%) | all iterations | final − sb3 (95% CI) "
-             "| all − sb3 (95% CI) |", "|---|---|---:|---|---|---|---|"]  # fmt: skip
+    lines = [
+        "| task | implementation | seeds | final (last 20%) | all iterations | final − sb3 (95% CI) "
+        "| all − sb3 (95% CI) |",
+        "|---|---|---:|---|---|---|---|",
+    ]
 
     def per_seed(g: pd.DataFrame) -> tuple[pd.Series, pd.Series]:
         final = g[g.iteration > g.iteration.max() * 0.8].groupby("seed").episode_return.mean()
@@ -95,7 +115,7 @@ def summarise(data: pd.DataFrame) -> str:
         d = (a - b).dropna()
         if len(d) < 2:
             return "—"
-        half = _T975.get(len(d) - 1, 1.96) * d.std() / len(d) ** 0.5
+        half = stats.t.ppf(0.975, len(d) - 1) * d.std() / len(d) ** 0.5  # a two-sided 95% interval
         return f"{d.mean():+.1f} [{d.mean() - half:+.1f}, {d.mean() + half:+.1f}]"
 
     for task, t in data.groupby("task", sort=False):
@@ -104,6 +124,8 @@ def summarise(data: pd.DataFrame) -> str:
             final, whole = per_seed(g)
             vs = ref is not None and impl != "sb3-contrib"
             diff = [paired(final, ref[0]), paired(whole, ref[1])] if vs else ["—", "—"]
-            lines.append(f"| {task} | {impl} | {len(final)} | {final.mean():.1f} ± {final.std():.1f} "
-                         f"| {whole.mean():.1f} ± {whole.std():.1f} | {diff[0]} | {diff[1]} |")  # fmt: skip
+            lines.append(
+                f"| {task} | {impl} | {len(final)} | {final.mean():.1f} ± {final.std():.1f} "
+                f"| {whole.mean():.1f} ± {whole.std():.1f} | {diff[0]} | {diff[1]} |"
+            )
     return "\n".join(lines)

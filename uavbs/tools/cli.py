@@ -22,8 +22,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         bench.print_trial_table(bench.bench_trial(args.iterations or 3))
     elif args.what == "grid":
         r = bench.bench_grid()
-        print(f"2 trials on 2 cores: parallel {r['parallel']:.1f} s, one after the other {r['sequential']:.1f} s, "
-              f"ratio {r['ratio']:.2f} (target ≤ 0.6)")  # fmt: skip
+        print(
+            f"2 trials on 2 cores: parallel {r['parallel']:.1f} s, one after the other {r['sequential']:.1f} s, "
+            f"ratio {r['ratio']:.2f} (target ≤ 0.6)"
+        )
     elif args.what == "learning":
         from uavbs.tools.bench_learning import run_learning_comparison
 
@@ -35,6 +37,7 @@ def _cmd_oracle(args: argparse.Namespace) -> int:
     import numpy as np
 
     from uavbs.config import RADIO_NAMES, EnvConfig
+    from uavbs.sim.env import users_in_disk
     from uavbs.sim.reference import oracle_hover
 
     print(f"oracle vs heuristic, {args.draws} user draws of K=10 per radio (mean ± std)")
@@ -45,16 +48,21 @@ def _cmd_oracle(args: argparse.Namespace) -> int:
         res = []
         for d in range(args.draws):
             rng = np.random.default_rng(d)
-            rad = cfg.cluster_radius * np.sqrt(rng.random(cfg.num_users))
-            ang = 2 * np.pi * rng.random(cfg.num_users)
-            users = np.array(cfg.cluster_center) + np.stack([rad * np.cos(ang), rad * np.sin(ang)], -1)
+            users = users_in_disk(
+                cfg.cluster_center,
+                cfg.cluster_radius,
+                rng.random(cfg.num_users),
+                rng.random(cfg.num_users),
+            )
             res.append(oracle_hover(cfg, users, samples=args.samples))
         h = np.array([r.heuristic_sum_rate for r in res])
         o = np.array([r.sum_rate for r in res])
         q = np.array([r.ratio for r in res])
         z = np.array([r.position[2] for r in res])
-        print(f"| {radio} | {h.mean():.2f} ± {h.std():.2f} | {o.mean():.2f} ± {o.std():.2f} | "
-              f"{q.mean():.3f} ± {q.std():.3f} | {z.mean():.0f} ± {z.std():.0f} |")  # fmt: skip
+        print(
+            f"| {radio} | {h.mean():.2f} ± {h.std():.2f} | {o.mean():.2f} ± {o.std():.2f} | "
+            f"{q.mean():.3f} ± {q.std():.3f} | {z.mean():.0f} ± {z.std():.0f} |"
+        )
     return 0
 
 
@@ -67,14 +75,18 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     exp = load_experiment(args.config, args.set)  # every trial validates before Ray starts
     from uavbs.system.experiment import ensure_ray, run_experiment
+    from uavbs.system.results import resolve_storage
 
     ensure_ray()
     trials = run_experiment(exp, args.config, args.storage, resume=args.resume)
     failed = [t for t, rec in trials.items() if rec.get("status") != "TERMINATED"]
-    root = args.storage if "://" in args.storage else os.path.abspath(args.storage)
-    print(f"{len(trials) - len(failed)}/{len(trials)} trials finished; results in {root}/{exp.name}")
+    where = f"{resolve_storage(args.storage)}/{exp.name}"
+    print(f"{len(trials) - len(failed)}/{len(trials)} trials finished; results in {where}")
     for t in failed:
-        print(f"  not finished: {t} ({trials[t].get('status')}) {trials[t].get('error', '')[:300]}", file=sys.stderr)
+        print(
+            f"  not finished: {t} ({trials[t].get('status')}) {trials[t].get('error', '')[:300]}",
+            file=sys.stderr,
+        )
     return 1 if failed else 0
 
 
@@ -93,7 +105,9 @@ def _cmd_submit(args: argparse.Namespace) -> int:
     from uavbs.config import load_experiment
 
     exp = load_experiment(args.config, args.set)  # refuse a bad config before anything is sent
-    storage = args.storage if "://" in args.storage else os.path.abspath(args.storage)
+    from uavbs.system.results import resolve_storage
+
+    storage = resolve_storage(args.storage)
     work = tempfile.mkdtemp(prefix="uavbs-job-")
     shutil.copy(args.config, os.path.join(work, "experiment.yaml"))
     cmd = ["uavbs", "train", "experiment.yaml", "--storage", storage]
@@ -102,12 +116,16 @@ def _cmd_submit(args: argparse.Namespace) -> int:
     if args.resume:
         cmd.append("--resume")
     job = _jobs(args.address).submit_job(
-        entrypoint=shlex.join(cmd), runtime_env={"working_dir": work},
+        entrypoint=shlex.join(cmd),
+        runtime_env={"working_dir": work},
         metadata={"experiment": exp.name, "storage": storage},
-    )  # fmt: skip
+    )
     shutil.rmtree(work, ignore_errors=True)
     print(job)
-    print(f"submitted experiment '{exp.name}' as job {job}; results in {storage}/{exp.name}", file=sys.stderr)
+    print(
+        f"submitted experiment '{exp.name}' as job {job}; results in {storage}/{exp.name}",
+        file=sys.stderr,
+    )
     return 0
 
 
@@ -118,7 +136,9 @@ def _cmd_status(args: argparse.Namespace) -> int:
         print(f"{args.job}\t{info.status}\t{info.message or ''}")
         return 0
     for j in client.list_jobs():
-        print(f"{j.submission_id}\t{j.status}\t{(j.metadata or {}).get('experiment', '')}\t{j.entrypoint}")
+        print(
+            f"{j.submission_id}\t{j.status}\t{(j.metadata or {}).get('experiment', '')}\t{j.entrypoint}"
+        )
     return 0
 
 
@@ -164,23 +184,38 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="uavbs", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
-    t = sub.add_parser("train", help="run an experiment grid (on RAY_ADDRESS, else an embedded local Ray)")
+    t = sub.add_parser(
+        "train", help="run an experiment grid (on RAY_ADDRESS, else an embedded local Ray)"
+    )
     t.add_argument("config", help="experiment YAML (see configs/)")
-    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a field")
-    t.add_argument("--storage", default=DEFAULT_STORAGE, help="results folder or pyarrow URI (default: results)")
+    t.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a field"
+    )
+    t.add_argument(
+        "--storage",
+        default=DEFAULT_STORAGE,
+        help="results folder or pyarrow URI (default: results)",
+    )
     t.add_argument("--resume", action="store_true", help="continue an interrupted experiment")
     t.set_defaults(func=_cmd_train)
 
     s = sub.add_parser("submit", help="validate locally, then submit the experiment as a Ray Job")
     s.add_argument("config")
-    s.add_argument("--address", help=f"Ray Jobs address (default: RAY_JOBS_ADDRESS or {DEFAULT_JOBS_ADDRESS})")
+    s.add_argument(
+        "--address", help=f"Ray Jobs address (default: RAY_JOBS_ADDRESS or {DEFAULT_JOBS_ADDRESS})"
+    )
     s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    s.add_argument("--storage", default=DEFAULT_STORAGE, help="results location as the cluster sees it")
+    s.add_argument(
+        "--storage", default=DEFAULT_STORAGE, help="results location as the cluster sees it"
+    )
     s.add_argument("--resume", action="store_true")
     s.set_defaults(func=_cmd_submit)
 
-    for name, func, helptext in (("status", _cmd_status, "job status (all jobs without JOB)"),
-                                 ("logs", _cmd_logs, "a job's logs"), ("stop", _cmd_stop, "stop a job")):  # fmt: skip
+    for name, func, helptext in (
+        ("status", _cmd_status, "job status (all jobs without JOB)"),
+        ("logs", _cmd_logs, "a job's logs"),
+        ("stop", _cmd_stop, "stop a job"),
+    ):
         p = sub.add_parser(name, help=helptext)
         p.add_argument("job", nargs="?" if name == "status" else None)
         p.add_argument("--address")
@@ -190,27 +225,46 @@ def build_parser() -> argparse.ArgumentParser:
 
     f = sub.add_parser("fetch", help="copy an experiment's parquet from storage to a local folder")
     f.add_argument("experiment")
-    f.add_argument("--to", required=True, help="local folder; the experiment lands in <to>/<experiment>")
+    f.add_argument(
+        "--to", required=True, help="local folder; the experiment lands in <to>/<experiment>"
+    )
     f.add_argument("--storage", default=DEFAULT_STORAGE)
     f.set_defaults(func=_cmd_fetch)
 
-    r = sub.add_parser("report", help="the paper's figures, a summary and the claims table from parquet")
-    r.add_argument("results", nargs="+", help="experiment folder(s) (with metrics/) or storage folder(s)")
+    r = sub.add_parser(
+        "report", help="the paper's figures, a summary and the claims table from parquet"
+    )
+    r.add_argument(
+        "results", nargs="+", help="experiment folder(s) (with metrics/) or storage folder(s)"
+    )
     r.add_argument("--out", default="report", help="output folder (default: report)")
     r.add_argument("--smooth", type=int, default=5, help="rolling mean over this many iterations")
-    r.add_argument("--oracle-draws", type=int, default=3, help="user placements for the oracle reference")
+    r.add_argument(
+        "--oracle-draws", type=int, default=3, help="user placements for the oracle reference"
+    )
     r.set_defaults(func=_cmd_report)
 
     b = sub.add_parser("bench", help="speed benchmarks (ratios within one run)")
-    b.add_argument("what", choices=["env", "trpo", "trial", "grid", "learning"], help="what to benchmark")
-    b.add_argument("--repeats", type=int, default=5, help="env: episodes timed per batch size (median)")
     b.add_argument(
-        "--iterations", type=int, help="trpo (default 5) / trial (default 3): timed iterations after a warm-up"
+        "what", choices=["env", "trpo", "trial", "grid", "learning"], help="what to benchmark"
     )
-    b.add_argument("--threads", type=int, default=1, help="trpo: torch threads for both implementations")
+    b.add_argument(
+        "--repeats", type=int, default=5, help="env: episodes timed per batch size (median)"
+    )
+    b.add_argument(
+        "--iterations",
+        type=int,
+        help="trpo (default 5) / trial (default 3): timed iterations after a warm-up",
+    )
+    b.add_argument(
+        "--threads", type=int, default=1, help="trpo: torch threads for both implementations"
+    )
     b.add_argument("--seeds", type=int, default=3, help="learning: seeds per curve")
     b.add_argument("--out", default="docs", help="learning: where the CSV and PNG go")
-    b.add_argument("--only", help="learning: run just this uavbs variant (or sb3-contrib), merged into learning.csv")
+    b.add_argument(
+        "--only",
+        help="learning: run just this uavbs variant (or sb3-contrib), merged into learning.csv",
+    )
     b.set_defaults(func=_cmd_bench)
     o = sub.add_parser("oracle", help="oracle vs heuristic hover for the four radios")
     o.add_argument("--draws", type=int, default=5, help="user placements per radio")

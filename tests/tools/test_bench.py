@@ -18,7 +18,8 @@ def test_bench_env_rows_are_consistent(capsys):
 
 def test_learning_summary_pairs_seeds_and_gives_a_t_interval():
     # two implementations on 3 seeds, uavbs = sb3 + (10, 20, 30) at every iteration: the paired
-    # difference is 20 with std 10, so the 95% interval is 20 ± 4.30·10/√3
+    # difference is 20 with std 10, so the 95% interval is 20 ± t·10/√3 with Student's t at 2
+    # degrees of freedom in closed form, t_p = (2p − 1)/√(2p(1 − p)) = 4.3027 for p = 0.975
     import pandas as pd
 
     from uavbs.tools.bench_learning import summarise
@@ -28,9 +29,44 @@ def test_learning_summary_pairs_seeds_and_gives_a_t_interval():
         for it in range(1, 11):
             base = 100.0 * seed + it
             for impl, ret in (("sb3-contrib", base), ("uavbs", base + offset)):
-                rows.append({"task": "T", "impl": impl, "seed": seed, "iteration": it, "episode_return": ret})
+                rows.append(
+                    {
+                        "task": "T",
+                        "impl": impl,
+                        "seed": seed,
+                        "iteration": it,
+                        "episode_return": ret,
+                    }
+                )
     table = summarise(pd.DataFrame(rows))
     line = next(x for x in table.splitlines() if x.startswith("| T | uavbs |"))
-    half = 4.30 * 10.0 / 3**0.5
+    p = 0.975
+    half = (2 * p - 1) / (2 * p * (1 - p)) ** 0.5 * 10.0 / 3**0.5
     assert f"+20.0 [{20 - half:+.1f}, {20 + half:+.1f}]" in line
     assert line.count("+20.0 [") == 2  # final and all iterations: the offset is the same in both
+
+
+def test_learning_interval_uses_student_t_beyond_ten_seeds():
+    # 12 seeds: the interval uses t(11) = 2.201, not the normal 1.96
+    import pandas as pd
+
+    from uavbs.tools.bench_learning import summarise
+
+    offsets = [10.0, 30.0] * 6  # paired differences: mean 20, std 10.445
+    rows = [
+        {
+            "task": "T",
+            "impl": impl,
+            "seed": seed,
+            "iteration": it,
+            "episode_return": ret + (off if impl == "uavbs" else 0),
+        }
+        for seed, off in enumerate(offsets)
+        for it in range(1, 6)
+        for impl, ret in (("sb3-contrib", 0.0), ("uavbs", 0.0))
+    ]
+    line = next(
+        x for x in summarise(pd.DataFrame(rows)).splitlines() if x.startswith("| T | uavbs |")
+    )
+    half = 2.200985 * pd.Series(offsets).std() / 12**0.5
+    assert f"+20.0 [{20 - half:+.1f}, {20 + half:+.1f}]" in line

@@ -9,16 +9,32 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from conftest import tiny_experiment
+from helpers import tiny_experiment
 
 pytestmark = pytest.mark.ray
 GRID = "  env.radio: [high-rise, suburban]\n  seed: [0, 1]\n"
 
 
-def _train(cfg: Path, storage: Path, *extra: str, timeout: float = 600) -> subprocess.CompletedProcess:
+def _train(
+    cfg: Path, storage: Path, *extra: str, timeout: float = 600
+) -> subprocess.CompletedProcess:
     env = {**os.environ, "RAY_ADDRESS": "", "PYTHONUNBUFFERED": "1"}
-    return subprocess.run([sys.executable, "-m", "uavbs.tools.cli", "train", str(cfg), "--storage", str(storage), *extra],
-                          capture_output=True, text=True, timeout=timeout, env=env)  # fmt: skip
+    return subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "uavbs.tools.cli",
+            "train",
+            str(cfg),
+            "--storage",
+            str(storage),
+            *extra,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
 
 
 def test_grid_writes_tidy_parquet_and_refuses_to_clobber(tmp_path):
@@ -73,11 +89,15 @@ def test_interrupted_experiment_resumes_without_lost_or_duplicated_rows(tmp_path
     storage = tmp_path / "res"
     env = {**os.environ, "RAY_ADDRESS": "", "PYTHONUNBUFFERED": "1"}
     cmd = [sys.executable, "-m", "uavbs.tools.cli", "train", str(cfg), "--storage", str(storage)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, start_new_session=True
+    )
     metrics = storage / "long" / "metrics"
     deadline = time.time() + 300
     while time.time() < deadline:  # wait until some trial has flushed rows, then pull the plug
-        if metrics.is_dir() and any(p.suffix == ".parquet" and not p.name.startswith(".") for p in metrics.iterdir()):
+        if metrics.is_dir() and any(
+            p.suffix == ".parquet" and not p.name.startswith(".") for p in metrics.iterdir()
+        ):
             break
         time.sleep(0.5)
     os.killpg(proc.pid, signal.SIGKILL)

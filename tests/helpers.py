@@ -1,8 +1,11 @@
-"""Shared test helpers."""
+"""Shared test helpers (on the path by `pythonpath` in pyproject.toml)."""
 
 
 def tiny_experiment(
-    name: str, iterations: int, eval_every: int = 2, grid: str = "  env.radio: [high-rise, suburban]\n"
+    name: str,
+    iterations: int,
+    eval_every: int = 2,
+    grid: str = "  env.radio: [high-rise, suburban]\n",
 ) -> str:
     """A grid small enough for CI: 20-slot episodes, 16-16 nets, 80 samples per iteration."""
     return (

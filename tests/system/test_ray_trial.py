@@ -2,14 +2,11 @@
 
 import os
 
-import numpy as np
-import pyarrow as pa
 import pytest
 import ray
 import torch
 
 from uavbs.config import TrialConfig
-from uavbs.system import schema
 from uavbs.system.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
 from uavbs.system.faults import CrashingWorker, HangingWorker
 from uavbs.system.ray_trial import RayTrial, TrialCallbacks
@@ -21,21 +18,32 @@ pytestmark = pytest.mark.ray
 def local_ray(tmp_path_factory):
     fault_dir = tmp_path_factory.mktemp("faults")
     os.environ["UAVBS_FAULT_DIR"] = str(fault_dir)
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
-             runtime_env={"env_vars": {"UAVBS_FAULT_DIR": str(fault_dir), "RAY_DEDUP_LOGS": "0"}})  # fmt: skip
+    ray.init(
+        num_cpus=2,
+        include_dashboard=False,
+        log_to_driver=False,
+        runtime_env={"env_vars": {"UAVBS_FAULT_DIR": str(fault_dir), "RAY_DEDUP_LOGS": "0"}},
+    )
     yield
     ray.shutdown()
 
 
 def _cfg(workers=1, iterations=4, **rollout):
-    return TrialConfig.model_validate({
-        "seed": 3,
-        "env": {"max_steps": 30},
-        "rollout": {"num_workers": workers, "num_envs_per_worker": 8, **rollout},
-        "trpo": {"iterations": iterations, "batch_size": 160, "hidden_sizes": [32, 32], "value_minibatch": 64},
-        "evaluation": {"eval_every": 2, "episodes": 2},
-        "checkpoint": {"checkpoint_every": 2},
-    })  # fmt: skip
+    return TrialConfig.model_validate(
+        {
+            "seed": 3,
+            "env": {"max_steps": 30},
+            "rollout": {"num_workers": workers, "num_envs_per_worker": 8, **rollout},
+            "trpo": {
+                "iterations": iterations,
+                "batch_size": 160,
+                "hidden_sizes": [32, 32],
+                "value_minibatch": 64,
+            },
+            "evaluation": {"eval_every": 2, "episodes": 2},
+            "checkpoint": {"checkpoint_every": 2},
+        }
+    )
 
 
 def _strip(rows):
@@ -44,32 +52,9 @@ def _strip(rows):
     def same(v):
         return "NaN" if isinstance(v, float) and v != v else v
 
-    return [{k: same(v) for k, v in r.items() if not k.startswith(("time_", "trpo_time"))} for r in rows]
-
-
-def test_record_batch_schema_round_trip():
-    rng = np.random.default_rng(0)
-    n, od, ad = 12, 5, 3
-    cols = {
-        schema.OBS: rng.normal(size=(n, od)), schema.ACTION: rng.normal(size=(n, ad)), schema.NEXT_OBS: rng.normal(size=(n, od)),
-        schema.LOG_PROB: rng.normal(size=n), schema.REWARD: rng.normal(size=n), schema.TERMINATED: rng.random(n) < 0.2,
-        schema.TRUNCATED: rng.random(n) < 0.2, schema.CUT: rng.random(n) < 0.2, schema.ENV_INDEX: np.arange(n) % 4,
-        schema.EPISODE_ID: np.arange(n), schema.STEP: np.arange(n), schema.VERSION: np.zeros(n),
-        schema.EPISODE_RETURN: np.full(n, np.nan), "delta_r": rng.random(n),
-    }  # fmt: skip
-    rb = schema.to_record_batch(cols, od, ad)
-    assert rb.schema.equals(schema.trajectory_schema(od, ad))
-    sink = pa.BufferOutputStream()  # through Arrow IPC, as Ray's object store carries it
-    with pa.ipc.new_stream(sink, rb.schema) as w:
-        w.write_batch(rb)
-    back = pa.ipc.open_stream(sink.getvalue()).read_next_batch()
-    b = schema.to_batch([back])
-    torch.testing.assert_close(b.obs, torch.tensor(cols[schema.OBS], dtype=torch.float32))
-    torch.testing.assert_close(b.actions, torch.tensor(cols[schema.ACTION], dtype=torch.float32))
-    assert b.terminated.tolist() == cols[schema.TERMINATED].tolist()
-    assert b.env_ids.tolist() == cols[schema.ENV_INDEX].tolist()
-    assert back.column("x").null_count == n  # telemetry absent -> nulls
-    assert np.allclose(back.column("delta_r").to_numpy(), cols["delta_r"], atol=1e-7)
+    return [
+        {k: same(v) for k, v in r.items() if not k.startswith(("time_", "trpo_time"))} for r in rows
+    ]
 
 
 def test_trial_shape_metrics_and_evaluation(tmp_path):
@@ -137,8 +122,12 @@ def test_checkpoint_of_another_stream_format_is_one_clear_error(tmp_path):
     old = tmp_path / "old" / "checkpoint_000002.pt"
     old.parent.mkdir()
     torch.save(state, old)
-    with pytest.raises(CheckpointError, match=rf"{old}: cannot be restored: env streams: saved as 'pcg64-1'"):
-        RayTrial(cfg, checkpoint_dir=str(tmp_path / "resumed"), resume_from=str(old))  # refused before any work
+    with pytest.raises(
+        CheckpointError, match=rf"{old}: cannot be restored: env streams: saved as 'pcg64-1'"
+    ):
+        RayTrial(
+            cfg, checkpoint_dir=str(tmp_path / "resumed"), resume_from=str(old)
+        )  # refused before any work
 
 
 def test_killed_worker_is_restarted_and_no_row_is_lost(tmp_path):

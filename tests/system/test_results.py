@@ -32,7 +32,9 @@ def test_writer_flush_truncate_and_fetch(tmp_path, uri):
     t = read_table(storage, "exp", "trajectories").to_pandas()
     assert set(t.iteration) == {2} and set(t.trial_id) == {"t000_seed=0"}
     root = tmp_path / "store" / "exp"
-    (root / "metrics" / ".half-written.parquet.tmp").write_bytes(b"PAR1 garbage")  # a writer mid-flight
+    (root / "metrics" / ".half-written.parquet.tmp").write_bytes(
+        b"PAR1 garbage"
+    )  # a writer mid-flight
     (root / "tune").mkdir()
     (root / "tune" / "state.json").write_text("{}")
     n = fetch_experiment(storage, "exp", str(tmp_path / "local"))

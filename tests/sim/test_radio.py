@@ -59,8 +59,12 @@ def test_main_lobe_boundary_and_gain_ratio():
 
 def test_free_space_loss_and_shadowing():
     # 20·log10(4π·2e9·1000/c) = 98.4684 dB at 1 km, 2 GHz; +6.02 dB per doubling.
-    assert 10 * math.log10(free_space_loss(np.array(1000.0), 2e9)) == pytest.approx(98.46838, abs=1e-4)
-    assert 10 * math.log10(free_space_loss(np.array(2000.0), 2e9)) == pytest.approx(104.48898, abs=1e-4)
+    assert 10 * math.log10(free_space_loss(np.array(1000.0), 2e9)) == pytest.approx(
+        98.46838, abs=1e-4
+    )
+    assert 10 * math.log10(free_space_loss(np.array(2000.0), 2e9)) == pytest.approx(
+        104.48898, abs=1e-4
+    )
     assert shadowing_std(np.array(30.0), 7.37, 0.03) == pytest.approx(7.37 * math.exp(-0.9))
 
 
@@ -85,7 +89,10 @@ def test_fading_and_excess_loss_moments():
     h, r = np.array(100.0), np.array(300.0)
     theta = elevation_deg(h, r)
     zeros = np.zeros(n)
-    for thr, mu, a, c in ((-np.inf, p.mu_los, p.a_los, p.c_los), (np.inf, p.mu_nlos, p.a_nlos, p.c_nlos)):
+    for thr, mu, a, c in (
+        (-np.inf, p.mu_los, p.a_los, p.c_los),
+        (np.inf, p.mu_nlos, p.a_nlos, p.c_nlos),
+    ):
         draws = ChannelDraws(np.full(n, thr), d.z_shadow, zeros, zeros, zeros, zeros)  # 0 dB fades
         links = evaluate_links(p, h, r, draws, num_users=1)
         assert links.los.all() == (thr < 0)
@@ -123,14 +130,17 @@ def test_links_match_the_linear_formulas():
     theta = elevation_deg(h, r)
     excess = (
         np.where(los, p.mu_los, p.mu_nlos)
-        + shadowing_std(theta, np.where(los, p.a_los, p.a_nlos), np.where(los, p.c_los, p.c_nlos)) * d.z_shadow
+        + shadowing_std(theta, np.where(los, p.a_los, p.a_nlos), np.where(los, p.c_los, p.c_nlos))
+        * d.z_shadow
     )
     fspl = free_space_loss(np.sqrt(h**2 + r**2), p.carrier_frequency)
     gain = antenna_gain(h, r, p)
     np.testing.assert_array_equal(los, np.radians(theta) > d.los_elevation)
     up = 10 ** ((d.fade_up_db + np.where(los, d.fade_up_los_delta_db, 0.0)) / 10)
     down = 10 ** ((d.fade_down_db + np.where(los, d.fade_down_los_delta_db, 0.0)) / 10)
-    np.testing.assert_allclose(links.rss, received_power(p.user_power, gain, up, fspl, excess), rtol=1e-9)
+    np.testing.assert_allclose(
+        links.rss, received_power(p.user_power, gain, up, fspl, excess), rtol=1e-9
+    )
     rx = received_power(p.uav_power / k, gain, down, fspl, excess)
     np.testing.assert_allclose(links.rate, np.log2(1 + rx / p.noise_w) / k, rtol=1e-9)
     np.testing.assert_allclose(links.snr_db, 10 * np.log10(links.rss / p.noise_w), rtol=1e-9)

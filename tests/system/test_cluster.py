@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from conftest import tiny_experiment
+from helpers import tiny_experiment
 
 pytestmark = pytest.mark.ray
 
@@ -51,20 +51,54 @@ def head():
     lo = 20000 + (lo % 20000)
     hi = lo + 200
     env = {**_base_env(), "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN_PATH": str(token)}
-    cmd = [str(BIN / "ray"), "start", "--head", "--block", "--node-ip-address", "127.0.0.1", "--port", str(gcs),
-           "--num-cpus", "2", "--dashboard-host", "127.0.0.1", "--dashboard-port", str(dash),
-           "--node-manager-port", str(node), "--object-manager-port", str(obj),
-           "--dashboard-agent-listen-port", str(agent_http), "--dashboard-agent-grpc-port", str(agent_grpc),
-           "--metrics-export-port", str(metrics), "--runtime-env-agent-port", str(rtenv),
-           "--ray-client-server-port", str(client), "--min-worker-port", str(lo), "--max-worker-port", str(hi),
-           "--temp-dir", str(tmp / "ray"), "--disable-usage-stats"]  # fmt: skip
+    cmd = [
+        str(BIN / "ray"),
+        "start",
+        "--head",
+        "--block",
+        "--node-ip-address",
+        "127.0.0.1",
+        "--port",
+        str(gcs),
+        "--num-cpus",
+        "2",
+        "--dashboard-host",
+        "127.0.0.1",
+        "--dashboard-port",
+        str(dash),
+        "--node-manager-port",
+        str(node),
+        "--object-manager-port",
+        str(obj),
+        "--dashboard-agent-listen-port",
+        str(agent_http),
+        "--dashboard-agent-grpc-port",
+        str(agent_grpc),
+        "--metrics-export-port",
+        str(metrics),
+        "--runtime-env-agent-port",
+        str(rtenv),
+        "--ray-client-server-port",
+        str(client),
+        "--min-worker-port",
+        str(lo),
+        "--max-worker-port",
+        str(hi),
+        "--temp-dir",
+        str(tmp / "ray"),
+        "--disable-usage-stats",
+    ]
     log = open(tmp / "head.log", "w")  # noqa: SIM115
-    proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    proc = subprocess.Popen(
+        cmd, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+    )
     address = f"http://127.0.0.1:{dash}"
     client_env = {**env, "RAY_JOBS_ADDRESS": address}
     deadline = time.time() + 120
     while time.time() < deadline:  # the jobs API answers once the dashboard is up
-        r = subprocess.run([str(BIN / "uavbs"), "status"], env=client_env, capture_output=True, text=True)
+        r = subprocess.run(
+            [str(BIN / "uavbs"), "status"], env=client_env, capture_output=True, text=True
+        )
         if r.returncode == 0:
             break
         time.sleep(1)
@@ -77,13 +111,17 @@ def head():
     except subprocess.TimeoutExpired:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
-    subprocess.run(["pkill", "-9", "-f", str(tmp / "ray")], check=False)  # stragglers of *this* head only
+    subprocess.run(
+        ["pkill", "-9", "-f", str(tmp / "ray")], check=False
+    )  # stragglers of *this* head only
     log.close()
     shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _uavbs(args, env, timeout=120):
-    return subprocess.run([str(BIN / "uavbs"), *args], env=env, capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [str(BIN / "uavbs"), *args], env=env, capture_output=True, text=True, timeout=timeout
+    )
 
 
 def test_submit_status_logs_and_fetch(head, tmp_path):
@@ -103,7 +141,9 @@ def test_submit_status_logs_and_fetch(head, tmp_path):
     assert "SUCCEEDED" in status, status + logs[-3000:]
     assert "2/2 trials finished" in logs
     local = tmp_path / "local"
-    fetched = _uavbs(["fetch", "tinyjob", "--to", str(local), "--storage", str(storage)], head["env"])
+    fetched = _uavbs(
+        ["fetch", "tinyjob", "--to", str(local), "--storage", str(storage)], head["env"]
+    )
     assert fetched.returncode == 0, fetched.stderr
     m = pd.read_parquet(local / "tinyjob" / "metrics")
     assert len(m) == 2 * 3 and set(m["env.radio"]) == {"high-rise", "suburban"}
@@ -140,12 +180,24 @@ def test_two_node_cluster_trial_uses_both_nodes():
     ray.init(address=cluster.address)
     try:
         # two workers of 0.6 CPU cannot share a 1-CPU node: they must land on both
-        cfg = TrialConfig.model_validate({
-            "env": {"max_steps": 20},
-            "rollout": {"num_workers": 2, "num_envs_per_worker": 8, "worker_cpus": 0.6, "learner_cpus": 0.3},
-            "trpo": {"iterations": 2, "batch_size": 160, "hidden_sizes": [16, 16], "value_minibatch": 40},
-            "evaluation": {"eval_every": 0, "episodes": 1},
-        })  # fmt: skip
+        cfg = TrialConfig.model_validate(
+            {
+                "env": {"max_steps": 20},
+                "rollout": {
+                    "num_workers": 2,
+                    "num_envs_per_worker": 8,
+                    "worker_cpus": 0.6,
+                    "learner_cpus": 0.3,
+                },
+                "trpo": {
+                    "iterations": 2,
+                    "batch_size": 160,
+                    "hidden_sizes": [16, 16],
+                    "value_minibatch": 40,
+                },
+                "evaluation": {"eval_every": 0, "episodes": 1},
+            }
+        )
         trial = RayTrial(cfg)
         try:
             nodes = ray.get([s.actor.node_id.remote() for s in trial.slots])

@@ -1,44 +1,35 @@
-"""Nakagami-m by inversion: the incomplete gamma, its quantile and the float32 table."""
+"""Nakagami-m by inversion: the coupled quantile and the float32 table."""
 
 import math
 
 import numpy as np
 import pytest
+from scipy import special
 
-from uavbs.sim.fading import fading_db, gamma_quantile_from_exp, log_regularized_gamma
+from uavbs.sim.fading import fading_db, gamma_quantile_from_exp
 
 
-def erlang_log_p_q(m: int, x: float) -> tuple[float, float]:
-    """Closed forms for integer shape: Q(m, x) = e^{−x} Σ_{j<m} x^j / j!, P = e^{−x} Σ_{j≥m} x^j / j!."""
-    q = math.exp(-x) * math.fsum(x**j / math.factorial(j) for j in range(m))
-    p = math.exp(-x) * math.fsum(math.exp(j * math.log(x) - math.lgamma(j + 1)) for j in range(m, m + 400))
-    return math.log(p), math.log(q)
+def erlang_cdf(m: int, x: float) -> float:
+    """Closed form for integer shape: P(m, x) = 1 − e^{−x} Σ_{j<m} x^j / j!."""
+    return 1.0 - math.exp(-x) * math.fsum(x**j / math.factorial(j) for j in range(m))
 
 
 @pytest.mark.parametrize("m", [1, 3, 10])
-@pytest.mark.parametrize("x", [1e-3, 0.5, 2.0, 9.5, 11.0, 25.0, 60.0])
-def test_incomplete_gamma_matches_erlang_closed_form(m, x):
-    log_p, log_q = log_regularized_gamma(float(m), np.array([x]))
-    want_p, want_q = erlang_log_p_q(m, x)
-    assert log_p[0] == pytest.approx(want_p, rel=1e-10, abs=1e-13)
-    assert log_q[0] == pytest.approx(want_q, rel=1e-10, abs=1e-13)
-
-
-def test_incomplete_gamma_half_integer_is_erf():
-    x = np.array([1e-4, 0.1, 1.0, 4.0, 20.0])
-    log_p, log_q = log_regularized_gamma(0.5, x)
-    np.testing.assert_allclose(np.exp(log_p), [math.erf(math.sqrt(v)) for v in x], rtol=1e-12)
-    np.testing.assert_allclose(np.exp(log_q), [math.erfc(math.sqrt(v)) for v in x], rtol=1e-10)
+@pytest.mark.parametrize("e", [1e-2, 0.3, 1.0, 2.0, 9.0])
+def test_quantile_matches_the_erlang_closed_form(m, e):
+    x = float(gamma_quantile_from_exp(float(m), np.array([e]))[0])
+    assert erlang_cdf(m, x) == pytest.approx(-math.expm1(-e), rel=1e-10)
 
 
 @pytest.mark.parametrize("m", [0.5, 1.0, 3.7, 10.0, 50.0])
 def test_quantile_inverts_the_cdf_in_both_tails(m):
     e = np.geomspace(1e-30, 40.0, 400)
     x = gamma_quantile_from_exp(m, e)
-    log_p, log_q = log_regularized_gamma(m, x)
     lower = e <= 1.0
-    np.testing.assert_allclose(log_p[lower], np.log(-np.expm1(-e[lower])), rtol=1e-9)
-    np.testing.assert_allclose(log_q[~lower], -e[~lower], rtol=1e-9)
+    np.testing.assert_allclose(
+        np.log(special.gammainc(m, x[lower])), np.log(-np.expm1(-e[lower])), rtol=1e-9
+    )
+    np.testing.assert_allclose(np.log(special.gammaincc(m, x[~lower])), -e[~lower], rtol=1e-9)
     assert np.all(np.diff(x) > 0)  # the coupling is monotone
     if m == 1.0:
         np.testing.assert_allclose(x, e, rtol=1e-10)  # Gamma(1) is Exp(1) itself

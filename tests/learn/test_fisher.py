@@ -1,0 +1,98 @@
+"""Fisher-vector products against the KL Hessian; their low-precision path."""
+
+import math
+
+import pytest
+import torch
+
+from uavbs.config import TRPOConfig
+from uavbs.learn.fisher import (
+    fisher_vector_product_analytic,
+    fisher_vector_product_double_backprop,
+    flat_params,
+    set_flat_params,
+)
+from uavbs.learn.nets import GaussianPolicy, gaussian_kl
+from uavbs.learn.trust_region import conjugate_gradient
+
+
+def _tiny_policy(log_std="state"):
+    torch.manual_seed(0)
+    cfg = TRPOConfig(hidden_sizes=(5, 4), log_std=log_std)
+    policy = GaussianPolicy(3, 2, cfg).double()
+    for p in policy.parameters():  # spread the heads so that σ(s) genuinely varies with s
+        torch.nn.init.normal_(p, std=0.5)
+    return policy, torch.randn(7, 3, dtype=torch.float64)
+
+
+def _kl_hessian(policy, obs):
+    names = [k for k, _ in policy.named_parameters()]
+    shapes = [p.shape for p in policy.parameters()]
+    theta0 = flat_params(policy)
+    with torch.no_grad():
+        mu0, ls0 = policy(obs)
+
+    def mean_kl(theta):
+        ps, i = {}, 0
+        for k, s in zip(names, shapes, strict=True):
+            ps[k] = theta[i : i + math.prod(s)].view(s)
+            i += math.prod(s)
+        mu, ls = torch.func.functional_call(policy, ps, (obs,))
+        return gaussian_kl(mu0, ls0, mu, ls).mean()
+
+    return torch.autograd.functional.hessian(mean_kl, theta0)
+
+
+@pytest.mark.parametrize("log_std", ["state", "parameter"])
+def test_both_fisher_vector_products_equal_the_kl_hessian(log_std):
+    policy, obs = _tiny_policy(log_std)
+    hess = _kl_hessian(policy, obs)
+    v = torch.randn(hess.shape[0], dtype=torch.float64)
+    want = hess @ v
+    for make in (fisher_vector_product_analytic, fisher_vector_product_double_backprop):
+        got = make(policy, obs)(v)
+        assert torch.linalg.norm(got - want) / torch.linalg.norm(want) <= 1e-6, make.__name__
+
+
+def test_bfloat16_fvp_is_close_to_float32_and_cg_still_solves():
+    torch.manual_seed(3)
+    policy = GaussianPolicy(
+        10, 3, TRPOConfig()
+    )  # the paper's 400-300 trunk: its middle layer runs low
+    obs = torch.randn(1000, 10)
+    exact = fisher_vector_product_analytic(policy, obs)
+    low = fisher_vector_product_analytic(policy, obs, torch.bfloat16)
+    v = torch.randn(sum(p.numel() for p in policy.parameters()))
+    fv = exact(v)
+    assert float((low(v) - fv).norm() / fv.norm()) < 5e-3  # measured 8e-4
+    # the search direction of 10 CG iterations moves by about as little
+    x_exact = conjugate_gradient(exact, fv, iters=10, damping=0.1)
+    x_low = conjugate_gradient(low, fv, iters=10, damping=0.1)
+    assert float((x_low - x_exact).norm() / x_exact.norm()) < 5e-2
+    # and a float32 FVP must not go through the low path: bit-equal to the default
+    torch.testing.assert_close(
+        fisher_vector_product_analytic(policy, obs, None)(v), fv, rtol=0, atol=0
+    )
+
+
+def test_set_flat_params_round_trip():
+    policy, _ = _tiny_policy()
+    theta = flat_params(policy) + 1.0
+    set_flat_params(policy, theta)
+    torch.testing.assert_close(flat_params(policy), theta)
+
+
+@pytest.mark.parametrize("bound", ["min", "max"])
+def test_analytic_fvp_equals_the_kl_hessian_at_an_exact_clamp_bound(bound):
+    # a free log-std that sits exactly on a clamp bound: torch's clamp passes the gradient there,
+    # so the KL Hessian has the full 2 on log σ, and the analytic product must agree
+    torch.manual_seed(0)
+    lo, hi = (0.0, 2.0) if bound == "min" else (-20.0, 0.0)
+    cfg = TRPOConfig(hidden_sizes=(5, 4), log_std="parameter", log_std_min=lo, log_std_max=hi)
+    policy = GaussianPolicy(3, 2, cfg).double()  # the free log-std starts at exactly 0
+    assert torch.all(policy.log_std.bias == 0.0)
+    obs = torch.randn(7, 3, dtype=torch.float64)
+    hess = _kl_hessian(policy, obs)
+    v = torch.randn(hess.shape[0], dtype=torch.float64)
+    got = fisher_vector_product_analytic(policy, obs)(v)
+    assert torch.linalg.norm(got - hess @ v) / torch.linalg.norm(hess @ v) <= 1e-6

@@ -1,0 +1,204 @@
+"""TRPO numerics against closed forms and brute force; the update's guarantees; a learning test."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from uavbs.config import TrialConfig, TRPOConfig
+from uavbs.learn.batch import Batch
+from uavbs.learn.fisher import (
+    flat_params,
+)
+from uavbs.learn.nets import GaussianPolicy, gaussian_kl, gaussian_log_prob
+from uavbs.learn.trpo import TRPOLearner
+
+
+def brute_force_gae(
+    rewards, values, next_values, terminated, truncated, cut, env_ids, gamma, lam, boot=True
+):
+    """Per env, the direct sums Â_t = Σ_l (γλ)^l δ_{t+l} and R̂_t = Σ_l γ^l r_{t+l} + γ^L·n·V."""
+    n = len(rewards)
+    adv, ret = np.zeros(n), np.zeros(n)
+    for e in np.unique(env_ids):
+        rows = np.flatnonzero(env_ids == e)
+        for a, t in enumerate(rows):
+            acc_a = acc_r = 0.0
+            for lag, u in enumerate(rows[a:]):
+                nonterm = 0.0 if terminated[u] or (truncated[u] and not boot) else 1.0
+                delta = rewards[u] + gamma * nonterm * next_values[u] - values[u]
+                acc_a += (gamma * lam) ** lag * delta
+                acc_r += gamma**lag * rewards[u]
+                if terminated[u] or truncated[u] or cut[u] or u == rows[-1]:
+                    acc_r += gamma ** (lag + 1) * nonterm * next_values[u]
+                    break
+            adv[t], ret[t] = acc_a, acc_r
+    return adv, ret
+
+
+def _tiny_policy(log_std="state"):
+    torch.manual_seed(0)
+    cfg = TRPOConfig(hidden_sizes=(5, 4), log_std=log_std)
+    policy = GaussianPolicy(3, 2, cfg).double()
+    for p in policy.parameters():  # spread the heads so that σ(s) genuinely varies with s
+        torch.nn.init.normal_(p, std=0.5)
+    return policy, torch.randn(7, 3, dtype=torch.float64)
+
+
+def _kl_hessian(policy, obs):
+    names = [k for k, _ in policy.named_parameters()]
+    shapes = [p.shape for p in policy.parameters()]
+    theta0 = flat_params(policy)
+    with torch.no_grad():
+        mu0, ls0 = policy(obs)
+
+    def mean_kl(theta):
+        ps, i = {}, 0
+        for k, s in zip(names, shapes, strict=True):
+            ps[k] = theta[i : i + math.prod(s)].view(s)
+            i += math.prod(s)
+        mu, ls = torch.func.functional_call(policy, ps, (obs,))
+        return gaussian_kl(mu0, ls0, mu, ls).mean()
+
+    return torch.autograd.functional.hessian(mean_kl, theta0)
+
+
+def _bandit_batch(policy, n=2000, seed=0):
+    """One-step episodes with reward −|a − 0.5|²: the optimum mean is 0.5 in every dim."""
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.randn(n, 3, generator=g)
+    with torch.no_grad():
+        mu, ls = policy(obs)
+        act = mu + torch.exp(ls) * torch.randn(mu.shape, generator=g)
+        logp = gaussian_log_prob(mu, ls, act)
+    reward = -((act - 0.5) ** 2).sum(-1)
+    ones = torch.ones(n, dtype=torch.bool)
+    return Batch(obs, act, logp, reward, ones, ~ones, ~ones, obs, torch.arange(n))
+
+
+def test_concurrent_value_fit_gives_the_same_numbers_as_sequential():
+    """With 2 torch threads the value fit runs in a second thread; every number must be as
+    with 1 thread in turn (disjoint state, own generators), and the thread count restored."""
+    threads = torch.get_num_threads()
+    out = {}
+    try:
+        for mode, n in (("sequential", 1), ("concurrent", 2)):
+            torch.set_num_threads(n)
+            cfg = TRPOConfig(
+                hidden_sizes=(32, 32),
+                fvp_fraction=0.5,
+                fvp_min_states=10,
+                concurrent_value_fit=True,
+            )
+            learner = TRPOLearner(3, 2, cfg, seed=4)
+            stats = [
+                learner.update(_bandit_batch(learner.policy, seed=s)).as_dict() for s in range(3)
+            ]
+            assert torch.get_num_threads() == n
+            out[mode] = (stats, flat_params(learner.policy), flat_params(learner.value))
+    finally:
+        torch.set_num_threads(threads)
+    (s_seq, p_seq, v_seq), (s_con, p_con, v_con) = out["sequential"], out["concurrent"]
+    assert all(a["accepted"] for a in s_seq)
+    for a, b in zip(s_seq, s_con, strict=True):
+        assert {k: v for k, v in a.items() if not k.startswith("time")} == {
+            k: v for k, v in b.items() if not k.startswith("time")
+        }
+    assert torch.equal(p_seq, p_con) and torch.equal(v_seq, v_con)
+
+
+def test_accepted_step_respects_kl_and_nan_batch_changes_nothing():
+    learner = TRPOLearner(3, 2, TRPOConfig(hidden_sizes=(32, 32), max_kl=0.01))
+    batch = _bandit_batch(learner.policy)
+    before = flat_params(learner.policy)
+    with torch.no_grad():
+        mu0, ls0 = learner.policy(batch.obs)
+    stats = learner.update(batch)
+    assert stats.accepted
+    with torch.no_grad():
+        mu1, ls1 = learner.policy(batch.obs)
+    kl = float(gaussian_kl(mu0, ls0, mu1, ls1).mean())
+    assert kl <= 0.01 + 1e-7 and kl == pytest.approx(stats.kl, rel=1e-4)
+    assert stats.actual_improvement > 0
+    assert not torch.equal(before, flat_params(learner.policy))
+
+    p_before = flat_params(learner.policy).clone()
+    v_before = flat_params(learner.value).clone()
+    bad = _bandit_batch(learner.policy, seed=1)
+    bad.rewards[5] = float("nan")
+    stats = learner.update(bad)
+    assert not stats.accepted and "non-finite" in stats.rejected_reason
+    assert torch.equal(p_before, flat_params(learner.policy))
+    assert torch.equal(v_before, flat_params(learner.value))
+
+
+def test_trpo_learns_the_bandit():
+    learner = TRPOLearner(3, 2, TRPOConfig(hidden_sizes=(32, 32), max_kl=0.05))
+    first = float(_bandit_batch(learner.policy, seed=100).rewards.mean())
+    for i in range(15):
+        learner.update(_bandit_batch(learner.policy, seed=i))
+    last = float(_bandit_batch(learner.policy, seed=101).rewards.mean())
+    # The start (μ ≈ 0, σ ≈ 1) scores ≈ −2.5; a clear margin, not noise (per-batch std ≈ 0.05).
+    assert last > first + 0.8, (first, last)
+
+
+def test_learning_smoke_pendulum_via_trainer():
+    from uavbs.system.local_trial import LocalTrainer
+
+    cfg = TrialConfig.model_validate(
+        {
+            "seed": 0,
+            "rollout": {"env_id": "Pendulum-v1", "num_workers": 1, "num_envs_per_worker": 10},
+            "trpo": {"batch_size": 2000, "hidden_sizes": [64, 64], "max_kl": 0.05},
+        }
+    )
+    trainer = LocalTrainer(cfg)
+    rewards = [trainer.iterate()["reward"] for _ in range(25)]
+    assert np.mean(rewards[-4:]) > np.mean(rewards[:4]) + 0.8, rewards
+
+
+@pytest.mark.parametrize(
+    ("fraction", "floor", "want"),
+    [(0.1, 50, 200), (0.1, 500, 500), (0.1, 5000, 2000), (1.0, 5000, 2000)],
+)
+def test_fvp_subsample_has_its_fraction_and_floor(monkeypatch, fraction, floor, want):
+    import uavbs.learn.trpo as trpo_module
+
+    seen = []
+    real = trpo_module.fisher_vector_product_analytic
+
+    def spy(policy, obs, low=None):
+        seen.append(obs.shape[0])
+        return real(policy, obs, low)
+
+    monkeypatch.setattr(trpo_module, "fisher_vector_product_analytic", spy)
+    learner = TRPOLearner(
+        3, 2, TRPOConfig(hidden_sizes=(16,), fvp_fraction=fraction, fvp_min_states=floor)
+    )
+    learner.update(_bandit_batch(learner.policy, n=2000))
+    assert seen == [want]
+
+
+def test_orthogonal_init_has_the_baselines_gains():
+    # init: orthogonal -> trunk W·Wᵀ = 2·I (gain √2), policy mean head gain 0.01, value head 1,
+    # zero biases; the default keeps PyTorch's init (not orthogonal).
+    from uavbs.learn.nets import ValueNet
+
+    cfg = TRPOConfig(hidden_sizes=(16, 8), init="orthogonal", log_std="parameter")
+    torch.manual_seed(0)
+    policy, value = GaussianPolicy(20, 3, cfg), ValueNet(20, cfg)
+
+    def gram(w: torch.Tensor) -> torch.Tensor:  # rows are orthonormal·gain when rows ≤ cols
+        return w @ w.T if w.shape[0] <= w.shape[1] else w.T @ w
+
+    for net in (policy.trunk, value.trunk):
+        for layer in (m for m in net if isinstance(m, torch.nn.Linear)):
+            n = min(layer.weight.shape)
+            torch.testing.assert_close(gram(layer.weight), 2.0 * torch.eye(n), atol=1e-5, rtol=0)
+            assert torch.count_nonzero(layer.bias) == 0
+    torch.testing.assert_close(gram(policy.mean.weight), 1e-4 * torch.eye(3), atol=1e-9, rtol=0)
+    torch.testing.assert_close(gram(value.head.weight), torch.eye(1), atol=1e-6, rtol=0)
+    default = GaussianPolicy(20, 3, TRPOConfig(hidden_sizes=(16, 8)))
+    w = default.trunk[0].weight
+    assert not torch.allclose(w @ w.T, (w @ w.T).diag().mean() * torch.eye(16), atol=1e-2)

@@ -1,0 +1,75 @@
+"""The sampler (acting only): record-batch layout, episode bookkeeping, state round trip."""
+
+import numpy as np
+import pytest
+
+from uavbs.config import EnvConfig, TRPOConfig
+from uavbs.system import schema
+from uavbs.system.sampler import Sampler
+
+TRPO = TRPOConfig(hidden_sizes=(8,))
+
+
+def _sampler(num_envs=3, max_steps=5, offset=2):
+    return Sampler(
+        "uavbs/UAVBS-v0", EnvConfig(max_steps=max_steps), TRPO, num_envs, seed=1, env_offset=offset
+    )
+
+
+def _col(rb, name):
+    return rb.column(name).to_numpy(zero_copy_only=False)
+
+
+def test_rows_are_time_major_and_the_batch_edge_is_cut():
+    s = _sampler()
+    rb = s.sample(4)
+    assert rb.schema.equals(schema.trajectory_schema(s.obs_dim, s.act_dim))
+    assert rb.num_rows == 12
+    np.testing.assert_array_equal(_col(rb, schema.ENV_INDEX), np.tile([2, 3, 4], 4))
+    np.testing.assert_array_equal(_col(rb, schema.STEP), np.repeat(np.arange(4), 3))
+    np.testing.assert_array_equal(_col(rb, schema.CUT), np.repeat([False, False, False, True], 3))
+    np.testing.assert_array_equal(_col(rb, schema.VERSION), -1)
+    assert s.env_steps == 12
+
+
+def test_episodes_carry_on_across_calls_and_restart_at_the_time_limit():
+    s = _sampler(num_envs=2, max_steps=5)
+    first, second = s.sample(3), s.sample(3)
+    steps = np.concatenate([_col(first, schema.STEP), _col(second, schema.STEP)]).reshape(6, 2)
+    np.testing.assert_array_equal(steps[:, 0], [0, 1, 2, 3, 4, 0])
+    trunc = np.concatenate([_col(first, schema.TRUNCATED), _col(second, schema.TRUNCATED)]).reshape(
+        6, 2
+    )
+    np.testing.assert_array_equal(trunc[:, 0], [False, False, False, False, True, False])
+    ids = np.concatenate([_col(first, schema.EPISODE_ID), _col(second, schema.EPISODE_ID)]).reshape(
+        6, 2
+    )
+    assert len(set(ids[:5, 0])) == 1 and ids[5, 0] != ids[4, 0] and ids[5, 0] not in ids[:, 1]
+    rets = _col(second, schema.EPISODE_RETURN).reshape(3, 2)
+    rewards = np.concatenate([_col(first, schema.REWARD), _col(second, schema.REWARD)]).reshape(
+        6, 2
+    )
+    assert rets[1, 0] == pytest.approx(rewards[:5, 0].sum(), rel=1e-5)
+    assert np.isnan(rets[[0, 2], 0]).all()
+
+
+def test_next_obs_is_the_final_observation_where_truncated_and_the_next_row_otherwise():
+    s = _sampler(num_envs=2, max_steps=3)
+    rb = s.sample(4)
+    obs = np.stack(_col(rb, schema.OBS)).reshape(4, 2, -1)
+    nxt = np.stack(_col(rb, schema.NEXT_OBS)).reshape(4, 2, -1)
+    np.testing.assert_array_equal(nxt[:2], obs[1:3])  # within the episode
+    assert not np.array_equal(nxt[2], obs[3])  # step 3 is the time limit: obs[3] is a fresh reset
+
+
+def test_state_dict_round_trip_continues_exactly():
+    a = _sampler()
+    a.sample(3)
+    sd = a.state_dict()
+    b = _sampler()
+    b.load_state_dict(sd)
+    b.generator.set_state(a.generator.get_state())
+    b.policy.load_state_dict(a.policy.state_dict())
+    ra, rb = a.sample(4), b.sample(4)
+    for name in (schema.OBS, schema.ACTION, schema.REWARD, schema.EPISODE_ID, schema.STEP):
+        np.testing.assert_array_equal(np.stack(_col(ra, name)), np.stack(_col(rb, name)))

@@ -1,0 +1,139 @@
+"""`uavbs report` on synthetic parquet whose claims are known: figures, summary, verdicts."""
+
+import numpy as np
+import pandas as pd
+
+from uavbs.tools.report import write_report
+
+
+def _experiment(root, name, groups, iterations=20):
+    rows, traj = [], []
+    rng = np.random.default_rng(0)
+    for (radio, reward, means), seed in ((g, s) for g in groups for s in range(3)):
+        tid = f"{radio}-{reward}-{seed}"
+        for it in range(1, iterations + 1):
+            row = {
+                "trial_id": tid,
+                "seed": seed,
+                "radio": radio,
+                "reward_fn": reward,
+                "iteration": it,
+            }
+            for k, v in means.items():
+                row[k] = v * (1 + 0.01 * rng.normal())
+            row["distance"] = (
+                means["distance"] * (2 - it / iterations) * (1 + 0.01 * rng.normal())
+            )  # falls
+            for k in ("trpo_kl", "trpo_accepted", "trpo_entropy", "trpo_explained_variance"):
+                row[k] = 0.01
+            rows.append(row)
+        for step in range(10):
+            traj.append(
+                {
+                    "trial_id": tid,
+                    "radio": radio,
+                    "reward_fn": reward,
+                    "iteration": iterations,
+                    "episode": 0,
+                    "step": step,
+                    "x": 100.0 * step,
+                    "y": 0.0,
+                    "h": 80.0,
+                }
+            )
+    (root / name / "metrics").mkdir(parents=True)
+    (root / name / "trajectories").mkdir()
+    pd.DataFrame(rows).to_parquet(root / name / "metrics" / "part.parquet")
+    pd.DataFrame(traj).to_parquet(root / name / "trajectories" / "part.parquet")
+
+
+BASE = {
+    "reward": 10.0,
+    "speed_violation": 0.01,
+    "angle_violation": 0.01,
+    "boundary_violation": 0.05,
+    "log_sum_snr": 10.0,
+    "speed": 30.0,
+    "h": 90.0,
+    "distance": 1000.0,
+    "delta_r": 0.42,
+    "sum_rate": 12.0,
+    "heuristic_sum_rate": 29.0,
+}
+
+
+def test_report_figures_summary_and_claims(tmp_path):
+    r2 = {**BASE, "boundary_violation": 0.2, "speed": 20.0}
+    _experiment(tmp_path, "reward", [("high-rise", "r1", BASE), ("high-rise", "r2", r2)])
+    sub = {
+        **BASE,
+        "reward": 15.0,
+        "log_sum_snr": 12.0,
+        "sum_rate": 15.0,
+        "h": 80.0,
+        "distance": 1200.0,
+    }
+    _experiment(tmp_path, "radio", [("high-rise", "r1", BASE), ("suburban", "r1", sub)])
+    summary = write_report([str(tmp_path)], str(tmp_path / "out"), smooth=1, oracle_draws=1)
+    for exp in ("reward", "radio"):
+        for fig in ("fig1", "fig2", "trpo", "trajectories"):
+            assert (tmp_path / "out" / f"{exp}-{fig}.png").stat().st_size > 10_000
+    text = summary.read_text()
+    assert "| reward | high-rise | r1 | 3 | 20 |" in text
+    verdicts = {
+        line.split(" | ")[0].lstrip("| "): line.rsplit(" | ", 1)[1].rstrip(" |")
+        for line in text.splitlines()
+        if line.startswith("| ") and line.count(" | ") == 2
+    }
+    assert verdicts["r1 and r2 reach similar average reward (high-rise)"] == "holds"
+    assert (
+        verdicts["r1 keeps the search-area boundary better (boundary violation: r2 vs r1)"]
+        == "holds"
+    )
+    assert verdicts["r1 flies faster than r2"] == "holds"
+    assert verdicts["r1 approaches the cluster (distance falls during training)"] == "holds"
+    assert verdicts["Δr ≈ 0.4 under r1 (high-rise)"] == "holds"
+    assert verdicts["suburban earns more reward than high-rise (r1)"] == "holds"
+    assert verdicts["suburban flies higher than high-rise"] == "does not hold"
+    assert verdicts["suburban stays farther from the cluster centre"] == "holds"
+    assert verdicts["Δr ≈ 0.6 in suburban"] == "does not hold"
+    csv = pd.read_csv(tmp_path / "out" / "summary.csv")
+    assert {"heuristic_expected_sum_rate", "oracle_expected_sum_rate", "delta_r_mean"} <= set(
+        csv.columns
+    )
+    assert (csv.oracle_expected_sum_rate >= csv.heuristic_expected_sum_rate).all()
+
+
+def test_one_seed_per_group_gives_no_verdict(tmp_path):
+    # the README's smoke run has one seed per group: no t-test is possible, so no verdict
+    rows = []
+    for radio, reward, means in (
+        ("high-rise", "r1", BASE),
+        ("high-rise", "r2", {**BASE, "speed": 20.0}),
+    ):
+        for it in range(1, 6):
+            rows.append(
+                {
+                    "trial_id": f"{radio}-{reward}",
+                    "seed": 0,
+                    "radio": radio,
+                    "reward_fn": reward,
+                    "iteration": it,
+                    **means,
+                }
+            )
+    (tmp_path / "one" / "metrics").mkdir(parents=True)
+    pd.DataFrame(rows).to_parquet(tmp_path / "one" / "metrics" / "part.parquet")
+    text = write_report(
+        [str(tmp_path / "one")], str(tmp_path / "out"), smooth=1, oracle_draws=1
+    ).read_text()
+    claim = next(line for line in text.splitlines() if line.startswith("| r1 flies faster than r2"))
+    assert "no test possible" in claim and "holds" not in claim and "t = " not in claim
+
+
+def test_zero_spread_gives_no_verdict():
+    from uavbs.tools.report import GroupStat, _compare
+
+    same = GroupStat(5.0, 0.0, 3)
+    text, verdict = _compare(GroupStat(6.0, 0.0, 3), same, ">")
+    assert verdict.startswith("no test possible") and "t = " not in text
