@@ -108,7 +108,11 @@ class TRPOConfig(_Frozen):
     )
     normalize_advantages: bool = Field(True, description="standardise advantages per batch")
     cg_iters: int = Field(10, ge=1, description="conjugate-gradient iterations")
-    cg_damping: float = Field(0.1, ge=0, description="damping added to F in CG")
+    cg_damping: float = Field(
+        0.1,
+        ge=0,
+        description="damping λ: CG solves (F + λI)x = g, and the step length uses xᵀ(F + λI)x",
+    )
     cg_residual_tol: float = Field(1e-10, ge=0, description="CG stops when r·r falls below this")
     backtrack_coef: float = Field(0.8, gt=0, lt=1, description="line-search factor α")
     backtrack_iters: int = Field(10, ge=1, description="line-search steps at most")

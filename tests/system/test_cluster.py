@@ -153,18 +153,88 @@ def test_submit_status_logs_and_fetch(head, tmp_path):
     assert job in listing
 
 
-def test_job_without_the_token_is_refused(head, tmp_path):
+def _one_clear_line(r, *words):
+    assert r.returncode == 2, r.stdout + r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert "Traceback" not in r.stderr and "bug in Ray" not in r.stderr
+    for w in words:
+        assert w in lines[0], lines[0]
+
+
+def test_client_commands_without_the_token_say_what_to_source(head, tmp_path):
     cfg = tmp_path / "tiny.yaml"
     cfg.write_text(TINY)
     home = tmp_path / "home"  # no ~/.ray/auth_token either
     home.mkdir()
     env = {**_base_env(), "HOME": str(home), "RAY_JOBS_ADDRESS": head["address"]}
-    r = _uavbs(["submit", str(cfg)], env)
-    assert r.returncode != 0
-    assert "auth" in (r.stderr + r.stdout).lower()
+    for args in (
+        ["submit", str(cfg)],
+        ["status"],
+        ["logs", "raysubmit_x"],
+        ["stop", "raysubmit_x"],
+    ):
+        _one_clear_line(_uavbs(args, env), "needs an auth token", "source", "client.env")
     wrong = {**env, "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": secrets.token_hex(32)}
-    r = _uavbs(["submit", str(cfg)], wrong)
-    assert r.returncode != 0
+    _one_clear_line(
+        _uavbs(["submit", str(cfg)], wrong), "refused this shell's auth token", "client.env"
+    )
+    (dead,) = _free_ports(1)
+    nowhere = {**env, "RAY_JOBS_ADDRESS": f"http://127.0.0.1:{dead}"}
+    _one_clear_line(_uavbs(["status"], nowhere), "cannot reach the Ray Jobs API")
+
+
+def test_stop_head_stops_only_the_head_it_started(head, tmp_path):
+    ports = _free_ports(11)
+    lo = 20000 + (ports[10] % 20000) + 300
+    flags = [
+        f"--node-manager-port={ports[2]}",
+        f"--object-manager-port={ports[3]}",
+        f"--dashboard-agent-listen-port={ports[4]}",
+        f"--dashboard-agent-grpc-port={ports[5]}",
+        f"--metrics-export-port={ports[6]}",
+        f"--runtime-env-agent-port={ports[7]}",
+        f"--ray-client-server-port={ports[8]}",
+        f"--min-worker-port={lo}",
+        f"--max-worker-port={lo + 200}",
+    ]
+    cdir = Path(tempfile.mkdtemp(prefix="uc", dir="/tmp"))
+    env = {
+        **_base_env(),
+        "UAVBS_CLUSTER_DIR": str(cdir),
+        "RAY_PORT": str(ports[0]),
+        "DASHBOARD_PORT": str(ports[1]),
+    }
+    repo = Path(__file__).resolve().parents[2]
+    try:
+        up = subprocess.run(
+            ["bash", str(repo / "cluster/start-head.sh"), *flags],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=180,
+        )
+        assert up.returncode == 0, up.stdout + up.stderr
+        mine = {
+            **_base_env(),
+            "RAY_AUTH_MODE": "token",
+            "RAY_AUTH_TOKEN_PATH": str(cdir / "auth_token"),
+            "RAY_JOBS_ADDRESS": f"http://127.0.0.1:{ports[1]}",
+        }
+        assert _uavbs(["status"], mine).returncode == 0
+        down = subprocess.run(
+            ["bash", str(repo / "cluster/stop-head.sh")],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert down.returncode == 0, down.stdout + down.stderr
+        assert "cannot reach" in _uavbs(["status"], mine).stderr  # that head is gone
+        assert _uavbs(["status"], head["env"]).returncode == 0  # the other head still runs
+    finally:
+        subprocess.run(["pkill", "-9", "-f", str(cdir / "ray")], check=False)
+        shutil.rmtree(cdir, ignore_errors=True)
 
 
 def test_two_node_cluster_trial_uses_both_nodes():

@@ -43,6 +43,12 @@ def test_grid_writes_tidy_parquet_and_refuses_to_clobber(tmp_path):
     proc = _train(cfg, tmp_path / "res")
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "4/4 trials finished" in proc.stdout
+    assert proc.stdout.startswith(
+        "uavbs: running on an embedded local Ray (RAY_ADDRESS is not set)"
+    )
+    assert (
+        "snapshotting has been triggered" not in proc.stdout + proc.stderr
+    )  # checkpoints on purpose
     assert "iteration 3/3" in proc.stdout  # the progress log, one line per trial
     exp = tmp_path / "res" / "tiny"
     m = pd.read_parquet(exp / "metrics")
@@ -106,7 +112,59 @@ def test_interrupted_experiment_resumes_without_lost_or_duplicated_rows(tmp_path
     assert 0 < len(partial) < 4 * 12
     resumed = _train(cfg, storage, "--resume")
     assert resumed.returncode == 0, resumed.stdout[-2000:] + resumed.stderr[-3000:]
+    assert "snapshotting has been triggered" not in resumed.stdout + resumed.stderr
     m = pd.read_parquet(metrics)
     counts = m.groupby(["trial_id", "iteration"]).size()
     assert (counts == 1).all(), counts[counts != 1]
     assert sorted(m.groupby("trial_id").iteration.apply(list).tolist()) == [list(range(1, 13))] * 4
+
+
+@pytest.fixture
+def stale_cluster_file():
+    """What a head that died leaves behind: /tmp/ray/ray_current_cluster naming a dead address."""
+    path = Path("/tmp/ray/ray_current_cluster")
+    saved = path.read_bytes() if path.exists() else None
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("127.0.0.1:9")
+    yield path
+    if saved is None:
+        path.unlink(missing_ok=True)
+    else:
+        path.write_bytes(saved)
+
+
+def test_train_without_ray_address_is_embedded_whatever_else_ran_here(tmp_path, stale_cluster_file):
+    cfg = tmp_path / "one.yaml"
+    cfg.write_text(tiny_experiment("one", 1, eval_every=0, grid="  seed: [0]\n"))
+    proc = _train(cfg, tmp_path / "res")
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    assert proc.stdout.splitlines()[0].startswith("uavbs: running on an embedded local Ray")
+
+
+def test_grid_values_of_mixed_types_run_and_read_back(tmp_path):
+    # one key holding a string and a list (a literal-or-tuple field), a tuple field, mixed
+    # int/float scalars: trials.parquet and metrics/ hold them in one column type each
+    from uavbs.config import expand_grid, load_experiment
+    from uavbs.system.experiment import trial_records, write_trials
+    from uavbs.system.results import TrialWriter
+
+    cfg = tmp_path / "mixed.yaml"
+    grid = (
+        "  env.start: [random, [0, 0, 100]]\n  trpo.hidden_sizes: [[8], [8, 8]]\n"
+        "  trpo.max_kl: [0.01, 1]\n"
+    )
+    cfg.write_text(tiny_experiment("mixed", 1, grid=grid))
+    exp = load_experiment(cfg)
+    trials, configs = trial_records(exp, expand_grid(exp, str(cfg)), str(tmp_path), {})
+    write_trials(str(tmp_path), "mixed", trials)
+    for c in configs:
+        w = TrialWriter(str(tmp_path), "mixed", c["trial_id"], c["columns"])
+        w.add_row({"iteration": 1, "reward": 1.0})
+        w.flush()
+    t = pd.read_parquet(tmp_path / "mixed" / "trials.parquet")
+    m = pd.read_parquet(tmp_path / "mixed" / "metrics")
+    for frame in (t, m):
+        assert len(frame) == 8
+        assert set(frame["env.start"]) == {"random", "[0.0, 0.0, 100.0]"}  # canonical text
+        assert sorted({tuple(v) for v in frame["trpo.hidden_sizes"]}) == [(8,), (8, 8)]  # typed
+        assert set(frame["trpo.max_kl"]) == {0.01, 1.0}

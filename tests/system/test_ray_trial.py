@@ -1,6 +1,8 @@
 """One trial on a real local Ray: shape, determinism, checkpoints and worker faults."""
 
 import os
+import signal
+import time
 
 import pytest
 import ray
@@ -141,6 +143,38 @@ def test_killed_worker_is_restarted_and_no_row_is_lost(tmp_path):
     assert "worker 0 died" in rows[0]["events"] and rows[0]["worker_restarts"] == 1
     assert rows[-1]["env_steps"] == 3 * 160
     assert all(r["reward"] == r["reward"] for r in rows)
+
+
+def test_worker_killed_between_iterations_is_detected_recorded_and_reseeded():
+    from uavbs.system.sampler import worker_seed
+
+    cfg = _cfg(workers=2, iterations=3)
+    trial = RayTrial(cfg)
+    try:
+        first = trial.step()
+        pid = ray.get(trial.slots[1].actor.pid.remote())
+        os.kill(pid, signal.SIGKILL)  # between two sample calls: Ray restarts it unasked
+        deadline = time.time() + 120
+        while time.time() < deadline:  # until the new process answers, before the next call
+            try:
+                if ray.get(trial.slots[1].actor.pid.remote(), timeout=10) != pid:
+                    break
+            except ray.exceptions.RayActorError:
+                time.sleep(0.2)
+        second, third = trial.step(), trial.step()
+        seeds = ray.get([s.actor.stream_seed.remote() for s in trial.slots])
+        new_pid = ray.get(trial.slots[1].actor.pid.remote())
+    finally:
+        trial.shutdown()
+    assert first["worker_restarts"] == 0 and first["events"] == ""
+    assert (
+        second["worker_restarts"] == 1 and "worker 1 had been restarted by Ray" in second["events"]
+    )
+    assert "incarnation 1" in second["events"] and third["events"] == ""
+    assert new_pid != pid and [r["iteration"] for r in (first, second, third)] == [1, 2, 3]
+    # the new process draws the streams of (seed, worker 1, restart 1), not worker 1's again
+    assert seeds == [worker_seed(cfg.seed, 0), worker_seed(cfg.seed, 1, 1)]
+    assert seeds[1] != worker_seed(cfg.seed, 1)
 
 
 def test_hung_worker_times_out_and_is_restarted():

@@ -1,11 +1,14 @@
 """The sampler (acting only): record-batch layout, episode bookkeeping, state round trip."""
 
+import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 
 from uavbs.config import EnvConfig, TRPOConfig
+from uavbs.sim.env import UAVBSEnv
 from uavbs.system import schema
-from uavbs.system.sampler import Sampler
+from uavbs.system.sampler import Sampler, telemetry_values
 
 TRPO = TRPOConfig(hidden_sizes=(8,))
 
@@ -73,3 +76,50 @@ def test_state_dict_round_trip_continues_exactly():
     ra, rb = a.sample(4), b.sample(4)
     for name in (schema.OBS, schema.ACTION, schema.REWARD, schema.EPISODE_ID, schema.STEP):
         np.testing.assert_array_equal(np.stack(_col(ra, name)), np.stack(_col(rb, name)))
+
+
+class _Wrapped(gym.Wrapper):
+    """A user's own wrapper of the uavbs env (its step info passes through)."""
+
+    def __init__(self, **kwargs):
+        super().__init__(UAVBSEnv(**kwargs))
+
+
+def test_telemetry_values_are_nan_where_missing_or_masked():
+    info = {"h": np.array([50.0, 0.0, 70.0]), "_h": np.array([True, False, True])}
+    np.testing.assert_array_equal(telemetry_values(info, "h"), [50.0, np.nan, 70.0])
+    assert np.isnan(telemetry_values(info, "x", 3)).all()
+
+
+def test_a_wrapped_env_through_gymnasium_sync_reports_the_same_telemetry_as_the_native_env():
+    if "test/WrappedUAVBS-v0" not in gym.registry:
+        gym.register("test/WrappedUAVBS-v0", entry_point=_Wrapped, kwargs={"max_steps": 3})
+    # every env reaches the time limit in the same step: Gymnasium resets it inside that step and
+    # the step's own info moves to `final_info`
+    samplers = []
+    for env_id in ("test/WrappedUAVBS-v0", "uavbs/UAVBS-v0"):
+        torch.manual_seed(0)  # the same initial policy
+        samplers.append(Sampler(env_id, EnvConfig(max_steps=3), TRPO, 4, seed=0))
+    wrapped, native = (s.sample(8) for s in samplers)
+    for name in schema.TELEMETRY:
+        np.testing.assert_array_equal(_col(wrapped, name), _col(native, name), err_msg=name)
+    assert schema.batch_means([wrapped]) == schema.batch_means([native])
+
+
+def test_a_restarted_worker_draws_new_streams_not_a_replay():
+    from uavbs.config import TrialConfig
+    from uavbs.system.sampler import worker_seed
+
+    cfg = TrialConfig.model_validate(
+        {"rollout": {"num_envs_per_worker": 4}, "trpo": {"batch_size": 400, "hidden_sizes": [8]}}
+    )
+    assert worker_seed(0, 0, 0) == int(
+        np.random.SeedSequence([0, 0]).generate_state(1)[0]
+    )  # as before
+    seeds = {worker_seed(0, 0, r) for r in range(4)} | {worker_seed(0, 1, r) for r in range(4)}
+    assert len(seeds) == 8
+    first, again, restarted = (Sampler.for_worker(cfg, 0, r) for r in (0, 0, 1))
+    np.testing.assert_array_equal(first.obs, again.obs)  # deterministic
+    assert not np.allclose(first.obs, restarted.obs)  # the users and the UAV start elsewhere
+    a, b = first.sample(5), restarted.sample(5)
+    assert not np.allclose(np.stack(_col(a, schema.REWARD)), np.stack(_col(b, schema.REWARD)))

@@ -191,6 +191,7 @@ class TRPOLearner:
         else:
             fvp = fisher_vector_product_double_backprop(policy, fvp_obs)
         x = conjugate_gradient(fvp, g, cfg.cg_iters, cfg.cg_damping, cfg.cg_residual_tol)
+        # the step length uses the damped curvature xᵀ(F + damping·I)x, as CG does
         step = trust_region_step(x, fvp(x) + cfg.cg_damping * x, cfg.max_kl)
         if step is None or not torch.isfinite(step).all():
             stats.rejected_reason = "xᵀFx not positive and finite"

@@ -33,9 +33,12 @@ def conjugate_gradient(
 
 
 def trust_region_step(x: torch.Tensor, fx: torch.Tensor, max_kl: float) -> torch.Tensor | None:
-    """Full step sqrt(2δ / xᵀFx)·x (the paper prints F⁻¹ in the denominator; xᵀFx = gᵀF⁻¹g).
+    """Full step sqrt(2δ / xᵀ·fx)·x (the paper prints F⁻¹ in the denominator; xᵀFx = gᵀF⁻¹g).
 
-    None if xᵀFx is not a positive finite number (the step would be meaningless).
+    `fx` is the curvature applied to x. `TRPOLearner` passes the damped (F + damping·I)·x that CG
+    solved with, as sb3-contrib and OpenAI Baselines do: with damping λ the step is shorter than
+    sqrt(2δ / xᵀFx)·x by the factor sqrt(xᵀFx / (xᵀFx + λ·xᵀx)), and the line search checks the
+    exact KL either way. None if xᵀ·fx is not a positive finite number.
     """
     xfx = float(x @ fx)
     if not math.isfinite(xfx) or xfx <= 0.0:

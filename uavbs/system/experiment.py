@@ -14,7 +14,6 @@ import json
 import os
 import re
 import shutil
-import sys
 import tempfile
 import time
 from typing import Any
@@ -57,21 +56,69 @@ def trial_id(index: int, point: dict[str, Any]) -> str:
     return re.sub(r"[^A-Za-z0-9_.=-]", "-", text)[:120]
 
 
-def trial_columns(tid: str, point: dict[str, Any], cfg: TrialConfig) -> dict[str, Any]:
-    """Columns added to every row: trial id, the main config facts, every grid key (typed)."""
-    dumped = cfg.model_dump()
-    cols: dict[str, Any] = {
+def grid_values(points: list[tuple[dict[str, Any], TrialConfig]]) -> list[dict[str, Any]]:
+    """Every trial's grid-key values as columns: the validated value (tuples as lists) when all of
+    a key's values share a type, else its canonical text (a string as is, anything else as JSON), so
+    that one key is one
+    column type in parquet (e.g. `env.start: [random, [0, 0, 100]]` becomes text)."""
+    dumped = [json.loads(cfg.model_dump_json()) for _, cfg in points]
+    out: list[dict[str, Any]] = [{} for _ in points]
+    for key in points[0][0] if points else {}:
+        values = []
+        for d in dumped:
+            node: Any = d
+            for part in key.split("."):
+                node = node[part]
+            values.append(node)
+        uniform = len({_type_of(v) for v in values}) == 1
+        for row, v in zip(out, values, strict=True):
+            row[key] = v if uniform else v if isinstance(v, str) else json.dumps(v)
+    return out
+
+
+def _type_of(value: Any) -> tuple:
+    """A value's type, and for a list its elements' types (lists of ints and of floats differ)."""
+    if isinstance(value, list):
+        return (list, *sorted({type(v).__name__ for v in value}))
+    return (type(value),)
+
+
+def trial_columns(tid: str, cfg: TrialConfig, grid: dict[str, Any]) -> dict[str, Any]:
+    """Columns added to every row: trial id, the main config facts, every grid key."""
+    return {
         "trial_id": tid,
         "seed": cfg.seed,
         "radio": cfg.env.radio,
         "reward_fn": cfg.env.reward,
+        **grid,
     }
-    for key in point:
-        node: Any = dumped
-        for part in key.split("."):
-            node = node[part]
-        cols[key] = list(node) if isinstance(node, tuple) else node
-    return cols
+
+
+def trial_records(
+    exp: ExperimentConfig, points: list, storage: str, previous: dict[str, dict[str, Any]]
+) -> tuple[dict[str, dict[str, Any]], list[dict[str, Any]]]:
+    """(the trials table's records by trial id, the Tune grid's trial configs)."""
+    trials: dict[str, dict[str, Any]] = {}
+    configs = []
+    for i, ((point, cfg), grid) in enumerate(zip(points, grid_values(points), strict=True)):
+        tid = trial_id(i, point)
+        cols = trial_columns(tid, cfg, grid)
+        trials[tid] = {
+            **{k: v for k, v in cols.items() if k != "trial_id"},
+            "status": "PENDING",
+            "config": cfg.model_dump_json(),
+        }
+        trials[tid].update({k: v for k, v in previous.get(tid, {}).items() if k != "trial_id"})
+        configs.append(
+            {
+                "trial_id": tid,
+                "trial_json": cfg.model_dump_json(),
+                "columns": cols,
+                "storage": storage,
+                "experiment": exp.name,
+            }
+        )
+    return trials, configs
 
 
 def run_trial(config: dict[str, Any]) -> None:
@@ -221,90 +268,45 @@ def run_experiment(
     fs, root = filesystem(storage)
     exp_dir = f"{root}/{exp.name}"
     tune_path = f"{exp_dir}/{TUNE_DIR}"
-    tune_storage = f"{resolve_storage(storage).rstrip('/')}/{exp.name}"
     exists = fs.get_file_info(tune_path).type != pa.fs.FileType.NotFound
-    if exists and not resume:
-        raise SystemExit(
-            f"error: {exp_dir} already holds experiment '{exp.name}': pass --resume to continue it, "
-            "or choose another name / --storage (nothing was changed)"
-        )
-    dumped = json.loads(exp.model_dump_json())
-    resolved = yaml.safe_dump({"name": dumped.pop("name"), **dumped}, sort_keys=False)
-    previous: dict[str, dict[str, Any]] = {}
-    if exists:
-        with fs.open_input_stream(f"{exp_dir}/{CONFIG}") as f:
-            if f.read().decode() != resolved:
-                raise SystemExit(
-                    f"error: {source}: differs from the config experiment '{exp.name}' was started "
-                    f"with ({exp_dir}/{CONFIG}); --resume needs the same config "
-                    "(nothing was changed)"
-                )
-        previous = {r["trial_id"]: r for r in read_trials(storage, exp.name)}
-    trials: dict[str, dict[str, Any]] = {}
-    configs = []
-    for i, (point, cfg) in enumerate(points):
-        tid = trial_id(i, point)
-        cols = trial_columns(tid, point, cfg)
-        trials[tid] = {
-            **{k: v for k, v in cols.items() if k != "trial_id"},
-            "status": "PENDING",
-            "config": cfg.model_dump_json(),
-        }
-        trials[tid].update({k: v for k, v in previous.get(tid, {}).items() if k != "trial_id"})
-        configs.append(
-            {
-                "trial_id": tid,
-                "trial_json": cfg.model_dump_json(),
-                "columns": cols,
-                "storage": storage,
-                "experiment": exp.name,
-            }
-        )
-    resources = _resources(points[0][1])
-    need, have = (
-        resources.required_resources.get("CPU", 0.0),
-        ray.cluster_resources().get("CPU", 0.0),
-    )
-    if need > have + 1e-9:
-        r = points[0][1].rollout
-        raise SystemExit(
-            f"error: {source}: one trial needs {need:g} CPUs (rollout.learner_cpus {r.learner_cpus:g} + "
-            f"num_workers {r.num_workers} × worker_cpus {r.worker_cpus:g}) but the cluster has "
-            f"{have:g}; nothing was started"
-        )
+    resolved, previous = _check_resume(exp, source, storage, exists, resume)
+    trials, configs = trial_records(exp, points, storage, previous)
+    resources = _check_resources(points[0][1], source)
     write_atomic(fs, f"{exp_dir}/{CONFIG}", resolved.encode())
     write_trials(storage, exp.name, trials)
+    # uavbs checkpoints on purpose as often as its config says: Tune need not warn of it
+    os.environ.setdefault("TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S", "0")
     trainable = tune.with_resources(run_trial, resources)
     log = ProgressLog(exp, storage, trials)
+    param_space = {"trial": tune.grid_search(configs)}
     if exists and resume and tune.Tuner.can_restore(tune_path):
         tuner = tune.Tuner.restore(
             tune_path,
             trainable=trainable,
             resume_unfinished=True,
             resume_errored=True,
-            param_space={"trial": tune.grid_search(configs)},
+            param_space=param_space,
         )
         # Tuner.restore keeps the pickled RunConfig of the original run: attach this run's log.
         tuner._local_tuner.get_run_config().callbacks = [log]
     else:
         tuner = tune.Tuner(
             trainable,
-            param_space={"trial": tune.grid_search(configs)},
+            param_space=param_space,
             tune_config=tune.TuneConfig(
                 max_concurrent_trials=exp.max_concurrent_trials or None,
                 trial_dirname_creator=_dirname,
             ),
             run_config=tune.RunConfig(
                 name=TUNE_DIR,
-                storage_path=tune_storage,
+                storage_path=f"{resolve_storage(storage).rstrip('/')}/{exp.name}",
                 verbose=0,
                 callbacks=[log],
                 failure_config=tune.FailureConfig(max_failures=exp.trial_retries),
                 checkpoint_config=tune.CheckpointConfig(num_to_keep=2),
             ),
         )
-    results = tuner.fit()
-    for res in results:
+    for res in tuner.fit():
         tid = res.config.get("trial", {}).get("trial_id")
         if tid and tid in trials:
             trials[tid]["status"] = "ERROR" if res.error else "TERMINATED"
@@ -316,12 +318,58 @@ def run_experiment(
     return trials
 
 
+def _check_resume(
+    exp: ExperimentConfig, source: str, storage: str, exists: bool, resume: bool
+) -> tuple[str, dict[str, dict[str, Any]]]:
+    """(the resolved config text, the trials table of the run to resume); refuses a second run
+    into the same folder without --resume, and a resume with another config."""
+    fs, root = filesystem(storage)
+    exp_dir = f"{root}/{exp.name}"
+    if exists and not resume:
+        raise SystemExit(
+            f"error: {exp_dir} already holds experiment '{exp.name}': pass --resume to continue it, "
+            "or choose another name / --storage (nothing was changed)"
+        )
+    dumped = json.loads(exp.model_dump_json())
+    resolved = yaml.safe_dump({"name": dumped.pop("name"), **dumped}, sort_keys=False)
+    if not exists:
+        return resolved, {}
+    with fs.open_input_stream(f"{exp_dir}/{CONFIG}") as f:
+        if f.read().decode() != resolved:
+            raise SystemExit(
+                f"error: {source}: differs from the config experiment '{exp.name}' was started "
+                f"with ({exp_dir}/{CONFIG}); --resume needs the same config (nothing was changed)"
+            )
+    return resolved, {r["trial_id"]: r for r in read_trials(storage, exp.name)}
+
+
+def _check_resources(cfg: TrialConfig, source: str) -> tune.PlacementGroupFactory:
+    """One trial's placement group; refused if the cluster cannot hold it."""
+    resources = _resources(cfg)
+    need = resources.required_resources.get("CPU", 0.0)
+    have = ray.cluster_resources().get("CPU", 0.0)
+    if need > have + 1e-9:
+        r = cfg.rollout
+        raise SystemExit(
+            f"error: {source}: one trial needs {need:g} CPUs (rollout.learner_cpus {r.learner_cpus:g} + "
+            f"num_workers {r.num_workers} × worker_cpus {r.worker_cpus:g}) but the cluster has "
+            f"{have:g}; nothing was started"
+        )
+    return resources
+
+
 def ensure_ray() -> None:
-    """Connect to `RAY_ADDRESS` if set, else start an embedded local Ray on this machine's CPUs."""
+    """Connect to `RAY_ADDRESS` if set; else start an embedded local Ray on this machine's CPUs,
+    whatever other Ray runs here (`address="local"`: never attach to a head found on the machine).
+    The first line of the progress log says which."""
     if ray.is_initialized():
         return
     if os.environ.get("RAY_ADDRESS"):
         ray.init(address=os.environ["RAY_ADDRESS"], log_to_driver=True)
+        where = f"the Ray cluster at RAY_ADDRESS={os.environ['RAY_ADDRESS']}"
     else:
-        ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
-    print(f"ray: {ray.cluster_resources().get('CPU', 0):g} CPUs", file=sys.stderr)
+        ray.init(
+            address="local", num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False
+        )
+        where = "an embedded local Ray (RAY_ADDRESS is not set)"
+    print(f"uavbs: running on {where}, {ray.cluster_resources().get('CPU', 0):g} CPUs", flush=True)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import time
+import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -25,7 +26,7 @@ from uavbs.learn.trpo import TRPOLearner
 from uavbs.system import schema
 from uavbs.system.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from uavbs.system.local_trial import iteration_row, split_batch
-from uavbs.system.sampler import Sampler
+from uavbs.system.sampler import Sampler, worker_seed
 
 DRIVER_CPUS = 0.01  # the trial's driver loop; taken out of the learner's `learner_cpus`
 
@@ -39,8 +40,24 @@ class RolloutWorker:
 
     def __init__(self, cfg_json: str, worker_index: int):
         torch.set_num_threads(1)
+        self.cfg = TrialConfig.model_validate_json(cfg_json)
         self.index = worker_index
-        self.sampler = Sampler.for_worker(TrialConfig.model_validate_json(cfg_json), worker_index)
+        self.boot_id = uuid.uuid4().hex  # new in every process Ray starts for this actor
+        self.restarts = 0
+        self.sampler = Sampler.for_worker(self.cfg, worker_index)
+
+    def boot(self) -> str:
+        return self.boot_id
+
+    def reseed(self, restarts: int) -> str:
+        """After the driver saw this process replace a dead one: fresh envs on the streams of
+        (seed, worker, restarts). Returns the boot id the driver expects from now on."""
+        self.restarts = restarts
+        self.sampler = Sampler.for_worker(self.cfg, self.index, restarts)
+        return self.boot_id
+
+    def stream_seed(self) -> int:
+        return worker_seed(self.cfg.seed, self.index, self.restarts)
 
     def dims(self) -> tuple[int, int]:
         return self.sampler.obs_dim, self.sampler.act_dim
@@ -53,9 +70,11 @@ class RolloutWorker:
 
     def sample(
         self, weights: dict[str, torch.Tensor], version: int, num_steps: int
-    ) -> pa.RecordBatch:
+    ) -> tuple[pa.RecordBatch, str]:
+        """(the record batch, this process's boot id): called with `num_returns=2`, so the
+        driver reads the id and the batch goes on to the learner."""
         self.sampler.set_weights(weights, version)
-        return self.sampler.sample(num_steps)
+        return self.sampler.sample(num_steps), self.boot_id
 
     def evaluate(
         self, weights: dict[str, torch.Tensor], version: int, episodes: int, seed: int
@@ -64,10 +83,11 @@ class RolloutWorker:
         return self.sampler.evaluate(episodes, seed)
 
     def state_dict(self) -> dict[str, Any]:
-        return self.sampler.state_dict()
+        return {**self.sampler.state_dict(), "restarts": self.restarts}
 
     def load_state_dict(self, sd: dict[str, Any]) -> None:
         self.sampler.load_state_dict(sd)
+        self.restarts = int(sd.get("restarts", 0))
 
 
 class LearnerActor:
@@ -112,6 +132,7 @@ class TrialCallbacks:
 @dataclass
 class _Slot:
     actor: Any
+    boot_id: str = ""  # of the worker process the driver last saw
     restarts: int = 0
     events: list[str] = field(default_factory=list)
 
@@ -139,6 +160,10 @@ class RayTrial:
             max_task_retries=0,
         )(worker_cls)
         self.slots = [_Slot(remote_worker.remote(cfg_json, w)) for w in range(n)]
+        for slot, boot in zip(
+            self.slots, ray.get([s.actor.boot.remote() for s in self.slots]), strict=True
+        ):
+            slot.boot_id = boot
         obs_dim, act_dim = ray.get(self.slots[0].actor.dims.remote())
         self.learner = ray.remote(num_cpus=learner_actor_cpus(cfg))(LearnerActor).remote(
             cfg_json, obs_dim, act_dim
@@ -155,41 +180,56 @@ class RayTrial:
 
     # ------------------------------------------------------------------ faults
 
-    def _call_all(
-        self, method: str, make_args: Callable[[int], tuple], what: str
-    ) -> list[ray.ObjectRef]:
-        """Call `method` on every worker; a worker that dies or passes the timeout is killed,
-        restarted by Ray (its `max_restarts`) and asked again. Returns ready references."""
+    def _sample_all(self, weights_ref: ray.ObjectRef, version: int) -> list[ray.ObjectRef]:
+        """Every worker's batch of this iteration. A worker that dies or passes the timeout is
+        killed, restarted by Ray (its `max_restarts`) and asked again; one that Ray restarted
+        since the last call (its boot id changed) is reseeded and asked again. Returns ready refs."""
         timeout = self.cfg.rollout.sample_timeout_s
-        refs = [getattr(s.actor, method).remote(*make_args(i)) for i, s in enumerate(self.slots)]
+
+        def call(i: int) -> tuple[ray.ObjectRef, ray.ObjectRef]:
+            sample = self.slots[i].actor.sample.options(num_returns=2)
+            return tuple(sample.remote(weights_ref, version, self.steps[i]))
+
+        calls = {i: call(i) for i in range(len(self.slots))}
         done: dict[int, ray.ObjectRef] = {}
-        while len(done) < len(refs):
-            pending = {i: r for i, r in enumerate(refs) if i not in done}
-            ready, _ = ray.wait(list(pending.values()), num_returns=len(pending), timeout=timeout)
-            for i, r in pending.items():
-                slot = self.slots[i]
-                reason = None
-                if r in ready:
-                    try:
-                        ray.get(r, timeout=0)  # raises if the task failed; data stays in the store
-                        done[i] = r
-                        continue
-                    except (RayActorError, RayTaskError, GetTimeoutError) as err:
-                        reason = f"died ({type(err).__name__})"
-                else:
-                    reason = f"timed out after {timeout:g}s"
-                    ray.kill(slot.actor, no_restart=False)
-                slot.restarts += 1
-                if slot.restarts > self.cfg.rollout.max_worker_restarts:
-                    raise RuntimeError(
-                        f"worker {i} failed {slot.restarts} times during {what}: {reason}"
-                    )
-                self._await_restart(i, timeout)
-                slot.events.append(
-                    f"iteration {self.iteration + 1}: worker {i} {reason} during {what}; restarted"
-                )
-                refs[i] = getattr(slot.actor, method).remote(*make_args(i))
-        return refs
+        while len(done) < len(calls):
+            pending = {i: c for i, c in calls.items() if i not in done}
+            boots = [boot for _, boot in pending.values()]
+            ready, _ = ray.wait(boots, num_returns=len(boots), timeout=timeout)
+            for i, (batch_ref, boot_ref) in pending.items():
+                reason = self._sample_failure(i, boot_ref, ready)
+                if reason is None:
+                    done[i] = batch_ref
+                    continue
+                self._restarted(i, reason, "sampling")
+                calls[i] = call(i)
+        return [done[i] for i in range(len(self.slots))]
+
+    def _sample_failure(self, i: int, boot_ref: ray.ObjectRef, ready: list) -> str | None:
+        """Why worker i's sample cannot be used (None: it can); kills a worker that timed out."""
+        if boot_ref not in ready:
+            ray.kill(self.slots[i].actor, no_restart=False)
+            return f"timed out after {self.cfg.rollout.sample_timeout_s:g}s"
+        try:
+            boot = ray.get(boot_ref, timeout=0)  # raises if the task failed
+        except (RayActorError, RayTaskError, GetTimeoutError) as err:
+            return f"died ({type(err).__name__})"
+        if boot != self.slots[i].boot_id:
+            return "had been restarted by Ray since its last call (its process died)"
+        return None
+
+    def _restarted(self, i: int, reason: str, what: str) -> None:
+        """Count and record worker i's restart, wait for it and reseed it for its new incarnation."""
+        slot = self.slots[i]
+        slot.restarts += 1
+        if slot.restarts > self.cfg.rollout.max_worker_restarts:
+            raise RuntimeError(f"worker {i} failed {slot.restarts} times during {what}: {reason}")
+        self._await_restart(i, self.cfg.rollout.sample_timeout_s)
+        slot.boot_id = ray.get(slot.actor.reseed.remote(slot.restarts))
+        slot.events.append(
+            f"iteration {self.iteration + 1}: worker {i} {reason} during {what}; restarted "
+            f"(incarnation {slot.restarts}, new streams)"
+        )
 
     def _await_restart(self, i: int, timeout: float) -> None:
         """Block until Ray has brought worker i back (it answers), so one failure is one restart."""
@@ -211,9 +251,7 @@ class RayTrial:
         cb = callbacks or TrialCallbacks()
         t0 = time.perf_counter()
         version, (weights_ref,) = ray.get(self.learner.weights.remote())
-        batch_refs = self._call_all(
-            "sample", lambda i: (weights_ref, version, self.steps[i]), "sampling"
-        )
+        batch_refs = self._sample_all(weights_ref, version)
         t1 = time.perf_counter()
         means, stats, t_publish = ray.get(self.learner.update.remote(*batch_refs))
         t2 = time.perf_counter()
@@ -284,6 +322,8 @@ class RayTrial:
             if not isinstance(err.cause, ValueError | KeyError):
                 raise
             raise CheckpointError(f"{path}: cannot be restored: {err.cause}") from None
+        for slot, worker in zip(self.slots, state["workers"], strict=True):
+            slot.restarts = int(worker.get("restarts", 0))
 
     def shutdown(self) -> None:
         for s in self.slots:

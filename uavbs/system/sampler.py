@@ -41,9 +41,29 @@ def env_dims(env: gym.vector.VectorEnv) -> tuple[int, int]:
     return int(np.prod(obs_space.shape)), int(np.prod(act_space.shape))
 
 
-def worker_seed(seed: int, worker: int) -> int:
-    """Independent seeds per worker, derived from the trial seed."""
-    return int(np.random.SeedSequence([seed, worker]).generate_state(1)[0])
+def telemetry_values(info: dict[str, Any], name: str, num_envs: int | None = None) -> np.ndarray:
+    """`info[name]` as float64 per env, NaN where it is missing: absent, or masked out by
+    Gymnasium's `_name`. An env that a Gymnasium vector env reset inside this step has its step's
+    info in `final_info` (masked by `_final_info`): it is read from there."""
+    n = num_envs or len(next((v for k, v in info.items() if k.startswith("_")), ()))
+    values = np.full(n, np.nan)
+    if name in info:
+        values[:] = info[name]
+        mask = info.get(f"_{name}")
+        if mask is not None:
+            values[~np.asarray(mask, bool)] = np.nan
+    final = info.get("final_info")
+    if isinstance(final, dict) and name in final:
+        done = np.asarray(info["_final_info"], bool) & ~np.isnan(telemetry_values(final, name, n))
+        values[done] = telemetry_values(final, name, n)[done]
+    return values
+
+
+def worker_seed(seed: int, worker: int, restarts: int = 0) -> int:
+    """Independent seeds per worker and incarnation, derived from the trial seed: a worker that
+    Ray restarted for the r-th time draws new streams, not a replay of the ones it produced."""
+    entropy = [seed, worker, restarts] if restarts else [seed, worker]
+    return int(np.random.SeedSequence(entropy).generate_state(1)[0])
 
 
 class Sampler:
@@ -78,15 +98,16 @@ class Sampler:
         self.env_steps = 0
 
     @classmethod
-    def for_worker(cls, cfg: TrialConfig, worker: int) -> Sampler:
-        """Rollout worker `worker` of a trial: its share of the envs and its own seed."""
+    def for_worker(cls, cfg: TrialConfig, worker: int, restarts: int = 0) -> Sampler:
+        """Rollout worker `worker` of a trial, in its `restarts`-th incarnation: its share of the
+        envs and its own seed."""
         e = cfg.rollout.num_envs_per_worker
         return cls(
             cfg.rollout.env_id,
             cfg.env,
             cfg.trpo,
             e,
-            seed=worker_seed(cfg.seed, worker),
+            seed=worker_seed(cfg.seed, worker, restarts),
             env_offset=worker * e,
         )
 
@@ -147,8 +168,9 @@ class Sampler:
                 self.steps,
             )
             for name in schema.TELEMETRY:
-                if name in info:
-                    tele.setdefault(name, np.empty((T, b), np.float32))[t] = info[name]
+                if name in info or name in info.get("final_info", ()):
+                    row = tele.setdefault(name, np.full((T, b), np.nan, np.float32))[t]
+                    row[:] = telemetry_values(info, name, b)
             self.returns += reward
             self.steps += 1
             ended = term | trunc
@@ -218,9 +240,7 @@ class Sampler:
             rows[schema.STEP].append(np.full(idx.size, t))
             rows[schema.REWARD].append(np.asarray(reward)[idx])
             for name in schema.TELEMETRY:
-                rows[name].append(
-                    np.asarray(info[name])[idx] if name in info else np.full(idx.size, np.nan)
-                )
+                rows[name].append(telemetry_values(info, name, len(alive))[idx])
             alive &= ~(term | trunc)
             t += 1
         out = {k: np.concatenate(v) for k, v in rows.items()}

@@ -116,6 +116,8 @@ def to_batch(batches: list[pa.RecordBatch]) -> Batch:
         name: table.column(name).chunk(0) if table.column(name).num_chunks else table.column(name)
         for name in table.column_names
     }
+    ended = _np(col[TERMINATED]) | _np(col[TRUNCATED])
+    check_time_order(_np(col[ENV_INDEX]), _np(col[STEP]), ended)
     return Batch(
         obs=_t(_np(col[OBS])),
         actions=_t(_np(col[ACTION])),
@@ -129,14 +131,37 @@ def to_batch(batches: list[pa.RecordBatch]) -> Batch:
     )
 
 
+def check_time_order(env_index: np.ndarray, step: np.ndarray, ended: np.ndarray) -> None:
+    """GAE and V(s') read each env's rows in time order: per env, every row's step is the previous
+    row's + 1, or 0 after a row that ended its episode. A batch laid out otherwise is refused."""
+    order = np.argsort(env_index, kind="stable")
+    env, s, done = env_index[order], step[order], ended[order]
+    same_env = env[1:] == env[:-1]
+    in_order = np.where(done[:-1], s[1:] == 0, s[1:] == s[:-1] + 1)
+    bad = np.flatnonzero(same_env & ~in_order)
+    if bad.size:
+        i = bad[0]
+        raise ValueError(
+            f"trajectory batch: the rows of env {env[i]} are not in time order (step {s[i]} is "
+            f"followed by step {s[i + 1]}); GAE needs each env's rows in the order they were stepped"
+        )
+
+
+def _mean(values: np.ndarray) -> float:
+    """The mean over the values present: missing telemetry is NaN (or null) and is skipped."""
+    present = values[~np.isnan(values)]
+    return float(np.mean(present)) if present.size else float("nan")
+
+
 def batch_means(batches: list[pa.RecordBatch]) -> dict[str, float]:
-    """SPEC §4 means over the batch, the reward mean and the finished episodes' mean return."""
+    """SPEC §4 means over the batch (of the steps that report each quantity), the reward mean and
+    the finished episodes' mean return."""
     table = pa.Table.from_batches(batches)
     out: dict[str, float] = {"reward": float(np.mean(table.column(REWARD).to_numpy()))}
     for name in TELEMETRY:
-        c = table.column(name)
-        out[name] = (
-            float(np.mean(c.to_numpy(zero_copy_only=False))) if c.null_count == 0 else float("nan")
+        values = table.column(name).to_numpy(zero_copy_only=False)
+        out[name] = _mean(
+            np.asarray(values, dtype=np.float64) if values.dtype == object else values
         )
     rets = table.column(EPISODE_RETURN).to_numpy()
     done = rets[~np.isnan(rets)]

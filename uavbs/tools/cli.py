@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from typing import Any
 
 from uavbs.config import ConfigError
 from uavbs.system.checkpoint import CheckpointError
+from uavbs.tools.jobs_client import DEFAULT_JOBS_ADDRESS, JobsClientError, jobs_client
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
@@ -67,7 +67,6 @@ def _cmd_oracle(args: argparse.Namespace) -> int:
 
 
 DEFAULT_STORAGE = os.environ.get("UAVBS_STORAGE", "results")
-DEFAULT_JOBS_ADDRESS = "http://127.0.0.1:8265"
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
@@ -90,13 +89,6 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
-def _jobs(address: str | None) -> Any:
-    from ray.job_submission import JobSubmissionClient
-
-    addr = address or os.environ.get("RAY_JOBS_ADDRESS") or DEFAULT_JOBS_ADDRESS
-    return JobSubmissionClient(addr)
-
-
 def _cmd_submit(args: argparse.Namespace) -> int:
     import shlex
     import shutil
@@ -115,7 +107,7 @@ def _cmd_submit(args: argparse.Namespace) -> int:
         cmd += ["--set", item]
     if args.resume:
         cmd.append("--resume")
-    job = _jobs(args.address).submit_job(
+    job = jobs_client(args.address).submit_job(
         entrypoint=shlex.join(cmd),
         runtime_env={"working_dir": work},
         metadata={"experiment": exp.name, "storage": storage},
@@ -130,7 +122,7 @@ def _cmd_submit(args: argparse.Namespace) -> int:
 
 
 def _cmd_status(args: argparse.Namespace) -> int:
-    client = _jobs(args.address)
+    client = jobs_client(args.address)
     if args.job:
         info = client.get_job_info(args.job)
         print(f"{args.job}\t{info.status}\t{info.message or ''}")
@@ -143,7 +135,7 @@ def _cmd_status(args: argparse.Namespace) -> int:
 
 
 def _cmd_logs(args: argparse.Namespace) -> int:
-    client = _jobs(args.address)
+    client = jobs_client(args.address)
     if not args.follow:
         print(client.get_job_logs(args.job), end="")
         return 0
@@ -158,7 +150,7 @@ def _cmd_logs(args: argparse.Namespace) -> int:
 
 
 def _cmd_stop(args: argparse.Namespace) -> int:
-    stopped = _jobs(args.address).stop_job(args.job)
+    stopped = jobs_client(args.address).stop_job(args.job)
     print(f"{args.job}: {'stop requested' if stopped else 'not running'}")
     return 0
 
@@ -282,6 +274,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except CheckpointError as err:
         print(f"error: {err}", file=sys.stderr)
+        return 2
+    except JobsClientError as err:
+        print(f"error: {args.command}: {err}", file=sys.stderr)
         return 2
     except FileNotFoundError as err:
         print(f"error: {err}", file=sys.stderr)
