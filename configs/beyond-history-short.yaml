@@ -14,7 +14,7 @@ trpo:
   batch_size: 10000
 rollout:
   num_workers: 1
-  num_envs_per_worker: 100
+  num_envs_per_worker: 20  # 20 whole episodes of T = 500 per batch (Algorithm 1)
 evaluation:
   eval_every: 40
   episodes: 2

@@ -178,7 +178,12 @@ class RolloutConfig(_Frozen):
 
     env_id: str = Field("uavbs/UAVBS-v0", description="gymnasium id; any Box-action env works")
     num_workers: int = Field(1, ge=1, description="Ray rollout actors per trial")
-    num_envs_per_worker: int = Field(100, ge=1, description="envs each worker steps as one batch")
+    num_envs_per_worker: int = Field(
+        20,
+        ge=1,
+        description="envs each worker steps as one batch; the default 20 × 500 steps makes the paper's "
+        "batch of N = 10 000 twenty whole episodes of T = 500 (Algorithm 1)",
+    )
     sample_timeout_s: float = Field(
         300.0, gt=0, description="a worker slower than this is restarted"
     )
@@ -234,6 +239,13 @@ class TrialConfig(_Sections):
             raise ValueError(
                 f"trpo.batch_size ({self.trpo.batch_size}) must be a positive multiple of the {envs} envs that "
                 "step in parallel (rollout.num_workers × num_envs_per_worker), so the batch splits exactly"
+            )
+        steps, T = self.trpo.batch_size // envs, self.env.max_steps
+        if steps % T and self.trpo.batch_size < T:
+            raise ValueError(
+                f"trpo.batch_size ({self.trpo.batch_size}) is neither whole episodes ({envs} envs × "
+                f"{steps} steps, env.max_steps {T}) nor large enough to hold every phase of one: a batch "
+                f"needs N ≥ T = {T} to stagger the envs' phases, or steps per env a multiple of T"
             )
         return self
 

@@ -111,7 +111,7 @@ def test_a_restarted_worker_draws_new_streams_not_a_replay():
     from uavbs.system.sampler import worker_seed
 
     cfg = TrialConfig.model_validate(
-        {"rollout": {"num_envs_per_worker": 4}, "trpo": {"batch_size": 400, "hidden_sizes": [8]}}
+        {"rollout": {"num_envs_per_worker": 4}, "trpo": {"batch_size": 2000, "hidden_sizes": [8]}}
     )
     assert worker_seed(0, 0, 0) == int(
         np.random.SeedSequence([0, 0]).generate_state(1)[0]
@@ -123,3 +123,42 @@ def test_a_restarted_worker_draws_new_streams_not_a_replay():
     assert not np.allclose(first.obs, restarted.obs)  # the users and the UAV start elsewhere
     a, b = first.sample(5), restarted.sample(5)
     assert not np.allclose(np.stack(_col(a, schema.REWARD)), np.stack(_col(b, schema.REWARD)))
+
+
+def test_the_default_layout_is_whole_episodes_and_others_cover_every_phase():
+    from uavbs.config import TrialConfig
+    from uavbs.system.sampler import episode_phases
+
+    default = TrialConfig()  # N = 10 000 = 20 envs × 500 steps, T = 500
+    assert default.rollout.num_envs_per_worker * default.rollout.num_workers == 20
+    assert episode_phases(default) is None
+
+    def run(envs, steps, iterations, max_steps=50):
+        cfg = TrialConfig.model_validate(
+            {
+                "env": {"max_steps": max_steps},
+                "rollout": {"num_envs_per_worker": envs},
+                "trpo": {"batch_size": envs * steps, "hidden_sizes": [8]},
+            }
+        )
+        s = Sampler.for_worker(cfg, 0)
+        return [s.sample(steps) for _ in range(iterations)]
+
+    # whole episodes (the default's shape, smaller): every batch ends one episode per env
+    for rb in run(envs=4, steps=50, iterations=3):
+        assert _col(rb, schema.TRUNCATED).sum() == 4
+        assert set(_col(rb, schema.STEP)) == set(range(50))
+        assert np.isfinite(_col(rb, schema.EPISODE_RETURN)).sum() == 4
+    # 10 envs × 10 steps of a 50-step episode (the old default's 100 × 100 of 500): staggered,
+    # so every batch holds every phase, and no metric cycles with the batch's phase
+    batches = run(envs=10, steps=10, iterations=10)
+    for rb in batches:
+        assert set(_col(rb, schema.STEP)) == set(range(50))
+    h = [schema.batch_means([rb])["h"] for rb in batches]
+    assert np.isfinite(h).all()
+    returns = np.concatenate([_col(rb, schema.EPISODE_RETURN) for rb in batches])
+    # in 100 steps env 0 (phase 0) ends two whole episodes, env g > 0 (phase 5g) its part-way first
+    # one, which reports no return, and one whole one
+    assert np.isfinite(returns).sum() == 2 + 9
+    with pytest.raises(ValueError, match="every phase"):
+        run(envs=10, steps=2, iterations=1)  # N = 20 < T = 50: cannot cover an episode

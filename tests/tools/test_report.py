@@ -97,6 +97,10 @@ def test_report_figures_summary_and_claims(tmp_path):
     assert verdicts["suburban flies higher than high-rise"] == "does not hold"
     assert verdicts["suburban stays farther from the cluster centre"] == "holds"
     assert verdicts["Δr ≈ 0.6 in suburban"] == "does not hold"
+    # the reference policies: a table, and where the agent stands in the claims about Δr
+    assert "| reward | high-rise | r1 | hover |" in text and "| fly-to-cluster |" in text
+    dr = next(line for line in text.splitlines() if line.startswith("| Δr ≈ 0.4 under r1"))
+    assert "hover 0.4" in dr and "fly-to 0.9" in dr and "of the way" in dr
     csv = pd.read_csv(tmp_path / "out" / "summary.csv")
     assert {"heuristic_expected_sum_rate", "oracle_expected_sum_rate", "delta_r_mean"} <= set(
         csv.columns

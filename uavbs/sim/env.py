@@ -171,15 +171,17 @@ class UAVBSVectorEnv(VectorEnv):
 
         `seed`: an int seeds env i with `seed + i` (Gymnasium's convention), a list gives
         one seed per env. `options`: `uav_position` ([3] or [B, 3]) and `user_positions`
-        ([K, 2] or [B, K, 2]) place the UAV and the users exactly.
+        ([K, 2] or [B, K, 2]) place the UAV and the users exactly; `elapsed_steps` ([B] ints in
+        [0, T)) starts each episode that many slots into its time limit (a sampler staggers the
+        envs' phases with it).
         """
         b = self.num_envs
         options = dict(options or {})
-        unknown = set(options) - {"uav_position", "user_positions", "reset_mask"}
+        unknown = set(options) - {"uav_position", "user_positions", "reset_mask", "elapsed_steps"}
         if unknown:
             raise ValueError(
                 f"reset options: unknown {sorted(unknown)}; valid: "
-                "uav_position, user_positions, reset_mask"
+                "uav_position, user_positions, reset_mask, elapsed_steps"
             )
         mask = (
             np.ones(b, bool)
@@ -199,6 +201,13 @@ class UAVBSVectorEnv(VectorEnv):
             "user_positions", options.get("user_positions"), (self.cfg.num_users, 2)
         )
         self._reset_envs(ids, uav, users)
+        if options.get("elapsed_steps") is not None:
+            elapsed = np.asarray(options["elapsed_steps"])
+            if elapsed.shape != (b,) or elapsed.min() < 0 or elapsed.max() >= self.cfg.max_steps:
+                raise ValueError(
+                    f"reset options: elapsed_steps must be {b} integers in [0, max_steps)"
+                )
+            self.state.t[ids] = elapsed[ids]
         self._needs_reset = False
         return self._observe(), {}
 

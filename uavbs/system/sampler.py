@@ -7,6 +7,7 @@ Episodes carry on across calls; the last row of each env in a batch is marked `c
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -66,8 +67,23 @@ def worker_seed(seed: int, worker: int, restarts: int = 0) -> int:
     return int(np.random.SeedSequence(entropy).generate_state(1)[0])
 
 
+def episode_phases(cfg: TrialConfig) -> np.ndarray | None:
+    """Each env's starting phase (slots into its first episode), over all the trial's envs, or None.
+
+    A batch of s = N / E steps per env covers whole episodes when T divides s. Otherwise env g of
+    E starts ⌊g·T/E⌋ slots in (its first episode is shorter), so that every batch holds every
+    phase of the episode and no metric cycles with the batch's phase (needs E·s = N ≥ T)."""
+    r = cfg.rollout
+    envs = r.num_workers * r.num_envs_per_worker
+    steps, T = cfg.trpo.batch_size // envs, cfg.env.max_steps
+    if r.env_id != ENV_ID or steps % T == 0:
+        return None
+    return np.arange(envs, dtype=np.int64) * T // envs
+
+
 class Sampler:
-    """`num_envs` envs whose global ids are `env_offset … env_offset + num_envs − 1`."""
+    """`num_envs` envs whose global ids are `env_offset … env_offset + num_envs − 1`; `phases`
+    ([num_envs] slots) starts their first episodes part-way (`episode_phases`)."""
 
     def __init__(
         self,
@@ -77,6 +93,7 @@ class Sampler:
         num_envs: int,
         seed: int,
         env_offset: int = 0,
+        phases: np.ndarray | None = None,
     ):
         torch.set_num_threads(1)
         self.env = make_vector_env(env_id, env_cfg, num_envs)
@@ -87,13 +104,19 @@ class Sampler:
         self.env_id, self.env_cfg = env_id, env_cfg
         self.num_envs, self.env_offset = num_envs, env_offset
         self.generator = torch.Generator().manual_seed(seed)
-        obs, _ = self.env.reset(seed=seed)
+        self.partial = (
+            np.asarray(phases if phases is not None else np.zeros(num_envs, np.int64)) > 0
+        )
+        options = {"elapsed_steps": phases} if self.partial.any() else None
+        obs, _ = self.env.reset(seed=seed, options=options)
         self.obs = np.asarray(obs, np.float32).reshape(num_envs, -1)
         self.episode_ids = np.arange(num_envs, dtype=np.int64) + env_offset * 1_000_000
-        self._next_episode = (
-            self.episode_ids + num_envs
-        )  # env i numbers its episodes i, i + B, i + 2B, …
-        self.steps = np.zeros(num_envs, np.int32)
+        self._next_episode = self.episode_ids + num_envs  # env i's episodes: i, i + B, i + 2B, …
+        self.steps = np.zeros(
+            num_envs, np.int32
+        )  # the slot of each env's episode, as the env counts
+        if phases is not None:
+            self.steps[:] = phases
         self.returns = np.zeros(num_envs)
         self.env_steps = 0
 
@@ -102,12 +125,14 @@ class Sampler:
         """Rollout worker `worker` of a trial, in its `restarts`-th incarnation: its share of the
         envs and its own seed."""
         e = cfg.rollout.num_envs_per_worker
+        phases = episode_phases(cfg)
         return cls(
             cfg.rollout.env_id,
             cfg.env,
             cfg.trpo,
             e,
             seed=worker_seed(cfg.seed, worker, restarts),
+            phases=None if phases is None else phases[worker * e : (worker + 1) * e],
             env_offset=worker * e,
         )
 
@@ -175,7 +200,9 @@ class Sampler:
             self.steps += 1
             ended = term | trunc
             if ended.any():
-                cols[schema.EPISODE_RETURN][t, ended] = self.returns[ended]
+                full = ended & ~self.partial  # a first episode started part-way has no return
+                cols[schema.EPISODE_RETURN][t, full] = self.returns[full]
+                self.partial[ended] = False
                 self.returns[ended] = 0.0
                 self.steps[ended] = 0
                 self.episode_ids[ended] = self._next_episode[ended]
@@ -199,6 +226,7 @@ class Sampler:
             "next_episode": t(self._next_episode.copy()),
             "steps": t(self.steps.copy()),
             "returns": t(self.returns.copy()),
+            "partial": t(self.partial.copy()),
             "generator": self.generator.get_state(),
             "env_steps": self.env_steps,  # no weights version: a restored worker reloads the current weights
         }
@@ -214,6 +242,9 @@ class Sampler:
             sd["steps"].numpy().copy(),
         )
         self.returns, self.env_steps = sd["returns"].numpy().copy(), int(sd["env_steps"])
+        self.partial = (
+            sd["partial"].numpy().copy() if "partial" in sd else np.zeros(self.num_envs, bool)
+        )
         self.generator.set_state(sd["generator"])
         if "env" in sd and hasattr(self.env, "load_state_dict"):
             self.env.load_state_dict(sd["env"])
@@ -224,25 +255,34 @@ class Sampler:
         """`episodes` deterministic (mean-action) episodes in fresh envs seeded `seed …`,
         one row per step with the SPEC §4 scalars (the trajectories for plotting)."""
         env = make_vector_env(self.env_id, self.env_cfg, episodes)
-        obs, _ = env.reset(seed=seed)
+        return run_episodes(env, seed, lambda obs: self.act(obs, deterministic=True)[0])
+
+
+def run_episodes(
+    env: gym.vector.VectorEnv, seed: int, act: Callable[[np.ndarray], np.ndarray]
+) -> pa.RecordBatch:
+    """One episode in each of `env`'s envs, seeded `seed …`, actions from `act(obs)`: one row
+    per step with the SPEC §4 scalars. The env's draws do not depend on the actions, so any two
+    policies run from the same seed meet the same users, shadowing and fading."""
+    episodes = env.num_envs
+    obs, _ = env.reset(seed=seed)
+    obs = np.asarray(obs, np.float32).reshape(episodes, -1)
+    rows: dict[str, list[np.ndarray]] = {name: [] for name in schema.EVAL_COLUMNS}
+    alive = np.ones(episodes, bool)
+    returns = np.zeros(episodes)
+    t = 0
+    while alive.any():
+        obs, reward, term, trunc, info = env.step(act(obs))
         obs = np.asarray(obs, np.float32).reshape(episodes, -1)
-        rows: dict[str, list[np.ndarray]] = {name: [] for name in schema.EVAL_COLUMNS}
-        alive = np.ones(episodes, bool)
-        returns = np.zeros(episodes)
-        t = 0
-        while alive.any():
-            action, _ = self.act(obs, deterministic=True)
-            obs, reward, term, trunc, info = env.step(action)
-            obs = np.asarray(obs, np.float32).reshape(episodes, -1)
-            returns += reward * alive
-            idx = np.flatnonzero(alive)
-            rows[schema.EVAL_EPISODE].append(idx)
-            rows[schema.STEP].append(np.full(idx.size, t))
-            rows[schema.REWARD].append(np.asarray(reward)[idx])
-            for name in schema.TELEMETRY:
-                rows[name].append(telemetry_values(info, name, len(alive))[idx])
-            alive &= ~(term | trunc)
-            t += 1
-        out = {k: np.concatenate(v) for k, v in rows.items()}
-        out[schema.EVAL_RETURN] = returns[out[schema.EVAL_EPISODE]]
-        return schema.eval_record_batch(out)
+        returns += reward * alive
+        idx = np.flatnonzero(alive)
+        rows[schema.EVAL_EPISODE].append(idx)
+        rows[schema.STEP].append(np.full(idx.size, t))
+        rows[schema.REWARD].append(np.asarray(reward)[idx])
+        for name in schema.TELEMETRY:
+            rows[name].append(telemetry_values(info, name, episodes)[idx])
+        alive &= ~(term | trunc)
+        t += 1
+    out = {k: np.concatenate(v) for k, v in rows.items()}
+    out[schema.EVAL_RETURN] = returns[out[schema.EVAL_EPISODE]]
+    return schema.eval_record_batch(out)

@@ -143,7 +143,7 @@ def _paper_trial(**trpo: object) -> object:
     return TrialConfig.model_validate(
         {
             "seed": 0,
-            "rollout": {"num_workers": 1, "num_envs_per_worker": 100},
+            "rollout": {"num_workers": 1, "num_envs_per_worker": 20},  # 20 whole episodes
             "trpo": {"batch_size": 10000, **trpo},
         }
     )
@@ -419,7 +419,7 @@ def bench_trial(iterations: int = 3) -> list[dict[str, object]]:
         cfg = _paper_trial().model_copy(
             update={
                 "rollout": _paper_trial().rollout.model_copy(
-                    update={"num_workers": workers, "num_envs_per_worker": 100 // workers}
+                    update={"num_workers": workers, "num_envs_per_worker": 20 // workers}
                 )
             }
         )
@@ -466,7 +466,7 @@ def bench_grid(iterations: int = 8) -> dict[str, float]:
     ensure_ray()
     base = {
         "trpo": {"iterations": iterations, "batch_size": 10000, "fvp_fraction": 0.2},
-        "rollout": {"num_envs_per_worker": 100},
+        "rollout": {"num_envs_per_worker": 20},
         "evaluation": {"eval_every": 0, "episodes": 1},
         "checkpoint": {"checkpoint_every": iterations},
         "grid": {"env.radio": ["high-rise", "suburban"]},

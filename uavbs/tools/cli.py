@@ -166,7 +166,13 @@ def _cmd_fetch(args: argparse.Namespace) -> int:
 def _cmd_report(args: argparse.Namespace) -> int:
     from uavbs.tools.report import write_report
 
-    path = write_report(args.results, args.out, smooth=args.smooth, oracle_draws=args.oracle_draws)
+    path = write_report(
+        args.results,
+        args.out,
+        smooth=args.smooth,
+        oracle_draws=args.oracle_draws,
+        reference_episodes=args.reference_episodes,
+    )
     print(path.read_text())
     print(f"figures and summary in {path.parent}", file=sys.stderr)
     return 0
@@ -233,6 +239,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--smooth", type=int, default=5, help="rolling mean over this many iterations")
     r.add_argument(
         "--oracle-draws", type=int, default=3, help="user placements for the oracle reference"
+    )
+    r.add_argument(
+        "--reference-episodes",
+        type=int,
+        default=20,
+        help="episodes of each reference policy (hover, fly-to, RSS rule) per group",
     )
     r.set_defaults(func=_cmd_report)
 

@@ -22,6 +22,8 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
+from uavbs.tools import references
+
 FIG1 = (
     ("reward", "average reward", ""),
     ("speed_violation", "speed violation", ""),
@@ -109,18 +111,29 @@ def _curves(ax: plt.Axes, m: pd.DataFrame, metric: str, smooth: int, colors: dic
 
 
 def _figure(
-    m: pd.DataFrame, panels: tuple, title: str, path: Path, smooth: int, colors: dict
+    m: pd.DataFrame,
+    panels: tuple,
+    title: str,
+    path: Path,
+    smooth: int,
+    colors: dict,
+    refs: dict | None = None,
 ) -> None:
+    """Four panels of per-iteration curves; `refs` adds each group's reference policies as lines."""
     fig, axes = plt.subplots(1, 4, figsize=(17, 3.6))
     for ax, (metric, name, unit), letter in zip(axes, panels, "abcd", strict=True):
         if metric in m:
             _curves(ax, m, metric, smooth, colors)
+        if refs:
+            references.draw_lines(ax, refs, metric, colors)
         ax.set_title(f"({letter}) {name}", fontsize=10)
         ax.set_xlabel("iteration")
         ax.set_ylabel(f"{name} ({unit})" if unit else name, fontsize=9)
         ax.grid(alpha=0.3)
     if axes[0].get_legend_handles_labels()[0]:  # no curve: no legend
         axes[0].legend(fontsize=7, loc="best")
+    if refs:
+        references.style_legend(axes[-1])
     fig.suptitle(title, fontsize=11)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -131,6 +144,7 @@ def _trajectory_figure(
     t: pd.DataFrame,
     path: Path,
     colors: dict,
+    ref_paths: dict | None = None,
     area: float = 2000.0,
     center: tuple[float, float] = (1500.0, 1500.0),
     radius: float = 100.0,
@@ -151,6 +165,12 @@ def _trajectory_figure(
             top.plot(ep.x, ep.y, color=colors[key], lw=0.8, alpha=0.7)
             top.plot(ep.x.iloc[0], ep.y.iloc[0], "o", color=colors[key], ms=3)
             side.plot(ep.step, ep.h, color=colors[key], lw=0.8, alpha=0.7)
+        for name, frame in (ref_paths or {}).get(key, {}).items():  # from the same starts
+            style = references.STYLES[name]
+            for _, ep in frame[frame.episode.isin(last.episode.unique())].groupby("episode"):
+                ep = ep.sort_values("step")
+                top.plot(ep.x, ep.y, color="dimgrey", ls=style, lw=0.8)
+                side.plot(ep.step, ep.h, color="dimgrey", ls=style, lw=0.8)
         top.set_xlim(-area * 1.05, area * 1.05)
         top.set_ylim(-area * 1.05, area * 1.05)
         top.set_aspect("equal")
@@ -162,8 +182,9 @@ def _trajectory_figure(
         side.set_ylim(30, 160)
         side.grid(alpha=0.3)
     fig.suptitle(
-        "evaluation episodes (mean action): top-down path (cluster in green) and height",
-        fontsize=11,
+        "evaluation episodes (mean action): top-down path (cluster in green) and height\ngrey: "
+        "fly to the cluster (dashed) and the RSS rule (dash-dot) from the same starts",
+        fontsize=10,
     )
     fig.tight_layout()
     fig.savefig(path, dpi=100)
@@ -292,28 +313,53 @@ def _near(d: GroupStat | None, target: float, tol: float = 0.1) -> tuple[str, st
 Claim = tuple[str, str, str]  # (the paper's statement, our numbers, verdict)
 
 
-def claims(m: pd.DataFrame, s: pd.DataFrame) -> list[Claim]:
-    """The claims of SPEC §7 that the data covers."""
+def claims(m: pd.DataFrame, s: pd.DataFrame, refs: dict | None = None) -> list[Claim]:
+    """The claims of SPEC §7 that the data covers; with `refs` (reference tables by group), each
+    claim about reward, rate, distance or Δr says where the agent stands from hover to fly-to."""
+    refs = refs or {}
     exps = list(s.experiment.unique())
     rew = next((e for e in exps if set(s[s.experiment == e].reward_fn) >= {"r1", "r2"}), None)
     rad = next(
         (e for e in exps if set(s[s.experiment == e].radio) >= {"high-rise", "suburban"}), None
     )
-    out = _reward_claims(m, s, rew) if rew else []
-    out += _radio_claims(s, rad) if rad else []
+    out = _reward_claims(m, s, rew, refs) if rew else []
+    out += _radio_claims(s, rad, refs) if rad else []
     return out + _beyond_claims(s)
 
 
-def _reward_claims(m: pd.DataFrame, s: pd.DataFrame, rew: str) -> list[Claim]:
+def _placed(claim: tuple[str, str, str], where: str) -> Claim:
+    return (claim[0], claim[1] + where, claim[2])
+
+
+def _where(
+    s: pd.DataFrame, refs: dict, exp: str, groups: list[tuple[str, str]], metric: str
+) -> str:
+    """'; <label> (hover …, fly-to …: the agent at x of the way)' for each (radio, reward) group."""
+    parts = []
+    for radio, rw in groups:
+        stat = _cell(s, exp, radio, rw, metric)
+        text = references.placement(refs, (exp, radio, rw), metric, stat.mean) if stat else ""
+        if text:
+            parts.append(f"; {radio} {rw}{text}")
+    return "".join(parts)
+
+
+def _reward_claims(m: pd.DataFrame, s: pd.DataFrame, rew: str, refs: dict) -> list[Claim]:
     """r1 against r2 in high-rise (the paper's Figs. 1 and 2, first experiment)."""
 
     def hr(metric: str, rw: str) -> GroupStat | None:
         return _cell(s, rew, "high-rise", rw, metric)
 
+    def where(metric: str, *rws: str) -> str:
+        return _where(s, refs, rew, [("high-rise", rw) for rw in rws], metric)
+
     out = [
-        (
-            "r1 and r2 reach similar average reward (high-rise)",
-            *_compare(hr("reward", "r1"), hr("reward", "r2"), "≈"),
+        _placed(
+            (
+                "r1 and r2 reach similar average reward (high-rise)",
+                *_compare(hr("reward", "r1"), hr("reward", "r2"), "≈"),
+            ),
+            where("reward", "r1", "r2"),
         ),
         (
             "r1 and r2 gather similar RSS, log Σ rss/σ²",
@@ -332,25 +378,35 @@ def _reward_claims(m: pd.DataFrame, s: pd.DataFrame, rew: str) -> list[Claim]:
             out.append(
                 (
                     f"{rw} approaches the cluster (distance falls during training)",
-                    f"first 10%: {start:.0f} m → last 10%: {last} m",
+                    f"first 10%: {start:.0f} m → last 10%: {last} m" + where("distance", rw),
                     "holds" if last.mean < start else "does not hold",
                 )
             )
     return out + [
-        (f"Δr ≈ 0.4 under {rw} (high-rise)", *_near(hr("delta_r", rw), 0.4)) for rw in ("r1", "r2")
+        _placed(
+            (f"Δr ≈ 0.4 under {rw} (high-rise)", *_near(hr("delta_r", rw), 0.4)),
+            where("delta_r", rw),
+        )
+        for rw in ("r1", "r2")
     ]
 
 
-def _radio_claims(s: pd.DataFrame, rad: str) -> list[Claim]:
+def _radio_claims(s: pd.DataFrame, rad: str, refs: dict) -> list[Claim]:
     """Suburban against high-rise under r1 (the paper's second experiment)."""
 
     def r1(metric: str, radio: str) -> GroupStat | None:
         return _cell(s, rad, radio, "r1", metric)
 
+    def where(metric: str, *radios: str) -> str:
+        return _where(s, refs, rad, [(radio, "r1") for radio in radios], metric)
+
     out = [
-        (
-            f"suburban earns more {name} than high-rise (r1)",
-            *_compare(r1(metric, "suburban"), r1(metric, "high-rise"), ">"),
+        _placed(
+            (
+                f"suburban earns more {name} than high-rise (r1)",
+                *_compare(r1(metric, "suburban"), r1(metric, "high-rise"), ">"),
+            ),
+            where(metric, "suburban", "high-rise") if metric != "log_sum_snr" else "",
         )
         for metric, name in (("reward", "reward"), ("log_sum_snr", "RSS"), ("sum_rate", "rate"))
     ]
@@ -361,13 +417,17 @@ def _radio_claims(s: pd.DataFrame, rad: str) -> list[Claim]:
         )
     )
     out.append(
-        (
-            "suburban stays farther from the cluster centre",
-            *_compare(r1("distance", "suburban"), r1("distance", "high-rise"), ">"),
+        _placed(
+            (
+                "suburban stays farther from the cluster centre",
+                *_compare(r1("distance", "suburban"), r1("distance", "high-rise"), ">"),
+            ),
+            where("distance", "suburban", "high-rise"),
         )
     )
     for radio, target in (("suburban", 0.6), ("high-rise", 0.4)):
-        out.append((f"Δr ≈ {target} in {radio}", *_near(r1("delta_r", radio), target)))
+        claim = (f"Δr ≈ {target} in {radio}", *_near(r1("delta_r", radio), target))
+        out.append(_placed(claim, where("delta_r", radio)))
     return out
 
 
@@ -390,37 +450,55 @@ def _beyond_claims(s: pd.DataFrame) -> list[Claim]:
     return out
 
 
-def write_report(paths: list[str], out: str, smooth: int = 5, oracle_draws: int = 3) -> Path:
+def _experiment_figures(
+    m: pd.DataFrame,
+    t: pd.DataFrame,
+    exp: str,
+    outdir: Path,
+    smooth: int,
+    colors: dict,
+    ref_tables: dict,
+    envs: dict,
+) -> None:
+    """Figs. 1 and 2 (with the reference policies), the TRPO diagnostics and the trajectories."""
+    me = m[m.experiment == exp]
+    refs = {k: v for k, v in ref_tables.items() if k[0] == exp}
+    for panels, name, what in (
+        (FIG1, "fig1", "Fig. 1 — reward, violations, RSS"),
+        (FIG2, "fig2", "Fig. 2 — speed, height, distance, Δr"),
+    ):
+        title = f"{exp}: {what} (mean ± 1 std over seeds; lines: reference policies)"
+        _figure(me, panels, title, outdir / f"{exp}-{name}.png", smooth, colors, refs)
+    _figure(me, DIAG, f"{exp}: TRPO diagnostics", outdir / f"{exp}-trpo.png", smooth, colors)
+    te = t[t.experiment == exp] if not t.empty else t
+    if not te.empty:
+        n = int(te.episode.max()) + 1
+        paths = {key: references.trajectories(envs[key][0], n, envs[key][1]) for key in refs}
+        _trajectory_figure(te, outdir / f"{exp}-trajectories.png", colors, paths)
+
+
+def write_report(
+    paths: list[str], out: str, smooth: int = 5, oracle_draws: int = 3, reference_episodes: int = 20
+) -> Path:
     m, t = load(paths)
     outdir = Path(out)
     outdir.mkdir(parents=True, exist_ok=True)
     keys = sorted(m.groupby(list(GROUP)).groups)
     palette = plt.get_cmap("tab10")
     colors = {k: palette(i % 10) for i, k in enumerate(keys)}
+    envs = references.group_envs(find_experiments(paths), keys)
+    ref_tables = references.reference_tables(envs, reference_episodes)
     for exp in sorted(m.experiment.unique()):
-        me = m[m.experiment == exp]
-        _figure(
-            me,
-            FIG1,
-            f"{exp}: Fig. 1 — reward, violations, RSS (mean ± 1 std over seeds)",
-            outdir / f"{exp}-fig1.png",
-            smooth,
-            colors,
-        )
-        _figure(
-            me,
-            FIG2,
-            f"{exp}: Fig. 2 — speed, height, distance, Δr (mean ± 1 std over seeds)",
-            outdir / f"{exp}-fig2.png",
-            smooth,
-            colors,
-        )
-        _figure(me, DIAG, f"{exp}: TRPO diagnostics", outdir / f"{exp}-trpo.png", smooth, colors)
-        if not t.empty and (t.experiment == exp).any():
-            _trajectory_figure(t[t.experiment == exp], outdir / f"{exp}-trajectories.png", colors)
+        _experiment_figures(m, t, exp, outdir, smooth, colors, ref_tables, envs)
     s = last_fraction_stats(m)
     refs = oracle_table(sorted(s.radio.unique()), oracle_draws)
     s = s.merge(refs, on="radio", how="left")
+    s["reference_placement"] = [
+        references.placement(
+            ref_tables, (r.experiment, r.radio, r.reward_fn), "delta_r", r.delta_r_mean
+        )
+        for r in s.itertuples()
+    ]
     tmp = outdir / ".summary.csv.tmp"
     s.to_csv(tmp, index=False)
     os.replace(tmp, outdir / "summary.csv")
@@ -463,7 +541,8 @@ def write_report(paths: list[str], out: str, smooth: int = 5, oracle_draws: int 
         "| claim | ours | verdict |",
         "|---|---|---|",
     ]
-    lines += [f"| {a} | {b} | {c} |" for a, b, c in claims(m, s)]
+    lines += [f"| {a} | {b} | {c} |" for a, b, c in claims(m, s, ref_tables)]
+    lines += ["", *references.table_lines(ref_tables, reference_episodes)]
     text = "\n".join(lines) + "\n"
     tmp = outdir / ".summary.md.tmp"
     tmp.write_text(text)

@@ -1,0 +1,133 @@
+"""Reference policies (SPEC §3), run in the env under the agent's random draws.
+
+Each is `act(obs, env) -> actions [B, 3]` in the env's action box, with state of its own where it
+needs it (`reset(num_envs)` at the start of the episodes):
+* `HoverPolicy`: action (−1, 0, 0), speed v_min: what doing nothing earns;
+* `FlyToClusterPolicy`: knows its position and the users' (it reads the env's state): straight to
+  the cluster centre at up to v_max, then the heuristic height; the upper reference of a navigator;
+* `RunAndTumblePolicy`: sees only the RSS observation, as the agent does: it keeps its heading
+  while the mean RSS rises and turns when it falls, like a bacterium climbing a gradient.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol
+
+import numpy as np
+
+from uavbs.config import EnvConfig
+from uavbs.sim.env import UAVBSVectorEnv
+from uavbs.sim.reference import heuristic_height
+
+
+class ReferencePolicy(Protocol):
+    name: str
+
+    def reset(self, num_envs: int) -> None: ...
+
+    def act(self, obs: np.ndarray, env: UAVBSVectorEnv) -> np.ndarray: ...
+
+
+def velocity_to_action(velocity: np.ndarray, cfg: EnvConfig) -> np.ndarray:
+    """The action whose affine map (SPEC §3) executes `velocity` [B, 3] (m/s), its speed clipped
+    into [v_min, v_max]: speed, azimuth φ = atan2(v_y, v_x) and polar θ = acos(v_z / |v|)."""
+    speed = np.linalg.norm(velocity, axis=1)
+    clipped = np.clip(speed, cfg.v_min, cfg.v_max)
+    azimuth = np.mod(np.arctan2(velocity[:, 1], velocity[:, 0]), 2 * math.pi)
+    polar = np.arccos(np.clip(velocity[:, 2] / np.maximum(speed, 1e-12), -1.0, 1.0))
+    return np.stack(
+        [
+            2 * (clipped - cfg.v_min) / (cfg.v_max - cfg.v_min) - 1,
+            azimuth / math.pi - 1,
+            2 * polar / math.pi - 1,
+        ],
+        axis=1,
+    )
+
+
+class HoverPolicy:
+    name = "hover"
+
+    def reset(self, num_envs: int) -> None:
+        pass
+
+    def act(self, obs: np.ndarray, env: UAVBSVectorEnv) -> np.ndarray:
+        actions = np.zeros((obs.shape[0], 3))
+        actions[:, 0] = -1.0
+        return actions
+
+
+class FlyToClusterPolicy:
+    name = "fly-to-cluster"
+
+    def reset(self, num_envs: int) -> None:
+        pass
+
+    def act(self, obs: np.ndarray, env: UAVBSVectorEnv) -> np.ndarray:
+        cfg, s = env.cfg, env.state
+        center = np.asarray(cfg.cluster_center)
+        user_r = np.linalg.norm(s.users - center, axis=-1)
+        target = np.empty_like(s.uav)
+        target[:, :2] = center
+        target[:, 2] = heuristic_height(user_r, cfg.beamwidth, cfg.h_min, cfg.h_max)
+        velocity = (target - s.uav) / cfg.dt
+        speed = np.linalg.norm(velocity, axis=1, keepdims=True)
+        velocity *= np.minimum(
+            1.0, cfg.v_max / np.maximum(speed, 1e-12)
+        )  # full speed, no overshoot
+        return velocity_to_action(velocity, cfg)
+
+
+class RunAndTumblePolicy:
+    """RSS only: fly level at `speed_fraction` of v_max; every `window` slots compare the window's
+    mean observation with the previous window's; a fall turns the heading by `turn` radians
+    (alternating sides), a rise keeps it. Above `hover_level` (normalised mean RSS, i.e. close to
+    the users) it hovers."""
+
+    name = "run-and-tumble (RSS only)"
+
+    def __init__(
+        self,
+        window: int = 8,
+        turn: float = 2.6,
+        speed_fraction: float = 0.5,
+        hover_level: float = -0.15,
+    ):
+        self.window, self.turn, self.speed_fraction, self.hover_level = (
+            window,
+            turn,
+            speed_fraction,
+            hover_level,
+        )
+
+    def reset(self, num_envs: int) -> None:
+        self.heading = np.zeros(num_envs)
+        self.previous = np.full(num_envs, -np.inf)
+        self.acc = np.zeros(num_envs)
+        self.count = 0
+        self.side = np.ones(num_envs)
+
+    def act(self, obs: np.ndarray, env: UAVBSVectorEnv) -> np.ndarray:
+        cfg = env.cfg
+        level = obs[:, -cfg.num_users :].mean(axis=1)  # this slot's RSS, normalised
+        self.acc += level
+        self.count += 1
+        if self.count == self.window:
+            mean = self.acc / self.window
+            worse = mean < self.previous
+            self.heading = np.where(worse, self.heading + self.side * self.turn, self.heading)
+            self.side = np.where(worse, -self.side, self.side)
+            self.previous, self.acc, self.count = mean, np.zeros_like(mean), 0
+        speed = np.where(level > self.hover_level, 0.0, self.speed_fraction * cfg.v_max)
+        velocity = np.stack(
+            [speed * np.cos(self.heading), speed * np.sin(self.heading), np.zeros_like(speed)], 1
+        )
+        actions = velocity_to_action(velocity, cfg)
+        actions[:, 2] = 0.0  # level flight: polar π/2
+        return actions
+
+
+REFERENCES: dict[str, type] = {
+    p.name: p for p in (HoverPolicy, FlyToClusterPolicy, RunAndTumblePolicy)
+}

@@ -1,0 +1,66 @@
+"""Episodes of the reference policies under the agent's evaluation draws, and their summaries.
+
+A reference run from the evaluation seed meets the same users, shadowing and fading as the
+agent's evaluation episodes (the env's draws do not depend on the actions), so the numbers of
+`summarise` compare policies on common random numbers.
+"""
+
+from __future__ import annotations
+
+import pandas as pd
+import pyarrow as pa
+
+from uavbs.config import EnvConfig
+from uavbs.sim.env import UAVBSVectorEnv
+from uavbs.sim.policies import REFERENCES
+from uavbs.system.sampler import run_episodes
+
+NEAR_M = 300.0  # "on the cluster": within this horizontal distance of its centre
+
+
+def evaluate_reference(name: str, env_cfg: EnvConfig, episodes: int, seed: int) -> pa.RecordBatch:
+    """`episodes` episodes of the reference policy `name` (`uavbs.sim.policies.REFERENCES`)."""
+    if name not in REFERENCES:
+        raise ValueError(f"reference policy: unknown {name!r}; valid: {', '.join(REFERENCES)}")
+    env = UAVBSVectorEnv(episodes, config=env_cfg)
+    policy = REFERENCES[name]()
+    policy.reset(episodes)
+    return run_episodes(env, seed, lambda obs: policy.act(obs, env))
+
+
+def summarise(trajectories: pd.DataFrame) -> dict[str, float]:
+    """One policy's episodes (rows of `run_episodes`) in a few numbers: reward per slot, Δr,
+    sum-rate, the final distance, the share of episodes that end within `NEAR_M` of the cluster
+    centre and the first slot within it (mean over the episodes that get there)."""
+    eps = trajectories.sort_values(["episode", "step"]).groupby("episode")
+    final = eps.distance.last()
+    near = trajectories[trajectories.distance <= NEAR_M].groupby("episode").step.min()
+    return {
+        "episodes": float(eps.ngroups),
+        "reward": float(trajectories.reward.mean()),
+        "speed_violation": float(trajectories.speed_violation.mean()),
+        "boundary_violation": float(trajectories.boundary_violation.mean()),
+        "log_sum_snr": float(trajectories.log_sum_snr.mean()),
+        "delta_r": float(trajectories.delta_r.mean()),
+        "sum_rate": float(trajectories.sum_rate.mean()),
+        "h": float(trajectories.h.mean()),
+        "speed": float(trajectories.speed.mean()),
+        "distance": float(trajectories.distance.mean()),
+        "final_distance": float(final.mean()),
+        "near_at_end": float((final <= NEAR_M).mean()),
+        "first_near_slot": float(near.mean()) if len(near) else float("nan"),
+    }
+
+
+def reference_table(env_cfg: EnvConfig, episodes: int, seed: int) -> pd.DataFrame:
+    """`summarise` of every reference policy, one row each (column `policy`)."""
+    rows = []
+    for name in REFERENCES:
+        batch = evaluate_reference(name, env_cfg, episodes, seed)
+        rows.append({"policy": name, **summarise(batch.to_pandas())})
+    return pd.DataFrame(rows)
+
+
+def share_of_the_way(agent: float, hover: float, fly_to: float) -> float:
+    """Where the agent stands from hovering in place (0) to flying to the cluster (1)."""
+    return (agent - hover) / (fly_to - hover) if fly_to != hover else float("nan")
