@@ -6,6 +6,10 @@ env:
 trpo:
   iterations: 4000
   batch_size: 10000
+  # bfloat16 matmuls (float32 accumulation) in the FVP and the value fit, the KL and the line
+  # search in float32, as SPEC §5 allows (tests bound the error; docs/learning.md: no loss)
+  fvp_matmul: bfloat16
+  value_matmul: bfloat16
 rollout:
   num_workers: 1
   num_envs_per_worker: 20  # 20 whole episodes of T = 500 per batch (Algorithm 1)
@@ -14,6 +18,6 @@ evaluation:
   episodes: 2
 checkpoint:
   checkpoint_every: 25
-grid:
-  env.reward: [r1, r2]
+grid:  # seeds first: trials run in grid order, so every curve gets its seeds early
   seed: [0, 1, 2, 3, 4, 5]
+  env.reward: [r1, r2]
