@@ -163,6 +163,17 @@ def _cmd_fetch(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from uavbs.tools.evaluate import evaluate, summary_table
+
+    summary = evaluate(
+        args.results, args.out, args.trial, args.iteration, args.episodes, args.seed, args.start
+    )
+    print(summary_table(summary))
+    print(f"trajectories.parquet and summary.csv in {args.out}", file=sys.stderr)
+    return 0
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from uavbs.tools.report import write_report
 
@@ -247,6 +258,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="episodes of each reference policy (hover, fly-to, RSS rule) per group",
     )
     r.set_defaults(func=_cmd_report)
+
+    e = sub.add_parser("evaluate", help="a trained policy's episodes beside the reference policies")
+    e.add_argument("results", help="an experiment folder (with tune/) or one checkpoint file")
+    e.add_argument("--out", default="evaluation", help="output folder (default: evaluation)")
+    e.add_argument("--trial", help="only trials whose id contains this")
+    e.add_argument(
+        "--iteration", type=int, help="the checkpoint of this iteration (default: the latest)"
+    )
+    e.add_argument("--episodes", type=int, default=20, help="mean-action episodes per policy")
+    e.add_argument("--seed", type=int, default=10_000, help="seed of the first episode's env")
+    e.add_argument(
+        "--start", metavar="X,Y,H", help="start every episode here (m) instead of at random"
+    )
+    e.set_defaults(func=_cmd_evaluate)
 
     b = sub.add_parser("bench", help="speed benchmarks (ratios within one run)")
     b.add_argument(

@@ -1,0 +1,66 @@
+"""`uavbs evaluate`: a checkpoint's policy and the references on the same draws."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from uavbs.config import ConfigError, TrialConfig
+from uavbs.learn.trpo import TRPOLearner
+from uavbs.system.checkpoint import CheckpointError, save_checkpoint
+from uavbs.tools.evaluate import evaluate, find_checkpoints
+
+CFG = TrialConfig.model_validate(
+    {"env": {"max_steps": 40}, "trpo": {"hidden_sizes": [16], "batch_size": 800}}
+)
+
+
+def _experiment(root, iterations=(2, 4)):
+    learner = TRPOLearner(10, 3, CFG.trpo, seed=0)
+    for k, it in enumerate(iterations):
+        d = root / "exp" / "tune" / "t000_seed=0" / f"checkpoint_{k:06d}"
+        state = {
+            "iteration": it,
+            "env_steps": 0,
+            "learner": learner.state_dict(),
+            "workers": [],
+            "config": CFG.model_dump_json(),
+        }
+        save_checkpoint(d, it, state)
+    return root / "exp"
+
+
+def test_evaluate_writes_the_policy_and_the_references_on_the_same_draws(tmp_path):
+    exp = _experiment(tmp_path)
+    assert find_checkpoints(str(exp), None, None)["t000_seed=0"].name == "checkpoint_000004.pt"
+    summary = evaluate(str(exp), str(tmp_path / "out"), episodes=3, seed=7, start="0,0,100")
+    assert list(summary.policy) == [
+        "trained (t000_seed=0)",
+        "hover",
+        "fly-to-cluster",
+        "run-and-tumble (RSS only)",
+    ]
+    traj = pd.read_parquet(tmp_path / "out" / "trajectories.parquet")
+    assert set(traj.groupby("policy").episode.nunique()) == {3}
+    first = traj[traj.step == 0]
+    hover = first[first.policy == "hover"]
+    np.testing.assert_allclose(hover[["x", "y", "h"]].to_numpy(), [[0, 0, 100]] * 3)  # --start
+    # common random numbers: the heuristic's rate (users and draws only) is the same under every policy
+    heur = traj.pivot_table(
+        index=["episode", "step"], columns="policy", values="heuristic_sum_rate"
+    )
+    assert np.allclose(heur.to_numpy(), heur.to_numpy()[:, :1])
+    fly = summary.set_index("policy").loc["fly-to-cluster"]
+    assert fly.near_at_end == 1.0 and fly.delta_r > 0.5
+    assert (tmp_path / "out" / "summary.csv").is_file()
+
+
+def test_evaluate_refuses_bad_input_with_the_field(tmp_path):
+    exp = _experiment(tmp_path)
+    with pytest.raises(ConfigError, match="--start"):
+        evaluate(str(exp), str(tmp_path / "o"), start="1,2")
+    with pytest.raises(ConfigError, match="start"):
+        evaluate(str(exp), str(tmp_path / "o"), start="9999,0,100")  # outside the area
+    with pytest.raises(CheckpointError, match="iteration 3"):
+        evaluate(str(exp), str(tmp_path / "o"), iteration=3)
+    with pytest.raises(FileNotFoundError, match="no tune/"):
+        evaluate(str(tmp_path / "nowhere"), str(tmp_path / "o"))

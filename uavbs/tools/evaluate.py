@@ -1,0 +1,147 @@
+"""`uavbs evaluate`: a trained policy's mean-action episodes beside the reference policies.
+
+Loads a trial's checkpoint (the latest, or the one of `--iteration`), runs `--episodes` episodes
+from `--seed` (optionally every one from `--start x,y,h`), runs hover, fly-to-cluster and the
+RSS-only rule on the same draws, and writes `trajectories.parquet` (one row per policy, episode
+and step) and `summary.csv` (one row per policy: reward per slot, Δr, final distance, the share
+of episodes within 300 m at the end and the first slot within it).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+
+from uavbs.config import ConfigError, EnvConfig, TrialConfig, build
+from uavbs.learn.nets import GaussianPolicy
+from uavbs.sim.env import UAVBSVectorEnv
+from uavbs.system.checkpoint import CheckpointError, load_checkpoint
+from uavbs.system.evaluation import evaluate_reference, summarise
+from uavbs.system.sampler import env_dims, run_episodes
+from uavbs.system.schema import EVAL_EPISODE, STEP
+
+_CKPT = re.compile(r"^checkpoint_(\d{6})\.pt$")
+
+
+def find_checkpoints(path: str, trial: str | None, iteration: int | None) -> dict[str, Path]:
+    """{trial id: checkpoint file} under an experiment folder (its `tune/`), or the file given."""
+    p = Path(path)
+    if p.is_file():
+        return {p.parent.parent.name: p}
+    tune = p / "tune"
+    if not tune.is_dir():
+        raise FileNotFoundError(
+            f"{p}: neither a checkpoint file nor an experiment folder (no tune/)"
+        )
+    found: dict[str, Path] = {}
+    for trial_dir in sorted(d for d in tune.iterdir() if d.is_dir()):
+        if trial and trial not in trial_dir.name:
+            continue
+        files = {
+            int(m[1]): f for f in trial_dir.glob("checkpoint_*/*.pt") if (m := _CKPT.match(f.name))
+        }
+        if not files:
+            continue
+        it = max(files) if iteration is None else iteration
+        if it not in files:
+            raise CheckpointError(
+                f"{trial_dir}: no checkpoint of iteration {it} (has {sorted(files)})"
+            )
+        found[trial_dir.name] = files[it]
+    if not found:
+        raise FileNotFoundError(
+            f"{tune}: no trial checkpoint" + (f" matching {trial!r}" if trial else "")
+        )
+    return found
+
+
+def parse_start(text: str | None) -> tuple[float, float, float] | None:
+    if text is None:
+        return None
+    try:
+        x, y, h = (float(v) for v in text.split(","))
+    except ValueError:
+        raise ConfigError(f"--start: expected x,y,h in metres, got {text!r}") from None
+    return x, y, h
+
+
+def evaluate_checkpoint(
+    path: Path, episodes: int, seed: int, start: tuple[float, float, float] | None
+) -> tuple[TrialConfig, pd.DataFrame]:
+    """The checkpoint's policy (mean action) on `episodes` episodes: (its config, trajectories)."""
+    state = load_checkpoint(path)
+    cfg = TrialConfig.model_validate_json(state["config"])
+    env_cfg = (
+        cfg.env
+        if start is None
+        else build(EnvConfig, {**cfg.env.model_dump(), "start": start}, "--start")
+    )
+    env = UAVBSVectorEnv(episodes, config=env_cfg)
+    policy = GaussianPolicy(*env_dims(env), cfg.trpo)
+    try:
+        policy.load_state_dict(state["learner"]["policy"])
+    except (KeyError, RuntimeError) as err:
+        raise CheckpointError(f"{path}: its policy does not fit its own config ({err})") from None
+    policy.requires_grad_(False)
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return policy(torch.from_numpy(obs))[0].numpy()
+
+    return cfg.model_copy(update={"env": env_cfg}), run_episodes(env, seed, act).to_pandas()
+
+
+def evaluate(
+    path: str,
+    out: str,
+    trial: str | None = None,
+    iteration: int | None = None,
+    episodes: int = 20,
+    seed: int = 10_000,
+    start: str | None = None,
+) -> pd.DataFrame:
+    """Evaluate every matching trial and the references; write the parquet and CSV; the summary."""
+    where = parse_start(start)
+    frames, rows, refs_done = [], [], set()
+    for tid, file in find_checkpoints(path, trial, iteration).items():
+        cfg, traj = evaluate_checkpoint(file, episodes, seed, where)
+        frames.append(traj.assign(policy=f"trained ({tid})", trial_id=tid))
+        rows.append({"policy": f"trained ({tid})", "trial_id": tid, **summarise(traj)})
+        key = cfg.env.model_dump_json()
+        if key in refs_done:
+            continue
+        refs_done.add(key)
+        for name in ("hover", "fly-to-cluster", "run-and-tumble (RSS only)"):
+            ref = evaluate_reference(name, cfg.env, episodes, seed).to_pandas()
+            frames.append(ref.assign(policy=name, trial_id=tid))
+            rows.append({"policy": name, "trial_id": tid, **summarise(ref)})
+    outdir = Path(out)
+    outdir.mkdir(parents=True, exist_ok=True)
+    traj = pd.concat(frames, ignore_index=True).sort_values(["policy", EVAL_EPISODE, STEP])
+    summary = pd.DataFrame(rows)
+    for name, frame, write in (
+        ("trajectories.parquet", traj, lambda f, p: f.to_parquet(p, index=False)),
+        ("summary.csv", summary, lambda f, p: f.to_csv(p, index=False)),
+    ):
+        tmp = outdir / f".{name}.tmp"
+        write(frame, tmp)
+        os.replace(tmp, outdir / name)
+    return summary
+
+
+def summary_table(summary: pd.DataFrame) -> str:
+    lines = [
+        "| policy | reward / slot | Δr | final distance (m) | within 300 m at the end | first slot within |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for r in summary.itertuples():
+        lines.append(
+            f"| {r.policy} | {r.reward:.2f} | {r.delta_r:.3f} | {r.final_distance:.0f} | "
+            f"{r.near_at_end:.0%} | {r.first_near_slot:.0f} |"
+        )
+    return "\n".join(lines)
