@@ -72,6 +72,17 @@ class EnvConfig(_Frozen):
         1, ge=1, description="RSS vectors stacked; n > 1 also adds the last action"
     )
     observe_position: bool = Field(False, description="append the UAV's normalised (x, y, h)")
+    # --- action parameterisations (beyond the paper; SPEC §3) ---
+    action_map: Literal["affine", "cartesian"] = Field(
+        "affine",
+        description="affine: the paper's (speed, azimuth, polar) map; cartesian: velocity v_max·a in the "
+        "unit ball, 0 = hover, |a| > 1 penalised by |a| − 1",
+    )
+    squash: Literal["none", "tanh"] = Field(
+        "none",
+        description="tanh: the env executes tanh(u) of the raw action u (never outside the box, so no "
+        "action penalty); the policy's ratio and KL stay those of u, so TRPO is unchanged",
+    )
 
     @model_validator(mode="after")
     def _consistent(self) -> EnvConfig:

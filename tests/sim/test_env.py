@@ -238,3 +238,31 @@ def test_los_frequency_and_rss_statistics_match_the_model(radio):
             expect = base_db[k] - mu + fmean
             assert abs(sel.mean() - expect) < 4.5 * sd / math.sqrt(sel.size), (radio, k, is_los)
             assert sel.std() == pytest.approx(sd, rel=0.1)
+
+
+def test_cartesian_action_map_hovers_at_zero_and_penalises_outside_the_ball():
+    env = UAVBSVectorEnv(4, action_map="cartesian")
+    env.reset(seed=0, options={"uav_position": [0.0, 0.0, 100.0]})
+    a = np.array([[0, 0, 0], [0.5, 0, 0], [0, -1, 0], [2, 0, 0]], dtype=np.float64)
+    _, _, _, _, info = env.step(a)
+    np.testing.assert_allclose(
+        np.stack([info["x"], info["y"], info["h"]], 1),
+        [[0, 0, 100], [50, 0, 100], [0, -100, 100], [100, 0, 100]],
+    )
+    np.testing.assert_allclose(info["speed"], [0, 50, 100, 100])
+    np.testing.assert_allclose(info["speed_violation"], [0, 0, 0, 1])
+    np.testing.assert_allclose(info["angle_violation"], 0)
+
+
+def test_tanh_squash_executes_tanh_of_the_raw_action_without_penalty():
+    raw = np.array([[5.0, -0.3, 0.2], [-8.0, 0.0, 0.0]])
+    squashed = UAVBSVectorEnv(2, squash="tanh")
+    plain = UAVBSVectorEnv(2)
+    assert np.isinf(squashed.single_action_space.high).all()
+    for env in (squashed, plain):
+        env.reset(seed=3, options={"uav_position": [0.0, 0.0, 100.0]})
+    _, _, _, _, got = squashed.step(raw)
+    _, _, _, _, want = plain.step(np.tanh(raw))
+    for key in ("x", "y", "h", "speed", "reward"):
+        np.testing.assert_array_equal(got[key], want[key])
+    assert got["speed_violation"].max() == 0 and got["angle_violation"].max() == 0

@@ -143,7 +143,8 @@ class UAVBSVectorEnv(VectorEnv):
         self.single_observation_space = gym.spaces.Box(
             -np.inf, np.inf, (observation_size(cfg),), np.float32
         )
-        self.single_action_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
+        bound = np.inf if cfg.squash == "tanh" else 1.0  # tanh takes any raw action
+        self.single_action_space = gym.spaces.Box(-bound, bound, (3,), np.float32)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self.streams = EnvStreams(num_envs, cfg.num_users, self.radio, cfg.user_speed * cfg.dt)
@@ -302,11 +303,26 @@ class UAVBSVectorEnv(VectorEnv):
         return a
 
     def _fly(self, action: np.ndarray) -> Flight:
-        """Clip the action into [-1, 1], map it to a velocity, move and clip into the area (SPEC §3)."""
+        """Map the action to a velocity (`action_map`, after `squash`), move, clip into the area."""
         cfg = self.cfg
-        commanded = np.ascontiguousarray(
-            action.T
-        )  # [3, B]: numpy broadcasts faster over rows than columns
+        # [3, B]: numpy broadcasts faster over rows than over the columns of [B, 3]
+        commanded = np.ascontiguousarray(action.T)
+        if cfg.squash == "tanh":
+            commanded = np.tanh(commanded)
+        move = self._affine if cfg.action_map == "affine" else self._cartesian
+        executed, speed, speed_violation, angle_violation, target = move(commanded)
+        target += self.state.uav.T  # the next position before the clip into the area
+        uav = np.minimum(np.maximum(target, self._lo_col), self._hi_col)
+        outside_m = np.abs(target - uav)
+        boundary_violation = np.add(outside_m[0], outside_m[1])
+        boundary_violation += outside_m[2]
+        boundary_violation *= 1.0 / (cfg.v_max * cfg.dt)
+        return Flight(uav, executed, speed, speed_violation, angle_violation, boundary_violation)
+
+    def _affine(self, commanded: np.ndarray) -> tuple[np.ndarray, ...]:
+        """SPEC §3: clip into [-1, 1], penalise the overshoot, speed and angles by affine maps.
+        Returns (executed action, speed, speed and angle violations, displacement), [3, B] or [B]."""
+        cfg = self.cfg
         executed = np.minimum(np.maximum(commanded, -1.0), 1.0)
         overshoot = np.abs(commanded - executed)
         speed = executed[0] * (0.5 * (cfg.v_max - cfg.v_min)) + (
@@ -316,20 +332,22 @@ class UAVBSVectorEnv(VectorEnv):
             executed[1:] * self._angle_scale + self._angle_scale
         )  # azimuth [0, 2π], polar [0, π]
         sin, cos = np.sin(angles), np.cos(angles)
-        target = np.empty((3, self.num_envs))  # the next position before the clip into the area
-        np.multiply(sin[1], cos[0], out=target[0])
-        np.multiply(sin[1], sin[0], out=target[1])
-        target[2] = cos[1]
-        target *= speed * cfg.dt
-        target += self.state.uav.T
-        uav = np.minimum(np.maximum(target, self._lo_col), self._hi_col)
-        outside_m = np.abs(target - uav)
-        boundary_violation = np.add(outside_m[0], outside_m[1])
-        boundary_violation += outside_m[2]
-        boundary_violation *= 1.0 / (cfg.v_max * cfg.dt)
-        return Flight(
-            uav, executed, speed, overshoot[0], overshoot[1] + overshoot[2], boundary_violation
-        )
+        displacement = np.empty((3, self.num_envs))
+        np.multiply(sin[1], cos[0], out=displacement[0])
+        np.multiply(sin[1], sin[0], out=displacement[1])
+        displacement[2] = cos[1]
+        displacement *= speed * cfg.dt
+        return executed, speed, overshoot[0], overshoot[1] + overshoot[2], displacement
+
+    def _cartesian(self, commanded: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Velocity v_max·a in the unit ball (0 hovers); |a| > 1 flies at v_max along a and is
+        penalised by |a| − 1 (the speed violation; there are no angles to violate)."""
+        cfg = self.cfg
+        norm = np.sqrt(np.einsum("ij,ij->j", commanded, commanded))
+        executed = commanded / np.maximum(norm, 1.0)
+        speed = np.minimum(norm, 1.0) * cfg.v_max
+        displacement = executed * (cfg.v_max * cfg.dt)
+        return executed, speed, np.maximum(norm - 1.0, 0.0), np.zeros_like(norm), displacement
 
     def _move_users(self, draws: StepDraws) -> UserOffsets:
         """Each user takes its random step; one that leaves the disk is mirrored at the rim, r → 2R − r."""
