@@ -78,6 +78,18 @@ class EnvConfig(_Frozen):
         description="affine: the paper's (speed, azimuth, polar) map; cartesian: velocity v_max·a in the "
         "unit ball, 0 = hover, |a| > 1 penalised by |a| − 1",
     )
+    shaping_weight: float = Field(
+        0.0,
+        ge=0,
+        description="potential-based shaping of the learned reward, Φ = −w·distance/(v_max·Δt): γΦ(s′) − Φ(s) "
+        "is added (info['reward'] stays r1/r2; the policy still sees only RSS); 0 = off",
+    )
+    shaping_gamma: float = Field(
+        0.99,
+        gt=0,
+        le=1,
+        description="γ of the shaping term; must be trpo.gamma to keep the optimal policy",
+    )
     squash: Literal["none", "tanh"] = Field(
         "none",
         description="tanh: the env executes tanh(u) of the raw action u (never outside the box, so no "
@@ -250,6 +262,11 @@ class TrialConfig(_Sections):
             raise ValueError(
                 f"trpo.batch_size ({self.trpo.batch_size}) must be a positive multiple of the {envs} envs that "
                 "step in parallel (rollout.num_workers × num_envs_per_worker), so the batch splits exactly"
+            )
+        if self.env.shaping_weight > 0 and self.env.shaping_gamma != self.trpo.gamma:
+            raise ValueError(
+                f"env.shaping_gamma ({self.env.shaping_gamma}) must equal trpo.gamma ({self.trpo.gamma}): "
+                "potential-based shaping keeps the optimal policy only with the learner's discount"
             )
         steps, T = self.trpo.batch_size // envs, self.env.max_steps
         if steps % T and self.trpo.batch_size < T:

@@ -266,3 +266,23 @@ def test_tanh_squash_executes_tanh_of_the_raw_action_without_penalty():
     for key in ("x", "y", "h", "speed", "reward"):
         np.testing.assert_array_equal(got[key], want[key])
     assert got["speed_violation"].max() == 0 and got["angle_violation"].max() == 0
+
+
+def test_distance_shaping_is_potential_based_and_leaves_the_env_reward_alone():
+    kw = {"start": (0.0, 0.0, 100.0)}
+    shaped, plain = UAVBSVectorEnv(2, shaping_weight=2.0, **kw), UAVBSVectorEnv(2, **kw)
+    for env in (shaped, plain):
+        env.reset(seed=1)
+    a = np.array([[1.0, -0.75, 0.0], [-1.0, 0.0, 0.0]])  # full speed north-east; hover
+    _, r_s, _, _, info_s = shaped.step(a)
+    _, r_p, _, _, info_p = plain.step(a)
+    np.testing.assert_array_equal(info_s["reward"], r_p)  # the env's r1 is untouched
+    d0 = math.hypot(1500, 1500)
+    want = 2.0 / 100.0 * (d0 - 0.99 * info_s["distance"])  # γΦ(s′) − Φ(s), Φ = −w·d/(v_max·Δt)
+    np.testing.assert_allclose(r_s - r_p, want)
+    assert want[0] > want[1]  # flying at the cluster is worth more than hovering
+    np.testing.assert_array_equal(info_p["shaping"], 0.0)
+    with pytest.raises(Exception, match="shaping_gamma"):
+        from uavbs.config import TrialConfig
+
+        TrialConfig.model_validate({"env": {"shaping_weight": 1.0}, "trpo": {"gamma": 0.95}})

@@ -54,6 +54,7 @@ TELEMETRY_SCALARS = (
     "angle_violation",
     "boundary_violation",
     "reward",
+    "shaping",
 )
 TELEMETRY_PER_USER = ("rss_dbm", "rate", "los")
 
@@ -274,6 +275,7 @@ class UAVBSVectorEnv(VectorEnv):
         # written for few calls: views, in-place updates, and float32 buffers filled via `out=`.
         if self._needs_reset:
             raise RuntimeError("call reset() before step()")
+        before = self.state.uav[:, :2] - self._center  # for the shaping potential
         flight = self._fly(self._checked(actions))
         draws = self.streams.step_draws()
         users = self._move_users(draws)
@@ -282,6 +284,9 @@ class UAVBSVectorEnv(VectorEnv):
         reward = self._reward(flight, links)
         self._record(flight, links)
         info = self._telemetry(flight, uav_offset, links, reward)
+        info["shaping"] = self._shaping(before, info["distance"])
+        if self.cfg.shaping_weight > 0:
+            reward = reward + info["shaping"]  # what the agent learns from; info["reward"] is r1/r2
         obs = self._observe()
         terminated = np.zeros(self.num_envs, bool)
         truncated = self.state.t >= self.cfg.max_steps
@@ -424,6 +429,15 @@ class UAVBSVectorEnv(VectorEnv):
                 delta_a > 0, cfg.r1_violation_scale * total - cfg.penalty_coef * delta_a, total
             )
         return total - cfg.penalty_coef * delta_a
+
+    def _shaping(self, before: np.ndarray, distance: np.ndarray) -> np.ndarray:
+        """Potential-based shaping γ·Φ(s′) − Φ(s), Φ = −w·distance / (v_max·Δt) (Ng et al. 1999:
+        the optimal policy is kept when γ is the learner's); zeros when `shaping_weight` is 0."""
+        cfg = self.cfg
+        if cfg.shaping_weight == 0:
+            return np.zeros(self.num_envs)
+        scale = cfg.shaping_weight / (cfg.v_max * cfg.dt)
+        return scale * (np.hypot(before[:, 0], before[:, 1]) - cfg.shaping_gamma * distance)
 
     def _record(self, flight: Flight, links: Slot) -> None:
         """The state's clock, last action and RSS history."""

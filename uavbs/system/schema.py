@@ -157,7 +157,11 @@ def batch_means(batches: list[pa.RecordBatch]) -> dict[str, float]:
     """SPEC §4 means over the batch (of the steps that report each quantity), the reward mean and
     the finished episodes' mean return."""
     table = pa.Table.from_batches(batches)
-    out: dict[str, float] = {"reward": float(np.mean(table.column(REWARD).to_numpy()))}
+    reward = table.column(REWARD).to_numpy()
+    shaping = table.column("shaping").to_numpy(zero_copy_only=False)
+    if np.isfinite(shaping).all() and shaping.any():  # the env's own reward, without the shaping
+        reward = reward - shaping
+    out: dict[str, float] = {"reward": float(np.mean(reward))}
     for name in TELEMETRY:
         values = table.column(name).to_numpy(zero_copy_only=False)
         out[name] = _mean(
