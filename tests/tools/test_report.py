@@ -136,7 +136,7 @@ def test_one_seed_per_group_gives_no_verdict(tmp_path):
 
 
 def test_zero_spread_gives_no_verdict():
-    from uavbs.tools.report import GroupStat, _compare
+    from uavbs.tools.claims import GroupStat, _compare
 
     same = GroupStat(5.0, 0.0, 3)
     text, verdict = _compare(GroupStat(6.0, 0.0, 3), same, ">")

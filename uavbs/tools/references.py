@@ -13,7 +13,8 @@ import pandas as pd
 from uavbs.config import EnvConfig, TrialConfig
 from uavbs.system.evaluation import evaluate_reference, reference_table, share_of_the_way
 
-Key = tuple[str, str, str]  # (experiment, radio, reward function)
+GROUP = ("experiment", "radio", "reward_fn")  # the columns that make a curve
+Key = tuple[str, str, str]  # a group: (experiment, radio, reward function)
 HOVER, FLY_TO = "hover", "fly-to-cluster"
 STYLES = {HOVER: ":", FLY_TO: "--", "run-and-tumble (RSS only)": "-."}
 

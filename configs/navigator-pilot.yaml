@@ -1,0 +1,29 @@
+# Beyond the paper (#15), a pilot: which of memory (RSS history) and distance shaping lets an
+# RSS-only agent find the cluster? Squashed Cartesian actions (0 hovers, no overshoot trap),
+# sb3's algorithmic choices and the speed set; 150 iterations (1.5 M steps), high-rise r1, one seed.
+name: navigator-pilot
+env:
+  radio: high-rise
+  reward: r1
+  action_map: cartesian
+  squash: tanh
+trpo:
+  iterations: 150
+  batch_size: 10000
+  fvp_fraction: 0.1
+  fvp_matmul: bfloat16
+  value_matmul: bfloat16
+  value_target: lambda_returns
+  log_std: parameter
+  init: orthogonal
+rollout:
+  num_workers: 1
+  num_envs_per_worker: 20
+evaluation:
+  eval_every: 50
+  episodes: 4
+checkpoint:
+  checkpoint_every: 25
+grid:
+  env.history: [1, 16]
+  env.shaping_weight: [0.0, 1.0]

@@ -1,0 +1,168 @@
+"""The report's figures: the paper's Figs. 1 and 2, TRPO diagnostics and the trajectories.
+
+Curves are grouped by (experiment, radio, reward function): the mean over seeds per iteration with
+a ±1 std band; every legend says how many trials and iterations it holds. The reference policies
+are drawn as lines (`uavbs.tools.references`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import pandas as pd
+
+from uavbs.tools import references
+from uavbs.tools.references import GROUP
+
+FIG1 = (
+    ("reward", "average reward", ""),
+    ("speed_violation", "speed violation", ""),
+    ("boundary_violation", "boundary violation", ""),
+    ("log_sum_snr", "log10 Σ rss/σ²", ""),
+)
+FIG2 = (
+    ("speed", "speed", "m/s"),
+    ("h", "height", "m"),
+    ("distance", "distance to cluster centre", "m"),
+    ("delta_r", "Δr = rate / heuristic rate", ""),
+)
+DIAG = (
+    ("trpo_kl", "mean KL of the accepted step", ""),
+    ("trpo_accepted", "line search accepted", "fraction"),
+    ("trpo_entropy", "policy entropy", "nats"),
+    ("trpo_explained_variance", "explained variance of V", ""),
+)
+
+
+def _label(key: tuple, frame: pd.DataFrame) -> str:
+    n = frame.trial_id.nunique()
+    its = frame.groupby("trial_id").iteration.max()
+    span = f"{its.min()}" if its.min() == its.max() else f"{its.min()}–{its.max()}"
+    return f"{key[1]} {key[2]} ({n} trials, {span} it.)"
+
+
+def _curves(ax: plt.Axes, m: pd.DataFrame, metric: str, smooth: int, colors: dict) -> None:
+    for key, g in m.groupby(list(GROUP)):
+        per_trial = g.pivot_table(index="iteration", columns="trial_id", values=metric).astype(
+            float
+        )
+        if smooth > 1:
+            per_trial = per_trial.rolling(smooth, min_periods=1).mean()
+        mean, std = per_trial.mean(axis=1), per_trial.std(axis=1).fillna(0.0)
+        c = colors[key]
+        ax.plot(mean.index, mean.values, color=c, lw=1.4, label=_label(key, g))
+        ax.fill_between(
+            mean.index, (mean - std).values, (mean + std).values, color=c, alpha=0.2, lw=0
+        )
+
+
+def _figure(
+    m: pd.DataFrame,
+    panels: tuple,
+    title: str,
+    path: Path,
+    smooth: int,
+    colors: dict,
+    refs: dict | None = None,
+) -> None:
+    """Four panels of per-iteration curves; `refs` adds each group's reference policies as lines."""
+    fig, axes = plt.subplots(1, 4, figsize=(17, 3.6))
+    for ax, (metric, name, unit), letter in zip(axes, panels, "abcd", strict=True):
+        if metric in m:
+            _curves(ax, m, metric, smooth, colors)
+        if refs:
+            references.draw_lines(ax, refs, metric, colors)
+        ax.set_title(f"({letter}) {name}", fontsize=10)
+        ax.set_xlabel("iteration")
+        ax.set_ylabel(f"{name} ({unit})" if unit else name, fontsize=9)
+        ax.grid(alpha=0.3)
+    if axes[0].get_legend_handles_labels()[0]:  # no curve: no legend
+        axes[0].legend(fontsize=7, loc="best")
+    if refs:
+        references.style_legend(axes[-1])
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _trajectory_figure(
+    t: pd.DataFrame,
+    path: Path,
+    colors: dict,
+    ref_paths: dict | None = None,
+    area: float = 2000.0,
+    center: tuple[float, float] = (1500.0, 1500.0),
+    radius: float = 100.0,
+) -> None:
+    groups = list(t.groupby(list(GROUP)))
+    fig, axes = plt.subplots(
+        2, len(groups), figsize=(max(4.2 * len(groups), 6.5), 7.6), squeeze=False
+    )
+    for col, (key, g) in enumerate(groups):
+        last = g[g.iteration == g.iteration.max()]
+        top, side = axes[0, col], axes[1, col]
+        top.add_patch(
+            plt.Rectangle((-area, -area), 2 * area, 2 * area, fill=False, ls="--", color="grey")
+        )
+        top.add_patch(plt.Circle(center, radius, color="tab:green", alpha=0.35))
+        for (_, _), ep in last.groupby(["trial_id", "episode"]):
+            ep = ep.sort_values("step")
+            top.plot(ep.x, ep.y, color=colors[key], lw=0.8, alpha=0.7)
+            top.plot(ep.x.iloc[0], ep.y.iloc[0], "o", color=colors[key], ms=3)
+            side.plot(ep.step, ep.h, color=colors[key], lw=0.8, alpha=0.7)
+        for name, frame in (ref_paths or {}).get(key, {}).items():  # from the same starts
+            style = references.STYLES[name]
+            for _, ep in frame[frame.episode.isin(last.episode.unique())].groupby("episode"):
+                ep = ep.sort_values("step")
+                top.plot(ep.x, ep.y, color="dimgrey", ls=style, lw=0.8)
+                side.plot(ep.step, ep.h, color="dimgrey", ls=style, lw=0.8)
+        top.set_xlim(-area * 1.05, area * 1.05)
+        top.set_ylim(-area * 1.05, area * 1.05)
+        top.set_aspect("equal")
+        top.set_title(f"{key[1]} {key[2]}: iteration {int(last.iteration.max())}", fontsize=9)
+        top.set_xlabel("x (m)")
+        top.set_ylabel("y (m)")
+        side.set_xlabel("slot")
+        side.set_ylabel("height (m)")
+        side.set_ylim(30, 160)
+        side.grid(alpha=0.3)
+    fig.suptitle(
+        "evaluation episodes (mean action): top-down path (cluster in green) and height\ngrey: "
+        "fly to the cluster (dashed) and the RSS rule (dash-dot) from the same starts",
+        fontsize=10,
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def experiment_figures(
+    m: pd.DataFrame,
+    t: pd.DataFrame,
+    exp: str,
+    outdir: Path,
+    smooth: int,
+    colors: dict,
+    ref_tables: dict,
+    envs: dict,
+) -> None:
+    """Figs. 1 and 2 (with the reference policies), the TRPO diagnostics and the trajectories."""
+    me = m[m.experiment == exp]
+    refs = {k: v for k, v in ref_tables.items() if k[0] == exp}
+    for panels, name, what in (
+        (FIG1, "fig1", "Fig. 1 — reward, violations, RSS"),
+        (FIG2, "fig2", "Fig. 2 — speed, height, distance, Δr"),
+    ):
+        title = f"{exp}: {what} (mean ± 1 std over seeds; lines: reference policies)"
+        _figure(me, panels, title, outdir / f"{exp}-{name}.png", smooth, colors, refs)
+    _figure(me, DIAG, f"{exp}: TRPO diagnostics", outdir / f"{exp}-trpo.png", smooth, colors)
+    te = t[t.experiment == exp] if not t.empty else t
+    if not te.empty:
+        n = int(te.episode.max()) + 1
+        paths = {key: references.trajectories(envs[key][0], n, envs[key][1]) for key in refs}
+        _trajectory_figure(te, outdir / f"{exp}-trajectories.png", colors, paths)
