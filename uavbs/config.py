@@ -72,6 +72,11 @@ class EnvConfig(_Frozen):
         1, ge=1, description="RSS vectors stacked; n > 1 also adds the last action"
     )
     observe_position: bool = Field(False, description="append the UAV's normalised (x, y, h)")
+    critic_position: bool = Field(
+        False,
+        description="append the UAV's normalised (x, y, h) for the value net only (a privileged critic in "
+        "training); the policy still sees only the RSS part",
+    )
     # --- action parameterisations (beyond the paper; SPEC §3) ---
     action_map: Literal["affine", "cartesian"] = Field(
         "affine",
@@ -108,6 +113,10 @@ class EnvConfig(_Frozen):
             raise ValueError(
                 f"cluster_center {self.cluster_center} with cluster_radius {self.cluster_radius} "
                 f"lies outside the search area [-{L}, {L}]^2"
+            )
+        if self.critic_position and self.observe_position:
+            raise ValueError(
+                "critic_position: the policy already sees the position (observe_position)"
             )
         if self.start != "random":
             x, y, h = self.start

@@ -162,3 +162,28 @@ def test_the_default_layout_is_whole_episodes_and_others_cover_every_phase():
     assert np.isfinite(returns).sum() == 2 + 9
     with pytest.raises(ValueError, match="every phase"):
         run(envs=10, steps=2, iterations=1)  # N = 20 < T = 50: cannot cover an episode
+
+
+def test_a_privileged_critic_sees_the_position_and_the_policy_does_not():
+    from uavbs.config import TrialConfig
+    from uavbs.system.local_trial import LocalTrainer
+
+    cfg = TrialConfig.model_validate(
+        {
+            "env": {"max_steps": 20, "critic_position": True},
+            "rollout": {"num_envs_per_worker": 4},
+            "trpo": {"batch_size": 80, "hidden_sizes": [8], "value_minibatch": 40},
+        }
+    )
+    trainer = LocalTrainer(cfg)
+    s, learner = trainer.samplers[0], trainer.learner
+    assert (s.obs_dim, s.policy_dim) == (13, 10)
+    assert learner.policy.trunk[0].in_features == 10 and learner.value.trunk[0].in_features == 13
+    obs = s.obs.copy()
+    moved = obs.copy()
+    moved[:, -3:] += 0.5  # another position: the policy's action does not change
+    np.testing.assert_array_equal(s.act(obs, True)[0], s.act(moved, True)[0])
+    row = trainer.iterate()
+    assert row["iteration"] == 1 and np.isfinite(row["trpo_value_loss_after"])
+    with pytest.raises(ValueError, match="already sees the position"):
+        EnvConfig(critic_position=True, observe_position=True)

@@ -38,7 +38,7 @@ class _Trunk(NamedTuple):
 def _trunk(policy: GaussianPolicy, obs: torch.Tensor, low: torch.dtype | None) -> _Trunk:
     linears = [m for m in policy.trunk if isinstance(m, torch.nn.Linear)]
     act = next(m for m in policy.trunk if not isinstance(m, torch.nn.Linear))
-    hs = [obs]
+    hs = [policy.policy_input(obs)]
     for lin in linears:
         hs.append(act(lin(hs[-1])))
     tanh = isinstance(act, torch.nn.Tanh)

@@ -40,11 +40,14 @@ class FreeLogStd(nn.Module):
 class GaussianPolicy(nn.Module):
     """Diagonal Gaussian π(a|s) = N(μ(s), diag σ(s)²): a shared trunk, a mean head and a
     log-std head, clamped to [log_std_min, log_std_max]. The log-std head is a linear layer
-    on the trunk (`log_std: state`, the paper's) or a free vector (`log_std: parameter`)."""
+    on the trunk (`log_std: state`, the paper's) or a free vector (`log_std: parameter`).
+    `input_dim` < `obs_dim`: the policy sees only the observation's first `input_dim` values
+    (the rest is for a privileged critic, `env.critic_position`)."""
 
-    def __init__(self, obs_dim: int, act_dim: int, cfg: TRPOConfig):
+    def __init__(self, obs_dim: int, act_dim: int, cfg: TRPOConfig, input_dim: int | None = None):
         super().__init__()
-        self.trunk = mlp([obs_dim, *cfg.hidden_sizes], cfg.activation)
+        self.input_dim = input_dim or obs_dim
+        self.trunk = mlp([self.input_dim, *cfg.hidden_sizes], cfg.activation)
         self.mean = nn.Linear(cfg.hidden_sizes[-1], act_dim)
         self.log_std: nn.Module = (
             nn.Linear(cfg.hidden_sizes[-1], act_dim)
@@ -60,8 +63,11 @@ class GaussianPolicy(nn.Module):
                 nn.init.normal_(head.weight, std=0.01)
             nn.init.zeros_(head.bias)
 
+    def policy_input(self, obs: torch.Tensor) -> torch.Tensor:
+        return obs if obs.shape[-1] == self.input_dim else obs[..., : self.input_dim]
+
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        z = self.trunk(obs)
+        z = self.trunk(self.policy_input(obs))
         return self.mean(z), self.log_std(z).clamp(self.log_std_min, self.log_std_max)
 
 

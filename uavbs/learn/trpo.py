@@ -60,11 +60,18 @@ class TRPOLearner:
     `version` counts the accepted updates: the weights' version that samplers are told.
     """
 
-    def __init__(self, obs_dim: int, act_dim: int, cfg: TRPOConfig, seed: int = 0):
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        cfg: TRPOConfig,
+        seed: int = 0,
+        policy_dim: int | None = None,
+    ):
         torch.manual_seed(seed)
         self.cfg = cfg
         self.version = 0
-        self.policy = GaussianPolicy(obs_dim, act_dim, cfg)
+        self.policy = GaussianPolicy(obs_dim, act_dim, cfg, policy_dim)
         self.value = ValueNet(obs_dim, cfg)
         self.value_opt = torch.optim.Adam(self.value.parameters(), lr=cfg.value_lr, fused=True)
         self.generator = torch.Generator().manual_seed(

@@ -112,9 +112,15 @@ def users_in_disk(
     return np.asarray(center) + np.stack([rad * np.cos(ang), rad * np.sin(ang)], -1)
 
 
-def observation_size(cfg: EnvConfig) -> int:
+def policy_observation_size(cfg: EnvConfig) -> int:
+    """What the policy sees: the RSS history, the last action (n > 1), the position (if observed)."""
     n, k = cfg.history, cfg.num_users
     return n * k + (3 if n > 1 else 0) + (3 if cfg.observe_position else 0)
+
+
+def observation_size(cfg: EnvConfig) -> int:
+    """The policy's part and, with `critic_position`, the position for the critic only (last)."""
+    return policy_observation_size(cfg) + (3 if cfg.critic_position else 0)
 
 
 class UAVBSVectorEnv(VectorEnv):
@@ -141,6 +147,7 @@ class UAVBSVectorEnv(VectorEnv):
         self._angle_scale = np.array(
             [[math.pi], [math.pi / 2]]
         )  # action → (azimuth, polar) − offset
+        self.policy_observation_size = policy_observation_size(cfg)
         self.single_observation_space = gym.spaces.Box(
             -np.inf, np.inf, (observation_size(cfg),), np.float32
         )
@@ -496,7 +503,7 @@ class UAVBSVectorEnv(VectorEnv):
         parts = [s.rss_hist.reshape(self.num_envs, -1)]
         if cfg.history > 1:
             parts.append(s.last_action)
-        if cfg.observe_position:
+        if cfg.observe_position or cfg.critic_position:
             parts.append(2.0 * (s.uav - self._lo) / (self._hi - self._lo) - 1.0)
         if len(parts) == 1:
             return parts[0].copy()
@@ -512,6 +519,7 @@ class UAVBSEnv(gym.Env):
         self._vec = UAVBSVectorEnv(1, _autoreset=False, **kwargs)
         self.cfg = self._vec.cfg
         self.observation_space = self._vec.single_observation_space
+        self.policy_observation_size = self._vec.policy_observation_size
         self.action_space = self._vec.single_action_space
 
     def reset(

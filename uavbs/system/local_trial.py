@@ -49,7 +49,7 @@ class LocalTrainer:
         n, e = cfg.rollout.num_workers, cfg.rollout.num_envs_per_worker
         self.samplers = [Sampler.for_worker(cfg, w) for w in range(n)]
         s0 = self.samplers[0]
-        self.learner = TRPOLearner(s0.obs_dim, s0.act_dim, cfg.trpo, seed=cfg.seed)
+        self.learner = TRPOLearner(s0.obs_dim, s0.act_dim, cfg.trpo, cfg.seed, s0.policy_dim)
         self.steps = split_batch(cfg.trpo.batch_size, n, e)
         self.iteration = 0
         for s in self.samplers:

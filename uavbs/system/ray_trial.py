@@ -59,8 +59,8 @@ class RolloutWorker:
     def stream_seed(self) -> int:
         return worker_seed(self.cfg.seed, self.index, self.restarts)
 
-    def dims(self) -> tuple[int, int]:
-        return self.sampler.obs_dim, self.sampler.act_dim
+    def dims(self) -> tuple[int, int, int]:
+        return self.sampler.obs_dim, self.sampler.act_dim, self.sampler.policy_dim
 
     def pid(self) -> int:
         return os.getpid()
@@ -93,10 +93,10 @@ class RolloutWorker:
 class LearnerActor:
     """Holds both nets and the optimiser; turns record batches into a TRPO update."""
 
-    def __init__(self, cfg_json: str, obs_dim: int, act_dim: int):
+    def __init__(self, cfg_json: str, obs_dim: int, act_dim: int, policy_dim: int):
         torch.set_num_threads(1)
         cfg = TrialConfig.model_validate_json(cfg_json)
-        self.learner = TRPOLearner(obs_dim, act_dim, cfg.trpo, seed=cfg.seed)
+        self.learner = TRPOLearner(obs_dim, act_dim, cfg.trpo, cfg.seed, policy_dim)
         self._weights_ref: list[ray.ObjectRef] = [ray.put(self.learner.policy_state())]
 
     def weights(self) -> tuple[int, list[ray.ObjectRef]]:
@@ -164,9 +164,9 @@ class RayTrial:
             self.slots, ray.get([s.actor.boot.remote() for s in self.slots]), strict=True
         ):
             slot.boot_id = boot
-        obs_dim, act_dim = ray.get(self.slots[0].actor.dims.remote())
+        dims = ray.get(self.slots[0].actor.dims.remote())  # observation, action, policy input
         self.learner = ray.remote(num_cpus=learner_actor_cpus(cfg))(LearnerActor).remote(
-            cfg_json, obs_dim, act_dim
+            cfg_json, *dims
         )
         self.steps = split_batch(cfg.trpo.batch_size, n, cfg.rollout.num_envs_per_worker)
         self.iteration = 0

@@ -35,11 +35,13 @@ def make_vector_env(env_id: str, env_cfg: EnvConfig, num_envs: int) -> gym.vecto
     )
 
 
-def env_dims(env: gym.vector.VectorEnv) -> tuple[int, int]:
+def env_dims(env: gym.vector.VectorEnv) -> tuple[int, int, int]:
+    """(observation size, action size, the part of the observation the policy sees)."""
     obs_space, act_space = env.single_observation_space, env.single_action_space
     if not isinstance(act_space, gym.spaces.Box):
         raise ValueError(f"rollout.env_id: TRPO here needs a Box action space, got {act_space}")
-    return int(np.prod(obs_space.shape)), int(np.prod(act_space.shape))
+    obs_dim = int(np.prod(obs_space.shape))
+    return obs_dim, int(np.prod(act_space.shape)), getattr(env, "policy_observation_size", obs_dim)
 
 
 def telemetry_values(info: dict[str, Any], name: str, num_envs: int | None = None) -> np.ndarray:
@@ -97,8 +99,8 @@ class Sampler:
     ):
         torch.set_num_threads(1)
         self.env = make_vector_env(env_id, env_cfg, num_envs)
-        self.obs_dim, self.act_dim = env_dims(self.env)
-        self.policy = GaussianPolicy(self.obs_dim, self.act_dim, trpo_cfg)
+        self.obs_dim, self.act_dim, self.policy_dim = env_dims(self.env)
+        self.policy = GaussianPolicy(self.obs_dim, self.act_dim, trpo_cfg, self.policy_dim)
         self.policy.requires_grad_(False)
         self.version = -1
         self.env_id, self.env_cfg = env_id, env_cfg

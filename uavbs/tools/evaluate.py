@@ -82,7 +82,8 @@ def evaluate_checkpoint(
         else build(EnvConfig, {**cfg.env.model_dump(), "start": start}, "--start")
     )
     env = UAVBSVectorEnv(episodes, config=env_cfg)
-    policy = GaussianPolicy(*env_dims(env), cfg.trpo)
+    obs_dim, act_dim, policy_dim = env_dims(env)
+    policy = GaussianPolicy(obs_dim, act_dim, cfg.trpo, policy_dim)
     try:
         policy.load_state_dict(state["learner"]["policy"])
     except (KeyError, RuntimeError) as err:
