@@ -282,7 +282,8 @@ class UAVBSVectorEnv(VectorEnv):
         # written for few calls: views, in-place updates, and float32 buffers filled via `out=`.
         if self._needs_reset:
             raise RuntimeError("call reset() before step()")
-        before = self.state.uav[:, :2] - self._center  # for the shaping potential
+        shaped = self.cfg.shaping_weight > 0
+        before = self.state.uav[:, :2] - self._center if shaped else None  # for the potential
         flight = self._fly(self._checked(actions))
         draws = self.streams.step_draws()
         users = self._move_users(draws)
@@ -291,8 +292,10 @@ class UAVBSVectorEnv(VectorEnv):
         reward = self._reward(flight, links)
         self._record(flight, links)
         info = self._telemetry(flight, uav_offset, links, reward)
-        info["shaping"] = self._shaping(before, info["distance"])
-        if self.cfg.shaping_weight > 0:
+        info["shaping"] = (
+            self._shaping(before, info["distance"]) if shaped else np.zeros(self.num_envs)
+        )
+        if shaped:
             reward = reward + info["shaping"]  # what the agent learns from; info["reward"] is r1/r2
         obs = self._observe()
         terminated = np.zeros(self.num_envs, bool)
@@ -439,10 +442,8 @@ class UAVBSVectorEnv(VectorEnv):
 
     def _shaping(self, before: np.ndarray, distance: np.ndarray) -> np.ndarray:
         """Potential-based shaping γ·Φ(s′) − Φ(s), Φ = −w·distance / (v_max·Δt) (Ng et al. 1999:
-        the optimal policy is kept when γ is the learner's); zeros when `shaping_weight` is 0."""
+        the optimal policy is kept when γ is the learner's)."""
         cfg = self.cfg
-        if cfg.shaping_weight == 0:
-            return np.zeros(self.num_envs)
         scale = cfg.shaping_weight / (cfg.v_max * cfg.dt)
         return scale * (np.hypot(before[:, 0], before[:, 1]) - cfg.shaping_gamma * distance)
 
