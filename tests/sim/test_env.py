@@ -8,7 +8,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import uavbs  # noqa: F401  (registers the env)
-from uavbs.config import ConfigError
+from uavbs.config import ConfigError, EnvConfig
 from uavbs.sim.env import TELEMETRY_PER_USER, TELEMETRY_SCALARS, UAVBSEnv, UAVBSVectorEnv
 from uavbs.sim.radio import (
     RadioParams,
@@ -286,3 +286,20 @@ def test_distance_shaping_is_potential_based_and_leaves_the_env_reward_alone():
         from uavbs.config import TrialConfig
 
         TrialConfig.model_validate({"env": {"shaping_weight": 1.0}, "trpo": {"gamma": 0.95}})
+
+
+@pytest.mark.parametrize("action_map", ["affine", "cartesian"])
+@pytest.mark.parametrize("squash", ["none", "tanh"])
+def test_reference_policies_fly_the_same_in_every_action_parameterisation(action_map, squash):
+    from uavbs.sim.policies import REFERENCES
+    from uavbs.system.evaluation import evaluate_reference, summarise
+
+    base = {
+        name: summarise(evaluate_reference(name, EnvConfig(), 4, 3).to_pandas())
+        for name in REFERENCES
+    }
+    cfg = EnvConfig(action_map=action_map, squash=squash)
+    for name in REFERENCES:
+        got = summarise(evaluate_reference(name, cfg, 4, 3).to_pandas())
+        assert got["final_distance"] == pytest.approx(base[name]["final_distance"], abs=1.0), name
+        assert got["delta_r"] == pytest.approx(base[name]["delta_r"], abs=1e-3), name

@@ -30,8 +30,20 @@ class ReferencePolicy(Protocol):
 
 
 def velocity_to_action(velocity: np.ndarray, cfg: EnvConfig) -> np.ndarray:
-    """The action whose affine map (SPEC §3) executes `velocity` [B, 3] (m/s), its speed clipped
-    into [v_min, v_max]: speed, azimuth φ = atan2(v_y, v_x) and polar θ = acos(v_z / |v|)."""
+    """The action that executes `velocity` [B, 3] (m/s), its speed clipped into [v_min, v_max],
+    in the env's parameterisation: `action_map` affine (SPEC §3: speed, azimuth φ = atan2(v_y, v_x),
+    polar θ = acos(v_z / |v|)) or cartesian (v / v_max), then atanh of it under `squash: tanh`."""
+    if cfg.action_map == "affine":
+        action = _affine_action(velocity, cfg)
+    else:
+        speed = np.linalg.norm(velocity, axis=1, keepdims=True)
+        action = velocity * (np.minimum(speed, cfg.v_max) / np.maximum(speed, 1e-12) / cfg.v_max)
+    if cfg.squash == "tanh":
+        action = np.arctanh(np.clip(action, -1 + 1e-7, 1 - 1e-7))
+    return action
+
+
+def _affine_action(velocity: np.ndarray, cfg: EnvConfig) -> np.ndarray:
     speed = np.linalg.norm(velocity, axis=1)
     clipped = np.clip(speed, cfg.v_min, cfg.v_max)
     azimuth = np.mod(np.arctan2(velocity[:, 1], velocity[:, 0]), 2 * math.pi)
@@ -53,9 +65,11 @@ class HoverPolicy:
         pass
 
     def act(self, obs: np.ndarray, env: UAVBSVectorEnv) -> np.ndarray:
-        actions = np.zeros((obs.shape[0], 3))
-        actions[:, 0] = -1.0
-        return actions
+        if env.cfg.action_map == "affine" and env.cfg.squash == "none":
+            actions = np.zeros((obs.shape[0], 3))
+            actions[:, 0] = -1.0  # SPEC §3's hover: speed v_min
+            return actions
+        return velocity_to_action(np.zeros((obs.shape[0], 3)), env.cfg)
 
 
 class FlyToClusterPolicy:
@@ -123,9 +137,7 @@ class RunAndTumblePolicy:
         velocity = np.stack(
             [speed * np.cos(self.heading), speed * np.sin(self.heading), np.zeros_like(speed)], 1
         )
-        actions = velocity_to_action(velocity, cfg)
-        actions[:, 2] = 0.0  # level flight: polar π/2
-        return actions
+        return velocity_to_action(velocity, cfg)  # level flight: v_z = 0
 
 
 REFERENCES: dict[str, type] = {
