@@ -264,7 +264,7 @@ def run_episodes(
     env: gym.vector.VectorEnv, seed: int, act: Callable[[np.ndarray], np.ndarray]
 ) -> pa.RecordBatch:
     """One episode in each of `env`'s envs, seeded `seed …`, actions from `act(obs)`: one row
-    per step with the SPEC §4 scalars. The env's draws do not depend on the actions, so any two
+    per step with the SPEC §4 scalars and the env's own (unshaped) reward. The env's draws do not depend on the actions, so any two
     policies run from the same seed meet the same users, shadowing and fading."""
     episodes = env.num_envs
     obs, _ = env.reset(seed=seed)
@@ -276,6 +276,8 @@ def run_episodes(
     while alive.any():
         obs, reward, term, trunc, info = env.step(act(obs))
         obs = np.asarray(obs, np.float32).reshape(episodes, -1)
+        if "shaping" in info:  # the env's own reward, not the shaped one the agent learns from
+            reward = np.asarray(reward) - info["shaping"]
         returns += reward * alive
         idx = np.flatnonzero(alive)
         rows[schema.EVAL_EPISODE].append(idx)
