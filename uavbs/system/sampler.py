@@ -264,8 +264,9 @@ def run_episodes(
     env: gym.vector.VectorEnv, seed: int, act: Callable[[np.ndarray], np.ndarray]
 ) -> pa.RecordBatch:
     """One episode in each of `env`'s envs, seeded `seed …`, actions from `act(obs)`: one row
-    per step with the SPEC §4 scalars and the env's own (unshaped) reward. The env's draws do not depend on the actions, so any two
-    policies run from the same seed meet the same users, shadowing and fading."""
+    per step with the SPEC §4 scalars and the env's own (unshaped) reward. The env's draws do not
+    depend on the actions, so any two policies run from the same seed meet the same users,
+    shadowing and fading."""
     episodes = env.num_envs
     obs, _ = env.reset(seed=seed)
     obs = np.asarray(obs, np.float32).reshape(episodes, -1)
