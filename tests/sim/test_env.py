@@ -303,3 +303,13 @@ def test_reference_policies_fly_the_same_in_every_action_parameterisation(action
         got = summarise(evaluate_reference(name, cfg, 4, 3).to_pandas())
         assert got["final_distance"] == pytest.approx(base[name]["final_distance"], abs=1.0), name
         assert got["delta_r"] == pytest.approx(base[name]["delta_r"], abs=1e-3), name
+
+
+def test_the_rss_rule_reads_the_newest_rss_whatever_else_the_observation_holds():
+    from uavbs.system.evaluation import evaluate_reference, summarise
+
+    name = "run-and-tumble (RSS only)"
+    base = summarise(evaluate_reference(name, EnvConfig(), 4, 3).to_pandas())
+    for extra in ({"history": 4}, {"observe_position": True}, {"critic_position": True}):
+        got = summarise(evaluate_reference(name, EnvConfig(**extra), 4, 3).to_pandas())
+        assert got["final_distance"] == pytest.approx(base["final_distance"]), extra

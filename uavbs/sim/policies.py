@@ -124,7 +124,8 @@ class RunAndTumblePolicy:
 
     def act(self, obs: np.ndarray, env: UAVBSVectorEnv) -> np.ndarray:
         cfg = env.cfg
-        level = obs[:, -cfg.num_users :].mean(axis=1)  # this slot's RSS, normalised
+        k = cfg.num_users  # the newest RSS vector: the last of the history, before any extras
+        level = obs[:, (cfg.history - 1) * k : cfg.history * k].mean(axis=1)
         self.acc += level
         self.count += 1
         if self.count == self.window:
