@@ -169,6 +169,8 @@ class UAVBSVectorEnv(VectorEnv):
         self._h_both = np.empty((2, num_envs, 1), np.float32)  # their heights
         # what is summed over the users, in one einsum: both rates, the uplink SNR in dB and linear
         self._per_user = np.empty((4, num_envs, k), np.float32)
+        self._no_shaping = np.zeros(num_envs)
+        self._no_shaping.flags.writeable = False  # shared by every step's info
         self._needs_reset = True
 
     # ------------------------------------------------------------------ reset
@@ -292,9 +294,7 @@ class UAVBSVectorEnv(VectorEnv):
         reward = self._reward(flight, links)
         self._record(flight, links)
         info = self._telemetry(flight, uav_offset, links, reward)
-        info["shaping"] = (
-            self._shaping(before, info["distance"]) if shaped else np.zeros(self.num_envs)
-        )
+        info["shaping"] = self._shaping(before, info["distance"]) if shaped else self._no_shaping
         if shaped:
             reward = reward + info["shaping"]  # what the agent learns from; info["reward"] is r1/r2
         obs = self._observe()
