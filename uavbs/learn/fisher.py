@@ -80,14 +80,6 @@ def _trunk_backward(t: _Trunk, g_h: torch.Tensor, grads: dict[int, torch.Tensor]
                 g_h = g_z @ lin.weight
 
 
-def _head_tangent(
-    m: torch.nn.Module, h: torch.Tensor, dh: torch.Tensor, tang: dict
-) -> torch.Tensor:
-    if not hasattr(m, "weight"):  # a free log-std vector has tangent db for every state
-        return tang[id(m.bias)].expand(h.shape[0], -1)
-    return torch.addmm(tang[id(m.bias)], h, tang[id(m.weight)].T).addmm_(dh, m.weight.T)
-
-
 def fisher_vector_product_analytic(
     policy: GaussianPolicy, obs: torch.Tensor, low: torch.dtype | None = None
 ) -> FVP:
@@ -111,23 +103,31 @@ def fisher_vector_product_analytic(
         weights = (torch.exp(-2.0 * ls) / n, 2.0 * free / n)
     params = list(policy.parameters())
     sizes = [p.numel() for p in params]
-    heads = (policy.mean, policy.log_std)
     h = trunk.hs[-1]
+    # the linear heads stacked into one [d·k, H] weight: one skinny matmul each way, not k
+    lin_heads = [m for m in (policy.mean, policy.log_std) if hasattr(m, "weight")]
+    w_heads = torch.cat([m.weight for m in lin_heads])
+    m_heads = torch.cat(weights[: len(lin_heads)], 1)  # M of the stacked heads' outputs
+    d = policy.mean.weight.shape[0]
 
     def fvp(v: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():
             parts = torch.split(v, sizes)
             tang = {id(p): t.view_as(p) for t, p in zip(parts, params, strict=True)}
             dh = _trunk_tangent(trunk, tang)
+            dw = torch.cat([tang[id(m.weight)] for m in lin_heads])
+            db = torch.cat([tang[id(m.bias)] for m in lin_heads])
+            u = torch.addmm(db, h, dw.T).addmm_(dh, w_heads.T).mul_(m_heads)  # M·J·v of the heads
             grads: dict[int, torch.Tensor] = {}
-            g_h = torch.zeros_like(h)
-            for m, w in zip(heads, weights, strict=True):
-                um = w * _head_tangent(m, h, dh, tang)
-                grads[id(m.bias)] = um.sum(0)
-                if hasattr(m, "weight"):
-                    grads[id(m.weight)] = um.T @ h
-                    g_h.addmm_(um, m.weight)
-            _trunk_backward(trunk, g_h, grads)
+            g_w = u.T @ h
+            for k, m in enumerate(lin_heads):
+                grads[id(m.weight)], grads[id(m.bias)] = (
+                    g_w[k * d : (k + 1) * d],
+                    u[:, k * d : (k + 1) * d].sum(0),
+                )
+            if len(lin_heads) == 1:  # a free log-std vector: its tangent is db in every state
+                grads[id(policy.log_std.bias)] = (weights[1] * tang[id(policy.log_std.bias)]).sum(0)
+            _trunk_backward(trunk, u @ w_heads, grads)
             return torch.cat([grads[id(p)].reshape(-1) for p in params])
 
     return fvp
