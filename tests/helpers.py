@@ -1,5 +1,10 @@
 """Shared test helpers (on the path by `pythonpath` in pyproject.toml)."""
 
+import torch
+
+from uavbs.learn.batch import Batch
+from uavbs.learn.nets import gaussian_log_prob
+
 
 def tiny_experiment(
     name: str,
@@ -16,3 +21,16 @@ def tiny_experiment(
         "checkpoint:\n  checkpoint_every: 2\n"
         f"grid:\n{grid}"
     )
+
+
+def bandit_batch(policy, n=2000, seed=0):
+    """One-step episodes with reward −|a − 0.5|²: the optimum mean is 0.5 in every dim."""
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.randn(n, 3, generator=g)
+    with torch.no_grad():
+        mu, ls = policy(obs)
+        act = mu + torch.exp(ls) * torch.randn(mu.shape, generator=g)
+        logp = gaussian_log_prob(mu, ls, act)
+    reward = -((act - 0.5) ** 2).sum(-1)
+    ones = torch.ones(n, dtype=torch.bool)
+    return Batch(obs, act, logp, reward, ones, ~ones, ~ones, obs, torch.arange(n))

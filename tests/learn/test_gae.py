@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch
+from helpers import bandit_batch
 
 from uavbs.config import TRPOConfig
 from uavbs.learn.batch import Batch
@@ -10,7 +11,6 @@ from uavbs.learn.fisher import (
     flat_params,
 )
 from uavbs.learn.gae import compute_gae
-from uavbs.learn.nets import gaussian_log_prob
 from uavbs.learn.trpo import TRPOLearner
 
 
@@ -34,19 +34,6 @@ def brute_force_gae(
                     break
             adv[t], ret[t] = acc_a, acc_r
     return adv, ret
-
-
-def _bandit_batch(policy, n=2000, seed=0):
-    """One-step episodes with reward −|a − 0.5|²: the optimum mean is 0.5 in every dim."""
-    g = torch.Generator().manual_seed(seed)
-    obs = torch.randn(n, 3, generator=g)
-    with torch.no_grad():
-        mu, ls = policy(obs)
-        act = mu + torch.exp(ls) * torch.randn(mu.shape, generator=g)
-        logp = gaussian_log_prob(mu, ls, act)
-    reward = -((act - 0.5) ** 2).sum(-1)
-    ones = torch.ones(n, dtype=torch.bool)
-    return Batch(obs, act, logp, reward, ones, ~ones, ~ones, obs, torch.arange(n))
 
 
 def test_gae_single_episode_closed_form():
@@ -149,6 +136,6 @@ def test_lambda_return_targets_are_advantages_plus_values():
         learner = TRPOLearner(
             3, 2, TRPOConfig(hidden_sizes=(8,), value_target=target, normalize_advantages=True)
         )
-        learner.update(_bandit_batch(learner.policy))
+        learner.update(bandit_batch(learner.policy))
         fits.append(flat_params(learner.value))
     torch.testing.assert_close(fits[0], fits[1])

@@ -1,80 +1,17 @@
 """TRPO numerics against closed forms and brute force; the update's guarantees; a learning test."""
 
-import math
 
 import numpy as np
 import pytest
 import torch
+from helpers import bandit_batch
 
 from uavbs.config import TrialConfig, TRPOConfig
-from uavbs.learn.batch import Batch
 from uavbs.learn.fisher import (
     flat_params,
 )
-from uavbs.learn.nets import GaussianPolicy, gaussian_kl, gaussian_log_prob
+from uavbs.learn.nets import GaussianPolicy, gaussian_kl
 from uavbs.learn.trpo import TRPOLearner
-
-
-def brute_force_gae(
-    rewards, values, next_values, terminated, truncated, cut, env_ids, gamma, lam, boot=True
-):
-    """Per env, the direct sums Â_t = Σ_l (γλ)^l δ_{t+l} and R̂_t = Σ_l γ^l r_{t+l} + γ^L·n·V."""
-    n = len(rewards)
-    adv, ret = np.zeros(n), np.zeros(n)
-    for e in np.unique(env_ids):
-        rows = np.flatnonzero(env_ids == e)
-        for a, t in enumerate(rows):
-            acc_a = acc_r = 0.0
-            for lag, u in enumerate(rows[a:]):
-                nonterm = 0.0 if terminated[u] or (truncated[u] and not boot) else 1.0
-                delta = rewards[u] + gamma * nonterm * next_values[u] - values[u]
-                acc_a += (gamma * lam) ** lag * delta
-                acc_r += gamma**lag * rewards[u]
-                if terminated[u] or truncated[u] or cut[u] or u == rows[-1]:
-                    acc_r += gamma ** (lag + 1) * nonterm * next_values[u]
-                    break
-            adv[t], ret[t] = acc_a, acc_r
-    return adv, ret
-
-
-def _tiny_policy(log_std="state"):
-    torch.manual_seed(0)
-    cfg = TRPOConfig(hidden_sizes=(5, 4), log_std=log_std)
-    policy = GaussianPolicy(3, 2, cfg).double()
-    for p in policy.parameters():  # spread the heads so that σ(s) genuinely varies with s
-        torch.nn.init.normal_(p, std=0.5)
-    return policy, torch.randn(7, 3, dtype=torch.float64)
-
-
-def _kl_hessian(policy, obs):
-    names = [k for k, _ in policy.named_parameters()]
-    shapes = [p.shape for p in policy.parameters()]
-    theta0 = flat_params(policy)
-    with torch.no_grad():
-        mu0, ls0 = policy(obs)
-
-    def mean_kl(theta):
-        ps, i = {}, 0
-        for k, s in zip(names, shapes, strict=True):
-            ps[k] = theta[i : i + math.prod(s)].view(s)
-            i += math.prod(s)
-        mu, ls = torch.func.functional_call(policy, ps, (obs,))
-        return gaussian_kl(mu0, ls0, mu, ls).mean()
-
-    return torch.autograd.functional.hessian(mean_kl, theta0)
-
-
-def _bandit_batch(policy, n=2000, seed=0):
-    """One-step episodes with reward −|a − 0.5|²: the optimum mean is 0.5 in every dim."""
-    g = torch.Generator().manual_seed(seed)
-    obs = torch.randn(n, 3, generator=g)
-    with torch.no_grad():
-        mu, ls = policy(obs)
-        act = mu + torch.exp(ls) * torch.randn(mu.shape, generator=g)
-        logp = gaussian_log_prob(mu, ls, act)
-    reward = -((act - 0.5) ** 2).sum(-1)
-    ones = torch.ones(n, dtype=torch.bool)
-    return Batch(obs, act, logp, reward, ones, ~ones, ~ones, obs, torch.arange(n))
 
 
 def test_concurrent_value_fit_gives_the_same_numbers_as_sequential():
@@ -93,7 +30,7 @@ def test_concurrent_value_fit_gives_the_same_numbers_as_sequential():
             )
             learner = TRPOLearner(3, 2, cfg, seed=4)
             stats = [
-                learner.update(_bandit_batch(learner.policy, seed=s)).as_dict() for s in range(3)
+                learner.update(bandit_batch(learner.policy, seed=s)).as_dict() for s in range(3)
             ]
             assert torch.get_num_threads() == n
             out[mode] = (stats, flat_params(learner.policy), flat_params(learner.value))
@@ -110,7 +47,7 @@ def test_concurrent_value_fit_gives_the_same_numbers_as_sequential():
 
 def test_accepted_step_respects_kl_and_nan_batch_changes_nothing():
     learner = TRPOLearner(3, 2, TRPOConfig(hidden_sizes=(32, 32), max_kl=0.01))
-    batch = _bandit_batch(learner.policy)
+    batch = bandit_batch(learner.policy)
     before = flat_params(learner.policy)
     with torch.no_grad():
         mu0, ls0 = learner.policy(batch.obs)
@@ -125,7 +62,7 @@ def test_accepted_step_respects_kl_and_nan_batch_changes_nothing():
 
     p_before = flat_params(learner.policy).clone()
     v_before = flat_params(learner.value).clone()
-    bad = _bandit_batch(learner.policy, seed=1)
+    bad = bandit_batch(learner.policy, seed=1)
     bad.rewards[5] = float("nan")
     stats = learner.update(bad)
     assert not stats.accepted and "non-finite" in stats.rejected_reason
@@ -135,10 +72,10 @@ def test_accepted_step_respects_kl_and_nan_batch_changes_nothing():
 
 def test_trpo_learns_the_bandit():
     learner = TRPOLearner(3, 2, TRPOConfig(hidden_sizes=(32, 32), max_kl=0.05))
-    first = float(_bandit_batch(learner.policy, seed=100).rewards.mean())
+    first = float(bandit_batch(learner.policy, seed=100).rewards.mean())
     for i in range(15):
-        learner.update(_bandit_batch(learner.policy, seed=i))
-    last = float(_bandit_batch(learner.policy, seed=101).rewards.mean())
+        learner.update(bandit_batch(learner.policy, seed=i))
+    last = float(bandit_batch(learner.policy, seed=101).rewards.mean())
     # The start (μ ≈ 0, σ ≈ 1) scores ≈ −2.5; a clear margin, not noise (per-batch std ≈ 0.05).
     assert last > first + 0.8, (first, last)
 
@@ -176,7 +113,7 @@ def test_fvp_subsample_has_its_fraction_and_floor(monkeypatch, fraction, floor, 
     learner = TRPOLearner(
         3, 2, TRPOConfig(hidden_sizes=(16,), fvp_fraction=fraction, fvp_min_states=floor)
     )
-    learner.update(_bandit_batch(learner.policy, n=2000))
+    learner.update(bandit_batch(learner.policy, n=2000))
     assert seen == [want]
 
 

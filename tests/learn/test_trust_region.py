@@ -2,28 +2,14 @@
 
 import pytest
 import torch
+from helpers import bandit_batch
 
 from uavbs.config import TRPOConfig
-from uavbs.learn.batch import Batch
 from uavbs.learn.fisher import (
     flat_params,
 )
-from uavbs.learn.nets import gaussian_log_prob
 from uavbs.learn.trpo import TRPOLearner
 from uavbs.learn.trust_region import conjugate_gradient, trust_region_step
-
-
-def _bandit_batch(policy, n=2000, seed=0):
-    """One-step episodes with reward −|a − 0.5|²: the optimum mean is 0.5 in every dim."""
-    g = torch.Generator().manual_seed(seed)
-    obs = torch.randn(n, 3, generator=g)
-    with torch.no_grad():
-        mu, ls = policy(obs)
-        act = mu + torch.exp(ls) * torch.randn(mu.shape, generator=g)
-        logp = gaussian_log_prob(mu, ls, act)
-    reward = -((act - 0.5) ** 2).sum(-1)
-    ones = torch.ones(n, dtype=torch.bool)
-    return Batch(obs, act, logp, reward, ones, ~ones, ~ones, obs, torch.arange(n))
 
 
 def test_conjugate_gradient_solves_spd_system():
@@ -50,6 +36,6 @@ def test_trust_region_step_has_quadratic_kl_delta_and_rejects_bad_curvature():
 def test_failed_line_search_restores_parameters_exactly():
     learner = TRPOLearner(3, 2, TRPOConfig(hidden_sizes=(16,), max_kl=1e-12, backtrack_iters=2))
     before = flat_params(learner.policy).clone()
-    stats = learner.update(_bandit_batch(learner.policy))
+    stats = learner.update(bandit_batch(learner.policy))
     assert not stats.accepted and stats.line_search_steps == 2
     assert torch.equal(before, flat_params(learner.policy))

@@ -37,6 +37,9 @@ SUMMARY_METRICS = (
     "sum_rate",
     "heuristic_sum_rate",
 )
+TABLE_METRICS = tuple(
+    m for m in SUMMARY_METRICS if m not in ("angle_violation", "heuristic_sum_rate")
+)
 
 
 def find_experiments(paths: list[str]) -> list[Path]:
@@ -159,20 +162,7 @@ def write_report(
         "|---|---|---|---:|---:|---|---|---|---|---|---|---|---|---|---:|---:|",
     ]
     for _, r in s.iterrows():
-        cells = [
-            f"{r[f'{k}_mean']:.3g} ± {r[f'{k}_std']:.2g}"
-            for k in (
-                "reward",
-                "speed_violation",
-                "boundary_violation",
-                "log_sum_snr",
-                "speed",
-                "h",
-                "distance",
-                "delta_r",
-                "sum_rate",
-            )
-        ]
+        cells = [f"{r[f'{k}_mean']:.3g} ± {r[f'{k}_std']:.2g}" for k in TABLE_METRICS]
         lines.append(
             f"| {r.experiment} | {r.radio} | {r.reward_fn} | {r.trials} | {r.iterations} | "
             + " | ".join(cells)
