@@ -1,6 +1,5 @@
 """TRPO numerics against closed forms and brute force; the update's guarantees; a learning test."""
 
-
 import numpy as np
 import pytest
 import torch

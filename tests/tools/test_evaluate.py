@@ -52,6 +52,7 @@ def test_evaluate_writes_the_policy_and_the_references_on_the_same_draws(tmp_pat
     fly = summary.set_index("policy").loc["fly-to-cluster"]
     assert fly.near_at_end == 1.0 and fly.delta_r > 0.5
     assert (tmp_path / "out" / "summary.csv").is_file()
+    assert (tmp_path / "out" / "trajectories.png").stat().st_size > 10_000
 
 
 def test_evaluate_refuses_bad_input_with_the_field(tmp_path):

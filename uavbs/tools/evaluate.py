@@ -4,7 +4,8 @@ Loads a trial's checkpoint (the latest, or the one of `--iteration`), runs `--ep
 from `--seed` (optionally every one from `--start x,y,h`), runs hover, fly-to-cluster and the
 RSS-only rule on the same draws, and writes `trajectories.parquet` (one row per policy, episode
 and step) and `summary.csv` (one row per policy: reward per slot, Δr, final distance, the share
-of episodes within 300 m at the end and the first slot within it).
+of episodes within 300 m at the end and the first slot within it) and `trajectories.png` (the
+paths, one panel per policy).
 """
 
 from __future__ import annotations
@@ -109,6 +110,7 @@ def evaluate(
     """Evaluate every matching trial and the references; write the parquet and CSV; the summary."""
     where = parse_start(start)
     frames, rows, refs_done = [], [], set()
+    cfg = None
     for tid, file in find_checkpoints(path, trial, iteration).items():
         cfg, traj = evaluate_checkpoint(file, episodes, seed, where)
         frames.append(traj.assign(policy=f"trained ({tid})", trial_id=tid))
@@ -132,7 +134,43 @@ def evaluate(
         tmp = outdir / f".{name}.tmp"
         write(frame, tmp)
         os.replace(tmp, outdir / name)
+    plot_paths(traj, list(summary.policy), cfg.env, outdir / "trajectories.png")
     return summary
+
+
+def plot_paths(traj: pd.DataFrame, policies: list[str], env: EnvConfig, path: Path) -> None:
+    """Top-down paths of every episode, one panel per policy (in that order), the cluster in green."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cols = min(4, len(policies))
+    rows = -(-len(policies) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.7 * rows), squeeze=False)
+    L = env.area_half_width
+    for ax, policy in zip(axes.flat, policies, strict=False):
+        ax.add_patch(plt.Rectangle((-L, -L), 2 * L, 2 * L, fill=False, ls="--", color="grey"))
+        ax.add_patch(
+            plt.Circle(env.cluster_center, 3 * env.cluster_radius, color="tab:green", alpha=0.3)
+        )
+        for _, ep in traj[traj.policy == policy].groupby(EVAL_EPISODE):
+            ax.plot(ep.x, ep.y, lw=0.7, alpha=0.7)
+            ax.plot(ep.x.iloc[0], ep.y.iloc[0], "k.", ms=3)
+        ax.set(xlim=(-1.05 * L, 1.05 * L), ylim=(-1.05 * L, 1.05 * L), aspect="equal")
+        ax.set_title(policy, fontsize=8)
+        ax.tick_params(labelsize=7)
+    for ax in list(axes.flat)[len(policies) :]:
+        ax.axis("off")
+    fig.suptitle(
+        "evaluation episodes, top-down (dots: starts; green: 300 m around the cluster centre)",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+    os.replace(tmp, path)
 
 
 def summary_table(summary: pd.DataFrame) -> str:
