@@ -168,3 +168,28 @@ def test_grid_values_of_mixed_types_run_and_read_back(tmp_path):
         assert set(frame["env.start"]) == {"random", "[0.0, 0.0, 100.0]"}  # canonical text
         assert sorted({tuple(v) for v in frame["trpo.hidden_sizes"]}) == [(8,), (8, 8)]  # typed
         assert set(frame["trpo.max_kl"]) == {0.01, 1.0}
+
+
+def test_resume_compares_configs_as_validated_fields_not_as_text(tmp_path):
+    # a config.yaml written by an older uavbs (without a field added since, at its default) is the
+    # same experiment; a changed value is refused, naming the field
+    import yaml
+
+    from uavbs.config import load_experiment
+    from uavbs.system.experiment import _check_resume
+
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(tiny_experiment("tiny", 3, grid=GRID))
+    exp = load_experiment(cfg)
+    (tmp_path / "res" / "tiny" / "tune").mkdir(parents=True)
+    old = exp.model_dump(mode="json")
+    del old["env"]["shaping_weight"]  # a field this uavbs has and the older one did not
+    (tmp_path / "res" / "tiny" / "config.yaml").write_text(yaml.safe_dump(old))
+    _check_resume(exp, str(cfg), str(tmp_path / "res"), exists=True, resume=True)  # accepted
+    old["trpo"]["max_kl"] = 0.05
+    (tmp_path / "res" / "tiny" / "config.yaml").write_text(yaml.safe_dump(old))
+    with pytest.raises(SystemExit, match=r"differs .* in trpo\.max_kl"):
+        _check_resume(exp, str(cfg), str(tmp_path / "res"), exists=True, resume=True)
+    (tmp_path / "res" / "tiny" / "config.yaml").write_text("name: tiny\nenv: {warp: 9}\n")
+    with pytest.raises(SystemExit, match="cannot read the config"):
+        _check_resume(exp, str(cfg), str(tmp_path / "res"), exists=True, resume=True)

@@ -21,6 +21,7 @@ from typing import Any
 import pyarrow as pa
 import ray
 import yaml
+from pydantic import ValidationError
 from ray import tune
 
 from uavbs.config import ExperimentConfig, TrialConfig, expand_grid
@@ -335,12 +336,35 @@ def _check_resume(
     if not exists:
         return resolved, {}
     with fs.open_input_stream(f"{exp_dir}/{CONFIG}") as f:
-        if f.read().decode() != resolved:
-            raise SystemExit(
-                f"error: {source}: differs from the config experiment '{exp.name}' was started "
-                f"with ({exp_dir}/{CONFIG}); --resume needs the same config (nothing was changed)"
-            )
+        stored_text = f.read().decode()
+    # compared as validated configs, not as text: a field that a newer uavbs added, at its
+    # default, is the same experiment
+    try:
+        stored = ExperimentConfig.model_validate(yaml.safe_load(stored_text))
+    except (yaml.YAMLError, ValidationError) as err:
+        first = str(err).splitlines()[0]
+        raise SystemExit(
+            f"error: {exp_dir}/{CONFIG}: this uavbs cannot read the config the experiment was started "
+            f"with ({first}); nothing was changed"
+        ) from None
+    changed = _differences(json.loads(stored.model_dump_json()), dumped | {"name": exp.name})
+    if changed:
+        raise SystemExit(
+            f"error: {source}: differs from the config experiment '{exp.name}' was started "
+            f"with ({exp_dir}/{CONFIG}) in {', '.join(changed)}; --resume needs the same config "
+            "(nothing was changed)"
+        )
     return resolved, {r["trial_id"]: r for r in read_trials(storage, exp.name)}
+
+
+def _differences(a: Any, b: Any, path: str = "") -> list[str]:
+    """The dotted paths at which two nested dicts differ."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for key in sorted(set(a) | set(b), key=str):
+            out += _differences(a.get(key), b.get(key), f"{path}.{key}" if path else str(key))
+        return out
+    return [] if a == b else [path or "<top>"]
 
 
 def _check_resources(cfg: TrialConfig, source: str) -> tune.PlacementGroupFactory:
