@@ -47,8 +47,9 @@ def head():
     token = tmp / "auth_token"
     token.write_text(secrets.token_hex(32))
     gcs, dash, node, obj, agent_http, agent_grpc, metrics, rtenv, client = _free_ports(9)
-    lo, hi = _free_ports(1)[0], None
-    lo = 20000 + (lo % 20000)
+    # worker ports below Linux's ephemeral range (32768+), where _free_ports' ports lie, and apart
+    # from Ray's defaults (10002-19999) and the second head of the stop-head test (26000+)
+    lo = 20000 + secrets.randbelow(5000)
     hi = lo + 200
     env = {**_base_env(), "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN_PATH": str(token)}
     cmd = [
@@ -185,8 +186,8 @@ def test_client_commands_without_the_token_say_what_to_source(head, tmp_path):
 
 
 def test_stop_head_stops_only_the_head_it_started(head, tmp_path):
-    ports = _free_ports(11)
-    lo = 20000 + (ports[10] % 20000) + 300
+    ports = _free_ports(9)
+    lo = 26000 + secrets.randbelow(5000)  # apart from the fixture head's 20000-25200
     flags = [
         f"--node-manager-port={ports[2]}",
         f"--object-manager-port={ports[3]}",
