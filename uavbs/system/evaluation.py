@@ -15,7 +15,19 @@ from uavbs.sim.env import UAVBSVectorEnv
 from uavbs.sim.policies import REFERENCES
 from uavbs.system.sampler import run_episodes
 
-NEAR_M = 300.0  # "on the cluster": within this horizontal distance of its centre
+NEAR_M = 300.0
+# the per-slot quantities summarised by their mean over all steps
+MEANS = (
+    "reward",
+    "speed_violation",
+    "boundary_violation",
+    "log_sum_snr",
+    "delta_r",
+    "sum_rate",
+    "h",
+    "speed",
+    "distance",
+)  # "on the cluster": within this horizontal distance of its centre
 
 
 def evaluate_reference(name: str, env_cfg: EnvConfig, episodes: int, seed: int) -> pa.RecordBatch:
@@ -37,15 +49,7 @@ def summarise(trajectories: pd.DataFrame) -> dict[str, float]:
     near = trajectories[trajectories.distance <= NEAR_M].groupby("episode").step.min()
     return {
         "episodes": float(eps.ngroups),
-        "reward": float(trajectories.reward.mean()),
-        "speed_violation": float(trajectories.speed_violation.mean()),
-        "boundary_violation": float(trajectories.boundary_violation.mean()),
-        "log_sum_snr": float(trajectories.log_sum_snr.mean()),
-        "delta_r": float(trajectories.delta_r.mean()),
-        "sum_rate": float(trajectories.sum_rate.mean()),
-        "h": float(trajectories.h.mean()),
-        "speed": float(trajectories.speed.mean()),
-        "distance": float(trajectories.distance.mean()),
+        **{name: float(trajectories[name].mean()) for name in MEANS},
         "final_distance": float(final.mean()),
         "near_at_end": float((final <= NEAR_M).mean()),
         "first_near_slot": float(near.mean()) if len(near) else float("nan"),
