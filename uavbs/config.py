@@ -72,6 +72,17 @@ class EnvConfig(_Frozen):
         1, ge=1, description="RSS vectors stacked; n > 1 also adds the last action"
     )
     observe_position: bool = Field(False, description="append the UAV's normalised (x, y, h)")
+    observe_belief: bool = Field(
+        False,
+        description="append an RSS Bayes filter's estimate of the cluster centre relative to the UAV "
+        "and its spread (uavbs/sim/belief.py: the radio model's RSS profile and the UAV's own "
+        "displacement, never its position)",
+    )
+    belief_cell: float = Field(
+        100.0,
+        gt=0,
+        description="the belief filter's grid cell (m); the grid spans ±2·area_half_width",
+    )
     critic_position: bool = Field(
         False,
         description="append the UAV's normalised (x, y, h) for the value net only (a privileged critic in "

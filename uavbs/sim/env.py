@@ -23,8 +23,11 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from uavbs.config import EnvConfig, env_config
+from uavbs.sim.belief import BeliefFilter
 from uavbs.sim.fading import fading_db
 from uavbs.sim.radio import (
+    OBS_OFFSET_DB,
+    OBS_SCALE_DB,
     ChannelDraws,
     LargeScale,
     RadioParams,
@@ -36,8 +39,6 @@ from uavbs.sim.radio import (
 )
 from uavbs.sim.reference import height_for_radius
 from uavbs.sim.streams import EnvStreams, StepDraws
-
-OBS_OFFSET_DB, OBS_SCALE_DB = 100.0, 30.0  # observation = (snr_db − 100) / 30, order one
 
 # Telemetry keys of `info` (SPEC §4); per-user ones carry a trailing K axis.
 TELEMETRY_SCALARS = (
@@ -113,9 +114,10 @@ def users_in_disk(
 
 
 def policy_observation_size(cfg: EnvConfig) -> int:
-    """What the policy sees: the RSS history, the last action (n > 1), the position (if observed)."""
+    """What the policy sees: the RSS history, the last action (n > 1), the belief filter's
+    summary and the position (each if observed)."""
     n, k = cfg.history, cfg.num_users
-    return n * k + (3 if n > 1 else 0) + (3 if cfg.observe_position else 0)
+    return n * k + 3 * ((n > 1) + cfg.observe_belief + cfg.observe_position)
 
 
 def observation_size(cfg: EnvConfig) -> int:
@@ -171,6 +173,7 @@ class UAVBSVectorEnv(VectorEnv):
         self._per_user = np.empty((4, num_envs, k), np.float32)
         self._no_shaping = np.zeros(num_envs)
         self._no_shaping.flags.writeable = False  # shared by every step's info
+        self.belief = BeliefFilter(cfg, num_envs) if cfg.observe_belief else None
         self._needs_reset = True
 
     # ------------------------------------------------------------------ reset
@@ -274,6 +277,9 @@ class UAVBSVectorEnv(VectorEnv):
         s.t[ids] = 0
         s.rss_hist[ids] = ((links.snr_db - OBS_OFFSET_DB) / OBS_SCALE_DB)[:, None, :]
         s.last_action[ids] = 0.0
+        if self.belief is not None:
+            self.belief.reset(ids, start)
+            self.belief.update(ids, start, s.rss_hist[ids, -1].mean(1))
 
     # ------------------------------------------------------------------ step
 
@@ -293,6 +299,8 @@ class UAVBSVectorEnv(VectorEnv):
         links = self._links(flight.uav[2], uav_offset, users, draws.channel)
         reward = self._reward(flight, links)
         self._record(flight, links)
+        if self.belief is not None:
+            self.belief.update(slice(None), self.state.uav, self.state.rss_hist[:, -1].mean(1))
         info = self._telemetry(flight, uav_offset, links, reward)
         info["shaping"] = self._shaping(before, info["distance"]) if shaped else self._no_shaping
         if shaped:
@@ -491,19 +499,28 @@ class UAVBSVectorEnv(VectorEnv):
         import torch
 
         st = {k: torch.from_numpy(np.array(v)) for k, v in vars(self.state).items()}
-        return {"state": st, "streams": self.streams.state_dict(), "needs_reset": self._needs_reset}
+        sd = {"state": st, "streams": self.streams.state_dict(), "needs_reset": self._needs_reset}
+        if self.belief is not None:
+            sd["belief"] = {
+                k: torch.from_numpy(np.array(v)) for k, v in self.belief.state_dict().items()
+            }
+        return sd
 
     def load_state_dict(self, sd: dict[str, Any]) -> None:
         for k, v in sd["state"].items():
             setattr(self.state, k, v.numpy().copy())
         self.streams.load_state_dict(sd["streams"])
         self._needs_reset = bool(sd["needs_reset"])
+        if self.belief is not None:
+            self.belief.load_state_dict({k: v.numpy() for k, v in sd["belief"].items()})
 
     def _observe(self) -> np.ndarray:
         cfg, s = self.cfg, self.state
         parts = [s.rss_hist.reshape(self.num_envs, -1)]
         if cfg.history > 1:
             parts.append(s.last_action)
+        if self.belief is not None:
+            parts.append(self.belief.summary(s.uav))
         if cfg.observe_position or cfg.critic_position:
             parts.append(2.0 * (s.uav - self._lo) / (self._hi - self._lo) - 1.0)
         if len(parts) == 1:

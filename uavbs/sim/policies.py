@@ -6,7 +6,9 @@ needs it (`reset(num_envs)` at the start of the episodes):
 * `FlyToClusterPolicy`: knows its position and the users' (it reads the env's state): straight to
   the cluster centre at up to v_max, then the heuristic height; the upper reference of a navigator;
 * `RunAndTumblePolicy`: sees only the RSS observation, as the agent does: it keeps its heading
-  while the mean RSS rises and turns when it falls, like a bacterium climbing a gradient.
+  while the mean RSS rises and turns when it falls, like a bacterium climbing a gradient;
+* `BeliefPolicy`: sees the RSS and its own displacement, and knows the radio model: it flies to
+  the most likely place of a Bayes filter over the cluster's position.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from typing import Protocol
 import numpy as np
 
 from uavbs.config import EnvConfig
+from uavbs.sim.belief import BeliefFilter
 from uavbs.sim.env import UAVBSVectorEnv
 from uavbs.sim.reference import heuristic_height
 
@@ -141,6 +144,33 @@ class RunAndTumblePolicy:
         return velocity_to_action(velocity, cfg)  # level flight: v_z = 0
 
 
+class BeliefPolicy:
+    """RSS and its own motion only, through a model: a Bayes filter over where the cluster is
+    (`uavbs.sim.belief`, the radio model's RSS profile, the UAV's displacement since the start,
+    never its position); it flies at h_max towards the posterior's most likely cell. What the
+    RSS is worth to a navigator that knows the propagation model."""
+
+    name = "Bayes filter (RSS only, model-based)"
+
+    def reset(self, num_envs: int) -> None:
+        self.filter: BeliefFilter | None = None
+        self.num_envs = num_envs
+
+    def act(self, obs: np.ndarray, env: UAVBSVectorEnv) -> np.ndarray:
+        cfg, uav = env.cfg, env.state.uav
+        k = cfg.num_users
+        if self.filter is None:
+            self.filter = BeliefFilter(cfg, self.num_envs)
+            self.filter.reset(np.arange(self.num_envs), uav)
+        f = self.filter
+        f.update(slice(None), uav, obs[:, (cfg.history - 1) * k : cfg.history * k].mean(axis=1))
+        target = f.cells[:, f.log_post.argmax(1)].T - (uav[:, :2] - f.start)  # relative to the UAV
+        dist = np.hypot(target[:, 0], target[:, 1])
+        scale = np.minimum(cfg.v_max, dist / cfg.dt) / np.maximum(dist, 1e-9)
+        climb = (cfg.h_max - uav[:, 2:3]) / cfg.dt
+        return velocity_to_action(np.concatenate([target * scale[:, None], climb], 1), cfg)
+
+
 REFERENCES: dict[str, type] = {
-    p.name: p for p in (HoverPolicy, FlyToClusterPolicy, RunAndTumblePolicy)
+    p.name: p for p in (HoverPolicy, FlyToClusterPolicy, RunAndTumblePolicy, BeliefPolicy)
 }

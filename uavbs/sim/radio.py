@@ -21,6 +21,7 @@ from uavbs.config import RADIO_NAMES, EnvConfig
 from uavbs.sim.fading import fading_db
 
 SPEED_OF_LIGHT = 299_792_458.0
+OBS_OFFSET_DB, OBS_SCALE_DB = 100.0, 30.0  # the observation = (snr_db − 100) / 30, order one
 
 # The paper's Table I (from Al-Hourani et al.): phi, psi, mu_L, mu_N, a_L, a_N, c_L, c_N.
 RADIO_TABLE: dict[str, tuple[float, float, float, float, float, float, float, float]] = {

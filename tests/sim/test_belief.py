@@ -1,0 +1,99 @@
+"""The RSS Bayes filter: its profile against the env's own draws, its update against brute force,
+the geofence, the env's belief observation and the filter navigator's behaviour."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from uavbs.config import EnvConfig
+from uavbs.sim.belief import BeliefFilter, rss_profile
+from uavbs.sim.env import UAVBSVectorEnv
+from uavbs.sim.policies import velocity_to_action
+
+
+def hover_rss(cfg: EnvConfig, r: float, h: float, envs: int = 400, slots: int = 25) -> np.ndarray:
+    """Slot means of the normalised RSS from the env itself, hovering r from the centre at h."""
+    env = UAVBSVectorEnv(envs, config=cfg)
+    cx, cy = cfg.cluster_center
+    pos = np.array([cx - r / np.sqrt(2), cy - r / np.sqrt(2), h])
+    env.reset(seed=11, options={"uav_position": pos})
+    hover = velocity_to_action(np.zeros((envs, 3)), cfg)
+    return np.concatenate([env.step(hover)[0][:, : cfg.num_users].mean(1) for _ in range(slots)])
+
+
+@pytest.mark.parametrize("radio", ["high-rise", "suburban"])
+def test_profile_matches_the_envs_own_rss(radio):
+    cfg = EnvConfig(radio=radio)
+    profile = rss_profile(cfg, 4000.0)
+    for r, h in [(0.0, 150.0), (150.0, 150.0), (600.0, 40.0), (2500.0, 100.0)]:
+        y = hover_rss(cfg, r, h)
+        mu, inv_sd, log_sd = profile.lookup(np.array([[r]], np.float32), np.array([h]))
+        assert mu[0, 0] * 30 == pytest.approx(y.mean() * 30, abs=0.6), (r, h)  # dB
+        assert 1 / inv_sd[0, 0] == pytest.approx(y.std(), rel=0.1), (r, h)
+        assert np.exp(log_sd[0, 0]) == pytest.approx(1 / inv_sd[0, 0], rel=1e-5)
+
+
+def test_update_is_the_product_of_gaussian_likelihoods_and_the_geofence_masks():
+    cfg = EnvConfig(belief_cell=500.0)
+    f = BeliefFilter(cfg, 1)
+    start = np.array([[-1000.0, 200.0, 150.0]])
+    f.reset(np.array([0]), start)
+    path = [start, np.array([[-400.0, 700.0, 100.0]]), np.array([[0.0, 1200.0, 60.0]])]
+    ys = [-1.2, -1.0, -0.7]
+    brute = np.zeros(f.cells.shape[1])
+    for uav, y in zip(path, ys, strict=True):
+        f.update(slice(None), uav, np.array([y]))
+        own = uav[0, :2] - start[0, :2]
+        for c in range(f.cells.shape[1]):
+            r = np.hypot(*(f.cells[:, c] - own))
+            mu, inv_sd, log_sd = f.profile.lookup(np.array([[r]], np.float32), uav[:, 2])
+            brute[c] += -0.5 * ((y - mu[0, 0]) * inv_sd[0, 0]) ** 2 - log_sd[0, 0]
+    brute -= brute.max()
+    np.testing.assert_allclose(f.log_post[0], brute, atol=2e-3)
+    # stopped at the +x wall 1000 m east of where it began: the cluster is not farther east,
+    # nor more than the square's width (4000 m) west of the wall
+    f.update(slice(None), np.array([[2000.0, 200.0, 150.0]]), np.array([-1.0]))
+    alive = f.log_post[0] > -1e29
+    assert alive.any()
+    assert f.cells[0, alive].max() <= 3000.0 and f.cells[0, alive].min() >= 3000.0 - 4000.0
+    assert (f.summary(np.array([[2000.0, 200.0, 150.0]]))[:, 0] <= 0).all()  # west of the UAV
+
+
+def test_belief_observation_layout_reset_and_checkpoint():
+    kw = dict(history=4, critic_position=True, observe_belief=True)
+    env = UAVBSVectorEnv(3, **kw)
+    assert env.policy_observation_size == 4 * 10 + 3 + 3
+    obs, _ = env.reset(seed=5)
+    belief = obs[:, 43:46]
+    assert np.abs(belief[:, :2]).max() < 0.05  # no idea yet: the estimate is where it starts
+    assert (belief[:, 2] > 1.0).all()  # and the spread is of the square's size
+
+    def cells_in_play(log_post):  # 1 / Σ w², the posterior's effective number of cells
+        w = np.exp(log_post - log_post.max(1, keepdims=True))
+        w /= w.sum(1, keepdims=True)
+        return 1 / (w**2).sum(1)
+
+    before = cells_in_play(env.belief.log_post)
+    for _ in range(30):
+        env.step(np.zeros((3, 3)))
+    assert (cells_in_play(env.belief.log_post) < 0.5 * before).all()  # 30 slots of RSS narrow it
+    saved = env.state_dict()
+    twin = UAVBSVectorEnv(3, **kw)
+    twin.reset(seed=99)
+    twin.load_state_dict(saved)
+    a = np.full((3, 3), 0.3)
+    np.testing.assert_array_equal(env.step(a)[0], twin.step(a)[0])
+    env.reset(options={"reset_mask": np.array([True, False, False])})
+    np.testing.assert_array_equal(env.belief.start[0], env.state.uav[0, :2])
+    assert env.belief.log_post[0].min() > env.belief.log_post[1].min()  # row 0 begins afresh
+
+
+def test_the_filter_navigator_finds_the_cluster_from_rss_in_high_rise():
+    from uavbs.system.evaluation import evaluate_reference, summarise
+
+    cfg = EnvConfig(radio="high-rise")
+    s = summarise(
+        evaluate_reference("Bayes filter (RSS only, model-based)", cfg, 20, 123).to_pandas()
+    )
+    assert s["near_at_end"] >= 0.8 and s["delta_r"] > 0.8, s
