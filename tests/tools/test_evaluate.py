@@ -38,6 +38,7 @@ def test_evaluate_writes_the_policy_and_the_references_on_the_same_draws(tmp_pat
         "hover",
         "fly-to-cluster",
         "run-and-tumble (RSS only)",
+        "Bayes filter (RSS only, model-based)",
     ]
     traj = pd.read_parquet(tmp_path / "out" / "trajectories.parquet")
     assert set(traj.groupby("policy").episode.nunique()) == {3}

@@ -1,8 +1,9 @@
 """`uavbs evaluate`: a trained policy's mean-action episodes beside the reference policies.
 
 Loads a trial's checkpoint (the latest, or the one of `--iteration`), runs `--episodes` episodes
-from `--seed` (optionally every one from `--start x,y,h`), runs hover, fly-to-cluster and the
-RSS-only rule on the same draws, and writes `trajectories.parquet` (one row per policy, episode
+from `--seed` (optionally every one from `--start x,y,h`), runs every reference policy
+(`uavbs.sim.policies.REFERENCES`: hover, fly-to-cluster, the RSS rule, the RSS Bayes filter) on
+the same draws, and writes `trajectories.parquet` (one row per policy, episode
 and step) and `summary.csv` (one row per policy: reward per slot, Δr, final distance, the share
 of episodes within 300 m at the end and the first slot within it) and `trajectories.png` (the
 paths, one panel per policy).
@@ -21,6 +22,7 @@ import torch
 from uavbs.config import ConfigError, EnvConfig, TrialConfig, build
 from uavbs.learn.nets import GaussianPolicy
 from uavbs.sim.env import UAVBSVectorEnv
+from uavbs.sim.policies import REFERENCES
 from uavbs.system.checkpoint import CheckpointError, load_checkpoint
 from uavbs.system.evaluation import evaluate_reference, summarise
 from uavbs.system.sampler import env_dims, run_episodes
@@ -119,7 +121,7 @@ def evaluate(
         if key in refs_done:
             continue
         refs_done.add(key)
-        for name in ("hover", "fly-to-cluster", "run-and-tumble (RSS only)"):
+        for name in REFERENCES:
             ref = evaluate_reference(name, cfg.env, episodes, seed).to_pandas()
             frames.append(ref.assign(policy=name, trial_id=tid))
             rows.append({"policy": name, "trial_id": tid, **summarise(ref)})
