@@ -6,6 +6,7 @@ import pytest
 
 from uavbs.config import ConfigError, TrialConfig
 from uavbs.learn.trpo import TRPOLearner
+from uavbs.sim.policies import REFERENCES
 from uavbs.system.checkpoint import CheckpointError, save_checkpoint
 from uavbs.tools.evaluate import evaluate, find_checkpoints
 
@@ -14,19 +15,19 @@ CFG = TrialConfig.model_validate(
 )
 
 
-def _experiment(root, iterations=(2, 4)):
-    learner = TRPOLearner(10, 3, CFG.trpo, seed=0)
+def _experiment(root, iterations=(2, 4), name="exp", cfg=CFG, trial="t000_seed=0"):
+    learner = TRPOLearner(10, 3, cfg.trpo, seed=0)
     for k, it in enumerate(iterations):
-        d = root / "exp" / "tune" / "t000_seed=0" / f"checkpoint_{k:06d}"
+        d = root / name / "tune" / trial / f"checkpoint_{k:06d}"
         state = {
             "iteration": it,
             "env_steps": 0,
             "learner": learner.state_dict(),
             "workers": [],
-            "config": CFG.model_dump_json(),
+            "config": cfg.model_dump_json(),
         }
         save_checkpoint(d, it, state)
-    return root / "exp"
+    return root / name
 
 
 def test_evaluate_writes_the_policy_and_the_references_on_the_same_draws(tmp_path):
@@ -66,3 +67,29 @@ def test_evaluate_refuses_bad_input_with_the_field(tmp_path):
         evaluate(str(exp), str(tmp_path / "o"), iteration=3)
     with pytest.raises(FileNotFoundError, match="no tune/"):
         evaluate(str(tmp_path / "nowhere"), str(tmp_path / "o"))
+
+
+def test_evaluate_takes_several_experiments_and_runs_the_references_once_per_world(tmp_path):
+    suburban = CFG.model_copy(update={"env": CFG.env.model_copy(update={"radio": "suburban"})})
+    cartesian = CFG.model_copy(
+        update={"env": CFG.env.model_copy(update={"action_map": "cartesian", "squash": "tanh"})}
+    )
+    paths = [
+        str(_experiment(tmp_path, (2,), "a", CFG, "t000_seed=0_reward=r1")),
+        str(_experiment(tmp_path, (2,), "b", cartesian, "t000_seed=0_radio=high-rise")),
+        str(_experiment(tmp_path, (2,), "c", suburban, "t001_seed=0_radio=suburban")),
+    ]
+    with pytest.raises(FileNotFoundError, match="reward=r2"):
+        evaluate(paths, str(tmp_path / "o"), trial=["reward=r2", "radio=high-rise"], episodes=2)
+    summary = evaluate(
+        paths[:2], str(tmp_path / "o"), trial=["reward=r1", "radio=high-rise"], episodes=2
+    )
+    names = list(summary.policy)
+    assert names[:2] == [
+        "trained (a/t000_seed=0_reward=r1)",
+        "trained (b/t000_seed=0_radio=high-rise)",
+    ]
+    assert names[2:] == list(REFERENCES)  # the action map is not the world: one set of references
+    summary = evaluate(paths[::2], str(tmp_path / "o"), episodes=2)
+    assert sum(n.startswith("hover (") for n in summary.policy) == 2
+    assert "hover (suburban, r1)" in set(summary.policy)

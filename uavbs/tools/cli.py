@@ -260,9 +260,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=_cmd_report)
 
     e = sub.add_parser("evaluate", help="a trained policy's episodes beside the reference policies")
-    e.add_argument("results", help="an experiment folder (with tune/) or one checkpoint file")
+    e.add_argument("results", nargs="+", help="experiment folders (with tune/) or checkpoint files")
     e.add_argument("--out", default="evaluation", help="output folder (default: evaluation)")
-    e.add_argument("--trial", help="only trials whose id contains this")
+    e.add_argument(
+        "--trial",
+        action="append",
+        help="only trials whose id contains this (repeat: any of them)",
+    )
     e.add_argument(
         "--iteration", type=int, help="the checkpoint of this iteration (default: the latest)"
     )

@@ -31,8 +31,11 @@ from uavbs.system.schema import EVAL_EPISODE, STEP
 _CKPT = re.compile(r"^checkpoint_(\d{6})\.pt$")
 
 
-def find_checkpoints(path: str, trial: str | None, iteration: int | None) -> dict[str, Path]:
-    """{trial id: checkpoint file} under an experiment folder (its `tune/`), or the file given."""
+def find_checkpoints(
+    path: str, trial: str | list[str] | None, iteration: int | None
+) -> dict[str, Path]:
+    """{trial id: checkpoint file} under an experiment folder (its `tune/`), or the file given;
+    `trial`: only the trials whose id contains it (or one of them, for a list)."""
     p = Path(path)
     if p.is_file():
         return {p.parent.parent.name: p}
@@ -41,9 +44,10 @@ def find_checkpoints(path: str, trial: str | None, iteration: int | None) -> dic
         raise FileNotFoundError(
             f"{p}: neither a checkpoint file nor an experiment folder (no tune/)"
         )
+    wanted = [trial] if isinstance(trial, str) else list(trial or [])
     found: dict[str, Path] = {}
     for trial_dir in sorted(d for d in tune.iterdir() if d.is_dir()):
-        if trial and trial not in trial_dir.name:
+        if wanted and not any(w in trial_dir.name for w in wanted):
             continue
         files = {
             int(m[1]): f for f in trial_dir.glob("checkpoint_*/*.pt") if (m := _CKPT.match(f.name))
@@ -58,7 +62,7 @@ def find_checkpoints(path: str, trial: str | None, iteration: int | None) -> dic
         found[trial_dir.name] = files[it]
     if not found:
         raise FileNotFoundError(
-            f"{tune}: no trial checkpoint" + (f" matching {trial!r}" if trial else "")
+            f"{tune}: no trial checkpoint" + (f" matching {' or '.join(wanted)}" if wanted else "")
         )
     return found
 
@@ -100,31 +104,48 @@ def evaluate_checkpoint(
     return cfg.model_copy(update={"env": env_cfg}), run_episodes(env, seed, act).to_pandas()
 
 
+# EnvConfig fields that change what a policy sees or how it acts, not the world it flies in
+_NOT_THE_WORLD = ("history", "observe_position", "critic_position", "observe_belief", "action_map")
+_NOT_THE_WORLD += ("squash", "shaping_weight", "shaping_gamma")
+
+
+def world_of(env: EnvConfig) -> EnvConfig:
+    """What decides a reference policy's episodes: the env without its observation and action
+    options (the references fly the same in every parameterisation, tested)."""
+    return env.model_copy(update={f: EnvConfig.model_fields[f].default for f in _NOT_THE_WORLD})
+
+
 def evaluate(
-    path: str,
+    path: str | list[str],
     out: str,
-    trial: str | None = None,
+    trial: str | list[str] | None = None,
     iteration: int | None = None,
     episodes: int = 20,
     seed: int = 10_000,
     start: str | None = None,
 ) -> pd.DataFrame:
-    """Evaluate every matching trial and the references; write the parquet and CSV; the summary."""
+    """Evaluate every matching trial of the experiments `path` and the references once per world
+    (labelled with its radio and reward when there are several); write the parquet, the CSV and
+    the figure; return the summary."""
+    paths = [path] if isinstance(path, str) else list(path)
     where = parse_start(start)
-    frames, rows, refs_done = [], [], set()
-    cfg = None
-    for tid, file in find_checkpoints(path, trial, iteration).items():
-        cfg, traj = evaluate_checkpoint(file, episodes, seed, where)
-        frames.append(traj.assign(policy=f"trained ({tid})", trial_id=tid))
-        rows.append({"policy": f"trained ({tid})", "trial_id": tid, **summarise(traj)})
-        key = cfg.env.model_dump_json()
-        if key in refs_done:
-            continue
-        refs_done.add(key)
+    trained: list[tuple[str, str, TrialConfig, pd.DataFrame]] = []
+    for p in paths:
+        for tid, file in find_checkpoints(p, trial, iteration).items():
+            cfg, traj = evaluate_checkpoint(file, episodes, seed, where)
+            label = tid if len(paths) == 1 else f"{Path(p).name}/{tid}"
+            trained.append((label, tid, cfg, traj))
+    worlds = {world_of(cfg.env).model_dump_json(): cfg.env for *_, cfg, _ in trained}
+    frames, rows = [], []
+    for label, tid, _, traj in trained:
+        frames.append(traj.assign(policy=f"trained ({label})", trial_id=tid))
+        rows.append({"policy": f"trained ({label})", "trial_id": tid, **summarise(traj)})
+    for env in worlds.values():
+        tag = f" ({env.radio}, {env.reward})" if len(worlds) > 1 else ""
         for name in REFERENCES:
-            ref = evaluate_reference(name, cfg.env, episodes, seed).to_pandas()
-            frames.append(ref.assign(policy=name, trial_id=tid))
-            rows.append({"policy": name, "trial_id": tid, **summarise(ref)})
+            ref = evaluate_reference(name, env, episodes, seed).to_pandas()
+            frames.append(ref.assign(policy=name + tag, trial_id=""))
+            rows.append({"policy": name + tag, "trial_id": "", **summarise(ref)})
     outdir = Path(out)
     outdir.mkdir(parents=True, exist_ok=True)
     traj = pd.concat(frames, ignore_index=True).sort_values(["policy", EVAL_EPISODE, STEP])
@@ -136,7 +157,7 @@ def evaluate(
         tmp = outdir / f".{name}.tmp"
         write(frame, tmp)
         os.replace(tmp, outdir / name)
-    plot_paths(traj, list(summary.policy), cfg.env, outdir / "trajectories.png")
+    plot_paths(traj, list(summary.policy), trained[0][2].env, outdir / "trajectories.png")
     return summary
 
 
