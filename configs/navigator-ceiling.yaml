@@ -1,15 +1,17 @@
-# Beyond the paper (#15), the sanity ceiling: the navigator's setup with the UAV's position in the
-# observation (`observe_position`): how close TRPO gets to flying straight to the cluster when
-# the information is handed to it. High-rise r1, one seed, 150 iterations (1.5 M steps).
+# Beyond the paper (#15), the sanity ceiling: configs/navigator.yaml with the UAV's position in
+# the policy's observation (`observe_position`): how close this TRPO agent gets to flying straight
+# to the cluster when the information is handed to it. 250 iterations (2.5 M steps), 3 seeds,
+# both radios. (Its 150-iteration one-seed pilot without memory or privileged critic: commit 512875a.)
 name: navigator-ceiling
 env:
-  radio: high-rise
   reward: r1
+  history: 8
   action_map: cartesian
   squash: tanh
+  critic_position: true
   observe_position: true
 trpo:
-  iterations: 150
+  iterations: 250
   batch_size: 10000
   fvp_fraction: 0.1
   fvp_matmul: bfloat16
@@ -25,3 +27,6 @@ evaluation:
   episodes: 4
 checkpoint:
   checkpoint_every: 25
+grid:  # seeds first: trials run in grid order
+  seed: [0, 1, 2]
+  env.radio: [high-rise, suburban]
