@@ -89,10 +89,12 @@ class EnvConfig(_Frozen):
         "training); the policy still sees only the RSS part",
     )
     # --- action parameterisations (beyond the paper; SPEC §3) ---
-    action_map: Literal["affine", "cartesian"] = Field(
+    action_map: Literal["affine", "cartesian", "altitude"] = Field(
         "affine",
         description="affine: the paper's (speed, azimuth, polar) map; cartesian: velocity v_max·a in the "
-        "unit ball, 0 = hover, |a| > 1 penalised by |a| − 1",
+        "unit ball, 0 = hover, |a| > 1 penalised by |a| − 1; altitude: horizontal velocity v_max·(a_x, a_y) "
+        "in the unit disk and a_z the target altitude, affine onto [h_min, h_max] (reached within the speed "
+        "limit), so the altitude band is never left",
     )
     shaping_weight: float = Field(
         0.0,

@@ -254,6 +254,26 @@ def test_cartesian_action_map_hovers_at_zero_and_penalises_outside_the_ball():
     np.testing.assert_allclose(info["angle_violation"], 0)
 
 
+def test_altitude_action_map_targets_an_altitude_in_the_band_within_the_speed_limit():
+    env = UAVBSVectorEnv(5, action_map="altitude")  # band [40, 150], v_max·Δt = 100 m
+    env.reset(seed=0, options={"uav_position": [0.0, 0.0, 100.0]})
+    a = np.array(
+        [[0, 0, 1], [0, 0, -1], [0.6, 0, 1], [1, 0, 1], [2, 0, 3]], dtype=np.float64
+    )  # climb to 150; descend to 40; 60 m east with 80 m of vertical room; none left; outside
+    _, _, _, _, info = env.step(a)
+    np.testing.assert_allclose(
+        np.stack([info["x"], info["y"], info["h"]], 1),
+        [[0, 0, 150], [0, 0, 40], [60, 0, 150], [100, 0, 100], [100, 0, 100]],
+        atol=1e-9,
+    )
+    np.testing.assert_allclose(info["speed"], [50, 60, np.hypot(60, 50), 100, 100])
+    np.testing.assert_allclose(info["speed_violation"], [0, 0, 0, 0, 1])
+    np.testing.assert_allclose(info["angle_violation"], [0, 0, 0, 0, 2])
+    assert info["boundary_violation"].max() == 0  # the band is never left
+    _, _, _, _, info = env.step(np.array([[0, 0, 0]] * 5, dtype=np.float64))
+    np.testing.assert_allclose(info["h"], 95.0)  # a_z = 0: the middle of the band
+
+
 def test_tanh_squash_executes_tanh_of_the_raw_action_without_penalty():
     raw = np.array([[5.0, -0.3, 0.2], [-8.0, 0.0, 0.0]])
     squashed = UAVBSVectorEnv(2, squash="tanh")
@@ -288,7 +308,7 @@ def test_distance_shaping_is_potential_based_and_leaves_the_env_reward_alone():
         TrialConfig.model_validate({"env": {"shaping_weight": 1.0}, "trpo": {"gamma": 0.95}})
 
 
-@pytest.mark.parametrize("action_map", ["affine", "cartesian"])
+@pytest.mark.parametrize("action_map", ["affine", "cartesian", "altitude"])
 @pytest.mark.parametrize("squash", ["none", "tanh"])
 def test_reference_policies_fly_the_same_in_every_action_parameterisation(action_map, squash):
     from uavbs.sim.policies import REFERENCES

@@ -332,7 +332,9 @@ class UAVBSVectorEnv(VectorEnv):
         commanded = np.ascontiguousarray(action.T)
         if cfg.squash == "tanh":
             commanded = np.tanh(commanded)
-        move = self._affine if cfg.action_map == "affine" else self._cartesian
+        move = {"affine": self._affine, "cartesian": self._cartesian, "altitude": self._altitude}[
+            cfg.action_map
+        ]
         executed, speed, speed_violation, angle_violation, target = move(commanded)
         target += self.state.uav.T  # the next position before the clip into the area
         uav = np.minimum(np.maximum(target, self._lo_col), self._hi_col)
@@ -371,6 +373,23 @@ class UAVBSVectorEnv(VectorEnv):
         speed = np.minimum(norm, 1.0) * cfg.v_max
         displacement = executed * (cfg.v_max * cfg.dt)
         return executed, speed, np.maximum(norm - 1.0, 0.0), np.zeros_like(norm), displacement
+
+    def _altitude(self, commanded: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Horizontal velocity v_max·(a_x, a_y) in the unit disk (outside: v_max along it, penalised
+        by |a_xy| − 1); a_z, clipped into [-1, 1] (overshoot penalised as the angles' would be),
+        is the target altitude in [h_min, h_max], approached as far as the speed v_max allows."""
+        cfg = self.cfg
+        norm = np.hypot(commanded[0], commanded[1])
+        z = np.minimum(np.maximum(commanded[2], -1.0), 1.0)
+        executed = np.vstack([commanded[:2] / np.maximum(norm, 1.0), z[None]])
+        step = cfg.v_max * cfg.dt
+        displacement = executed * step
+        room = np.sqrt(np.maximum(step * step - displacement[0] ** 2 - displacement[1] ** 2, 0.0))
+        target = cfg.h_min + (z + 1.0) * (0.5 * (cfg.h_max - cfg.h_min))
+        displacement[2] = np.clip(target - self.state.uav[:, 2], -room, room)
+        speed = np.sqrt(np.einsum("ij,ij->j", displacement, displacement)) / cfg.dt
+        overshoot = np.abs(commanded[2] - z)
+        return executed, speed, np.maximum(norm - 1.0, 0.0), overshoot, displacement
 
     def _move_users(self, draws: StepDraws) -> UserOffsets:
         """Each user takes its random step; one that leaves the disk is mirrored at the rim, r → 2R − r."""

@@ -32,15 +32,25 @@ class ReferencePolicy(Protocol):
     def act(self, obs: np.ndarray, env: UAVBSVectorEnv) -> np.ndarray: ...
 
 
-def velocity_to_action(velocity: np.ndarray, cfg: EnvConfig) -> np.ndarray:
+def velocity_to_action(
+    velocity: np.ndarray, cfg: EnvConfig, h: np.ndarray | None = None
+) -> np.ndarray:
     """The action that executes `velocity` [B, 3] (m/s), its speed clipped into [v_min, v_max],
     in the env's parameterisation: `action_map` affine (SPEC §3: speed, azimuth φ = atan2(v_y, v_x),
-    polar θ = acos(v_z / |v|)) or cartesian (v / v_max), then atanh of it under `squash: tanh`."""
+    polar θ = acos(v_z / |v|)), cartesian (v / v_max) or altitude (v_xy / v_max and the altitude
+    h + v_z·Δt in the band, which needs the UAV's altitudes `h` [B]), then atanh of it under
+    `squash: tanh`."""
     if cfg.action_map == "affine":
         action = _affine_action(velocity, cfg)
     else:
         speed = np.linalg.norm(velocity, axis=1, keepdims=True)
         action = velocity * (np.minimum(speed, cfg.v_max) / np.maximum(speed, 1e-12) / cfg.v_max)
+    if cfg.action_map == "altitude":
+        if h is None:
+            raise ValueError("velocity_to_action: action_map 'altitude' needs the altitudes h")
+        step = action[:, 2] * cfg.v_max * cfg.dt  # the vertical move within the speed limit
+        target = np.clip(h + step, cfg.h_min, cfg.h_max)
+        action[:, 2] = 2 * (target - cfg.h_min) / (cfg.h_max - cfg.h_min) - 1
     if cfg.squash == "tanh":
         action = np.arctanh(np.clip(action, -1 + 1e-7, 1 - 1e-7))
     return action
@@ -72,7 +82,7 @@ class HoverPolicy:
             actions = np.zeros((obs.shape[0], 3))
             actions[:, 0] = -1.0  # SPEC §3's hover: speed v_min
             return actions
-        return velocity_to_action(np.zeros((obs.shape[0], 3)), env.cfg)
+        return velocity_to_action(np.zeros((obs.shape[0], 3)), env.cfg, env.state.uav[:, 2])
 
 
 class FlyToClusterPolicy:
@@ -93,7 +103,7 @@ class FlyToClusterPolicy:
         velocity *= np.minimum(
             1.0, cfg.v_max / np.maximum(speed, 1e-12)
         )  # full speed, no overshoot
-        return velocity_to_action(velocity, cfg)
+        return velocity_to_action(velocity, cfg, env.state.uav[:, 2])
 
 
 class RunAndTumblePolicy:
@@ -141,7 +151,7 @@ class RunAndTumblePolicy:
         velocity = np.stack(
             [speed * np.cos(self.heading), speed * np.sin(self.heading), np.zeros_like(speed)], 1
         )
-        return velocity_to_action(velocity, cfg)  # level flight: v_z = 0
+        return velocity_to_action(velocity, cfg, env.state.uav[:, 2])  # level flight: v_z = 0
 
 
 class BeliefPolicy:
@@ -168,7 +178,8 @@ class BeliefPolicy:
         dist = np.hypot(target[:, 0], target[:, 1])
         scale = np.minimum(cfg.v_max, dist / cfg.dt) / np.maximum(dist, 1e-9)
         climb = (cfg.h_max - uav[:, 2:3]) / cfg.dt
-        return velocity_to_action(np.concatenate([target * scale[:, None], climb], 1), cfg)
+        velocity = np.concatenate([target * scale[:, None], climb], 1)
+        return velocity_to_action(velocity, cfg, uav[:, 2])
 
 
 REFERENCES: dict[str, type] = {
