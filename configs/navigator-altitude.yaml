@@ -1,9 +1,9 @@
-# Beyond the paper (#15), pilot: configs/navigator-belief.yaml with `action_map: altitude` (the
+# Beyond the paper (#15): configs/navigator-belief.yaml with `action_map: altitude` (the
 # third action is the target altitude in the band, so the band is never left). Why: with velocity
 # actions the trained agents hover ~100 m up, while high-rise's best altitude is the band's top,
-# where any upward jitter is a boundary violation that r1 punishes (S × 0.1). High-rise, one seed,
-# 300 iterations (3 M steps).
-name: navigator-altitude-pilot
+# where any upward jitter is a boundary violation that r1 punishes (S × 0.1). High-rise, 3 seeds,
+# 300 iterations (3 M steps per trial).
+name: navigator-altitude
 env:
   radio: high-rise
   reward: r1
@@ -29,3 +29,5 @@ evaluation:
   episodes: 4
 checkpoint:
   checkpoint_every: 25
+grid:
+  seed: [0, 1, 2]
