@@ -93,3 +93,4 @@ def test_evaluate_takes_several_experiments_and_runs_the_references_once_per_wor
     summary = evaluate(paths[::2], str(tmp_path / "o"), episodes=2)
     assert sum(n.startswith("hover (") for n in summary.policy) == 2
     assert "hover (suburban, r1)" in set(summary.policy)
+    assert set(summary.radio) == {"high-rise", "suburban"} and set(summary.reward_fn) == {"r1"}

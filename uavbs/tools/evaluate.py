@@ -137,15 +137,17 @@ def evaluate(
             trained.append((label, tid, cfg, traj))
     worlds = {world_of(cfg.env).model_dump_json(): cfg.env for *_, cfg, _ in trained}
     frames, rows = [], []
-    for label, tid, _, traj in trained:
+    for label, tid, cfg, traj in trained:
+        world = {"radio": cfg.env.radio, "reward_fn": cfg.env.reward}
         frames.append(traj.assign(policy=f"trained ({label})", trial_id=tid))
-        rows.append({"policy": f"trained ({label})", "trial_id": tid, **summarise(traj)})
+        rows.append({"policy": f"trained ({label})", "trial_id": tid, **world, **summarise(traj)})
     for env in worlds.values():
         tag = f" ({env.radio}, {env.reward})" if len(worlds) > 1 else ""
+        world = {"radio": env.radio, "reward_fn": env.reward}
         for name in REFERENCES:
             ref = evaluate_reference(name, env, episodes, seed).to_pandas()
             frames.append(ref.assign(policy=name + tag, trial_id=""))
-            rows.append({"policy": name + tag, "trial_id": "", **summarise(ref)})
+            rows.append({"policy": name + tag, "trial_id": "", **world, **summarise(ref)})
     outdir = Path(out)
     outdir.mkdir(parents=True, exist_ok=True)
     traj = pd.concat(frames, ignore_index=True).sort_values(["policy", EVAL_EPISODE, STEP])
