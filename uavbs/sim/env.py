@@ -144,6 +144,11 @@ class UAVBSVectorEnv(VectorEnv):
         self._lo = np.array([-cfg.area_half_width, -cfg.area_half_width, cfg.h_min])
         self._hi = np.array([cfg.area_half_width, cfg.area_half_width, cfg.h_max])
         self._lo_col, self._hi_col = self._lo[:, None], self._hi[:, None]  # for [3, B] arrays
+        self._map_action = {
+            "affine": self._affine,
+            "cartesian": self._cartesian,
+            "altitude": self._altitude,
+        }[cfg.action_map]  # the action map, chosen once
         self._center = np.array(cfg.cluster_center, dtype=float)
         self._center_col = self._center[:, None]
         self._angle_scale = np.array(
@@ -332,10 +337,7 @@ class UAVBSVectorEnv(VectorEnv):
         commanded = np.ascontiguousarray(action.T)
         if cfg.squash == "tanh":
             commanded = np.tanh(commanded)
-        move = {"affine": self._affine, "cartesian": self._cartesian, "altitude": self._altitude}[
-            cfg.action_map
-        ]
-        executed, speed, speed_violation, angle_violation, target = move(commanded)
+        executed, speed, speed_violation, angle_violation, target = self._map_action(commanded)
         target += self.state.uav.T  # the next position before the clip into the area
         uav = np.minimum(np.maximum(target, self._lo_col), self._hi_col)
         outside_m = np.abs(target - uav)

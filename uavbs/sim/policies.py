@@ -32,6 +32,13 @@ class ReferencePolicy(Protocol):
     def act(self, obs: np.ndarray, env: UAVBSVectorEnv) -> np.ndarray: ...
 
 
+def mean_newest_rss(obs: np.ndarray, cfg: EnvConfig) -> np.ndarray:
+    """[B]: the mean over the users of the newest RSS vector, the last of the observation's
+    history (before any extras)."""
+    k = cfg.num_users
+    return obs[:, (cfg.history - 1) * k : cfg.history * k].mean(axis=1)
+
+
 def velocity_to_action(
     velocity: np.ndarray, cfg: EnvConfig, h: np.ndarray | None = None
 ) -> np.ndarray:
@@ -137,8 +144,7 @@ class RunAndTumblePolicy:
 
     def act(self, obs: np.ndarray, env: UAVBSVectorEnv) -> np.ndarray:
         cfg = env.cfg
-        k = cfg.num_users  # the newest RSS vector: the last of the history, before any extras
-        level = obs[:, (cfg.history - 1) * k : cfg.history * k].mean(axis=1)
+        level = mean_newest_rss(obs, cfg)
         self.acc += level
         self.count += 1
         if self.count == self.window:
@@ -168,12 +174,11 @@ class BeliefPolicy:
 
     def act(self, obs: np.ndarray, env: UAVBSVectorEnv) -> np.ndarray:
         cfg, uav = env.cfg, env.state.uav
-        k = cfg.num_users
         if self.filter is None:
             self.filter = BeliefFilter(cfg, self.num_envs)
             self.filter.reset(np.arange(self.num_envs), uav)
         f = self.filter
-        f.update(slice(None), uav, obs[:, (cfg.history - 1) * k : cfg.history * k].mean(axis=1))
+        f.update(slice(None), uav, mean_newest_rss(obs, cfg))
         target = f.cells[:, f.log_post.argmax(1)].T - (uav[:, :2] - f.start)  # relative to the UAV
         dist = np.hypot(target[:, 0], target[:, 1])
         scale = np.minimum(cfg.v_max, dist / cfg.dt) / np.maximum(dist, 1e-9)

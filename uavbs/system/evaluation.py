@@ -15,7 +15,7 @@ from uavbs.sim.env import UAVBSVectorEnv
 from uavbs.sim.policies import REFERENCES
 from uavbs.system.sampler import run_episodes
 
-NEAR_M = 300.0
+NEAR_M = 300.0  # "on the cluster": within this horizontal distance of its centre
 # the per-slot quantities summarised by their mean over all steps
 MEANS = (
     "reward",
@@ -27,7 +27,7 @@ MEANS = (
     "h",
     "speed",
     "distance",
-)  # "on the cluster": within this horizontal distance of its centre
+)
 
 
 def evaluate_reference(name: str, env_cfg: EnvConfig, episodes: int, seed: int) -> pa.RecordBatch:

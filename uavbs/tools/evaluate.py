@@ -105,8 +105,16 @@ def evaluate_checkpoint(
 
 
 # EnvConfig fields that change what a policy sees or how it acts, not the world it flies in
-_NOT_THE_WORLD = ("history", "observe_position", "critic_position", "observe_belief", "action_map")
-_NOT_THE_WORLD += ("squash", "shaping_weight", "shaping_gamma")
+_NOT_THE_WORLD = (
+    "history",
+    "observe_position",
+    "critic_position",
+    "observe_belief",
+    "action_map",
+    "squash",
+    "shaping_weight",
+    "shaping_gamma",
+)
 
 
 def world_of(env: EnvConfig) -> EnvConfig:
