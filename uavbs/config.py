@@ -83,6 +83,17 @@ class EnvConfig(_Frozen):
         gt=0,
         description="the belief filter's grid cell (m); the grid spans ±2·area_half_width",
     )
+    belief_profile: Literal["model", "calibrated"] = Field(
+        "model",
+        description="the belief filter's RSS profile μ(r, h), s(r, h): model, derived from the radio "
+        "model (SPEC §2); calibrated, measured by a campaign of random flights with a known position "
+        "before training (uavbs/sim/calibration.py)",
+    )
+    belief_calibration_steps: int = Field(
+        2_000_000,
+        ge=10_000,
+        description="env-steps (slots) the calibration campaign flies (belief_profile: calibrated)",
+    )
     critic_position: bool = Field(
         False,
         description="append the UAV's normalised (x, y, h) for the value net only (a privileged critic in "
@@ -138,6 +149,21 @@ class EnvConfig(_Frozen):
                     f"start {self.start} lies outside the search area or altitude band"
                 )
         return self
+
+
+# EnvConfig fields that change what a policy sees or how it acts, not the world it flies in
+OBSERVER_FIELDS = (
+    "history",
+    "observe_position",
+    "critic_position",
+    "observe_belief",
+    "belief_profile",
+    "belief_calibration_steps",
+    "action_map",
+    "squash",
+    "shaping_weight",
+    "shaping_gamma",
+)
 
 
 class TRPOConfig(_Frozen):

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from uavbs.config import EnvConfig
-from uavbs.sim.belief import BeliefFilter, rss_profile
+from uavbs.sim.belief import BeliefFilter, profile_for, rss_profile
+from uavbs.sim.calibration import campaign, fit_profile
 from uavbs.sim.env import UAVBSVectorEnv
 from uavbs.sim.policies import velocity_to_action
 
@@ -89,11 +90,47 @@ def test_belief_observation_layout_reset_and_checkpoint():
     assert env.belief.log_post[0].min() > env.belief.log_post[1].min()  # row 0 begins afresh
 
 
-def test_the_filter_navigator_finds_the_cluster_from_rss_in_high_rise():
+@pytest.mark.parametrize("profile", ["model-based", "calibrated"])
+def test_the_filter_navigator_finds_the_cluster_from_rss_in_high_rise(profile):
     from uavbs.system.evaluation import evaluate_reference, summarise
 
     cfg = EnvConfig(radio="high-rise")
     s = summarise(
-        evaluate_reference("Bayes filter (RSS only, model-based)", cfg, 20, 123).to_pandas()
+        evaluate_reference(f"Bayes filter (RSS only, {profile})", cfg, 20, 123).to_pandas()
     )
     assert s["near_at_end"] >= 0.8 and s["delta_r"] > 0.8, s
+
+
+def test_fit_profile_recovers_a_known_profile():
+    cfg = EnvConfig()
+    rng = np.random.default_rng(0)
+    n = 400_000
+    r, h = rng.uniform(0, 3000, n), rng.uniform(cfg.h_min, cfg.h_max, n)
+    h = cfg.h_min + np.rint((h - cfg.h_min) / (110 / 7)) * (110 / 7)  # on the tabulated heights
+
+    def mu(r, h):
+        return -0.5 - 0.3 * np.log1p(r / 100) + h / 1000
+
+    def sd(r):
+        return 0.1 + r / 10_000
+
+    y = mu(r, h) + sd(r) * rng.standard_normal(n)
+    p = fit_profile(r, h, y, cfg, 4000.0)
+    radii = np.array([100.0, 500.0, 1500.0, 2900.0])
+    ir = (radii / 10).astype(int)
+    for j, hj in enumerate(p.heights):
+        np.testing.assert_allclose(p.mean[j, ir], mu(radii, hj), atol=0.04)
+        np.testing.assert_allclose(p.std[j, ir], sd(radii), rtol=0.15)
+    assert p.mean[0, -1] == p.mean[0, 350]  # beyond the data (3000 m) the last window holds
+
+
+@pytest.mark.parametrize("radio", ["high-rise", "suburban"])
+def test_a_calibration_campaign_measures_the_models_profile(radio):
+    cfg = EnvConfig(radio=radio, belief_calibration_steps=500_000)
+    r, h, y = campaign(cfg, cfg.belief_calibration_steps)
+    assert len(r) == 500_000 and r.min() < 20 and r.max() > 4000  # every radius is flown
+    measured, model = fit_profile(r, h, y, cfg, 4000.0), rss_profile(cfg, 4000.0)
+    gap = np.abs(measured.mean - model.mean) * 30  # dB
+    assert gap.mean() < 0.6 and gap.max() < 4.0, (gap.mean(), gap.max())
+    assert 0.9 < np.median(measured.std / model.std) < 1.1
+    assert profile_for(cfg, 4000.0) is profile_for(cfg, 4000.0)  # once per process and world

@@ -40,6 +40,7 @@ def test_evaluate_writes_the_policy_and_the_references_on_the_same_draws(tmp_pat
         "fly-to-cluster",
         "run-and-tumble (RSS only)",
         "Bayes filter (RSS only, model-based)",
+        "Bayes filter (RSS only, calibrated)",
     ]
     traj = pd.read_parquet(tmp_path / "out" / "trajectories.parquet")
     assert set(traj.groupby("policy").episode.nunique()) == {3}
@@ -67,6 +68,20 @@ def test_evaluate_refuses_bad_input_with_the_field(tmp_path):
         evaluate(str(exp), str(tmp_path / "o"), iteration=3)
     with pytest.raises(FileNotFoundError, match="no tune/"):
         evaluate(str(tmp_path / "nowhere"), str(tmp_path / "o"))
+    for bad, field in [
+        ("env.nope=1", "env.nope"),
+        ("trpo.gamma=0.5", "trpo.gamma"),
+        ("env.belief_profile=guess", "belief_profile"),
+    ]:
+        with pytest.raises(ConfigError, match=field):
+            evaluate(str(exp), str(tmp_path / "o"), overrides=[bad])
+    assert not (tmp_path / "o").exists()  # refused before any work
+
+
+def test_evaluate_set_changes_the_trained_trials_env(tmp_path):
+    exp = _experiment(tmp_path)
+    summary = evaluate(str(exp), str(tmp_path / "o"), episodes=2, overrides=["env.radio=suburban"])
+    assert set(summary.radio) == {"suburban"}  # the trial's episodes and the references' world
 
 
 def test_evaluate_takes_several_experiments_and_runs_the_references_once_per_world(tmp_path):

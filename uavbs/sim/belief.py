@@ -20,7 +20,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.special import digamma, polygamma
 
-from uavbs.config import EnvConfig
+from uavbs.config import OBSERVER_FIELDS, EnvConfig
 from uavbs.sim.radio import (
     OBS_OFFSET_DB,
     OBS_SCALE_DB,
@@ -117,6 +117,29 @@ def rss_profile(cfg: EnvConfig, max_radius: float) -> RssProfile:
     )
 
 
+_PROFILES: dict[tuple[str, str, int, float], RssProfile] = {}
+
+
+def profile_for(cfg: EnvConfig, max_radius: float) -> RssProfile:
+    """`cfg.belief_profile`'s profile: SPEC §2's (`rss_profile`) or a measurement campaign's
+    (`uavbs.sim.calibration`); computed once per process and world."""
+    world = cfg.model_dump_json(exclude=set(OBSERVER_FIELDS))
+    key = (world, cfg.belief_profile, cfg.belief_calibration_steps, max_radius)
+    if key not in _PROFILES:
+        if cfg.belief_profile == "calibrated":
+            from uavbs.sim.calibration import (
+                calibrated_profile,
+            )  # it imports the env, which imports us
+
+            profile = calibrated_profile(cfg, max_radius)
+        else:
+            profile = rss_profile(cfg, max_radius)
+        for a in profile:
+            a.flags.writeable = False  # shared by every filter of the process
+        _PROFILES[key] = profile
+    return _PROFILES[key]
+
+
 @dataclass
 class BeliefFilter:
     """The grid posterior of `num_envs` episodes over the cluster centre's offset from the start."""
@@ -129,7 +152,7 @@ class BeliefFilter:
         g = np.arange(-span + cell / 2, span, cell, dtype=np.float32)
         gx, gy = np.meshgrid(g, g)
         self.cells = np.stack([gx.ravel(), gy.ravel()])  # [2, C] offsets from the start (m)
-        self.profile = rss_profile(self.cfg, max_radius=math.hypot(2 * span, 2 * span))
+        self.profile = profile_for(self.cfg, math.hypot(2 * span, 2 * span))
         self.log_post = np.zeros((self.num_envs, self.cells.shape[1]), np.float32)
         self.start = np.zeros((self.num_envs, 2))
 

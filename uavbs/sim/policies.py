@@ -167,6 +167,7 @@ class BeliefPolicy:
     RSS is worth to a navigator that knows the propagation model."""
 
     name = "Bayes filter (RSS only, model-based)"
+    profile = "model"  # the filter's env.belief_profile, whatever the env's
 
     def reset(self, num_envs: int) -> None:
         self.filter: BeliefFilter | None = None
@@ -175,7 +176,8 @@ class BeliefPolicy:
     def act(self, obs: np.ndarray, env: UAVBSVectorEnv) -> np.ndarray:
         cfg, uav = env.cfg, env.state.uav
         if self.filter is None:
-            self.filter = BeliefFilter(cfg, self.num_envs)
+            own = cfg.model_copy(update={"belief_profile": self.profile})
+            self.filter = BeliefFilter(own, self.num_envs)
             self.filter.reset(np.arange(self.num_envs), uav)
         f = self.filter
         f.update(slice(None), uav, mean_newest_rss(obs, cfg))
@@ -187,6 +189,20 @@ class BeliefPolicy:
         return velocity_to_action(velocity, cfg, uav[:, 2])
 
 
+class CalibratedBeliefPolicy(BeliefPolicy):
+    """`BeliefPolicy` with a measured RSS profile (`uavbs.sim.calibration`), not the model's."""
+
+    name = "Bayes filter (RSS only, calibrated)"
+    profile = "calibrated"
+
+
 REFERENCES: dict[str, type] = {
-    p.name: p for p in (HoverPolicy, FlyToClusterPolicy, RunAndTumblePolicy, BeliefPolicy)
+    p.name: p
+    for p in (
+        HoverPolicy,
+        FlyToClusterPolicy,
+        RunAndTumblePolicy,
+        BeliefPolicy,
+        CalibratedBeliefPolicy,
+    )
 }

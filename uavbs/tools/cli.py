@@ -167,7 +167,14 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from uavbs.tools.evaluate import evaluate, summary_table
 
     summary = evaluate(
-        args.results, args.out, args.trial, args.iteration, args.episodes, args.seed, args.start
+        args.results,
+        args.out,
+        args.trial,
+        args.iteration,
+        args.episodes,
+        args.seed,
+        args.start,
+        args.set,
     )
     print(summary_table(summary))
     print(f"trajectories.parquet and summary.csv in {args.out}", file=sys.stderr)
@@ -274,6 +281,12 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=10_000, help="seed of the first episode's env")
     e.add_argument(
         "--start", metavar="X,Y,H", help="start every episode here (m) instead of at random"
+    )
+    e.add_argument(
+        "--set",
+        action="append",
+        metavar="env.FIELD=VALUE",
+        help="change the trained trials' env config (repeat), e.g. env.belief_profile=calibrated",
     )
     e.set_defaults(func=_cmd_evaluate)
 

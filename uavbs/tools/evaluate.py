@@ -2,11 +2,13 @@
 
 Loads a trial's checkpoint (the latest, or the one of `--iteration`), runs `--episodes` episodes
 from `--seed` (optionally every one from `--start x,y,h`), runs every reference policy
-(`uavbs.sim.policies.REFERENCES`: hover, fly-to-cluster, the RSS rule, the RSS Bayes filter) on
-the same draws, and writes `trajectories.parquet` (one row per policy, episode
-and step) and `summary.csv` (one row per policy: reward per slot, Δr, final distance, the share
-of episodes within 300 m at the end and the first slot within it) and `trajectories.png` (the
-paths, one panel per policy).
+(`uavbs.sim.policies.REFERENCES`: hover, fly-to-cluster, the RSS rule, the RSS Bayes filter with
+the model's and with a calibrated RSS profile) on the same draws, and writes
+`trajectories.parquet` (one row per policy, episode and step), `summary.csv` (one row per
+policy: reward per slot, Δr, final distance, the share of episodes within 300 m at the end and
+the first slot within it) and `trajectories.png` (the paths, one panel per policy).
+`--set env.FIELD=VALUE` changes the trained trials' env config before their episodes (e.g.
+`env.belief_profile=calibrated`).
 """
 
 from __future__ import annotations
@@ -14,12 +16,20 @@ from __future__ import annotations
 import os
 import re
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
 import torch
 
-from uavbs.config import ConfigError, EnvConfig, TrialConfig, build
+from uavbs.config import (
+    OBSERVER_FIELDS,
+    ConfigError,
+    EnvConfig,
+    TrialConfig,
+    build,
+    parse_override,
+)
 from uavbs.learn.nets import GaussianPolicy
 from uavbs.sim.env import UAVBSVectorEnv
 from uavbs.sim.policies import REFERENCES
@@ -77,16 +87,34 @@ def parse_start(text: str | None) -> tuple[float, float, float] | None:
     return x, y, h
 
 
+def parse_env_overrides(texts: list[str] | None) -> dict[str, Any]:
+    """`--set env.FIELD=VALUE` options: {FIELD: VALUE}, each naming an `EnvConfig` field."""
+    out: dict[str, Any] = {}
+    for text in texts or []:
+        key, value = parse_override(text)
+        section, _, field = key.partition(".")
+        if section != "env" or field not in EnvConfig.model_fields:
+            raise ConfigError(f"--set {key}: evaluate overrides env.FIELD, an EnvConfig field")
+        out[field] = value
+    return out
+
+
 def evaluate_checkpoint(
-    path: Path, episodes: int, seed: int, start: tuple[float, float, float] | None
+    path: Path,
+    episodes: int,
+    seed: int,
+    start: tuple[float, float, float] | None,
+    env_overrides: dict[str, Any] | None = None,
 ) -> tuple[TrialConfig, pd.DataFrame]:
-    """The checkpoint's policy (mean action) on `episodes` episodes: (its config, trajectories)."""
+    """The checkpoint's policy (mean action) on `episodes` episodes: (its config, trajectories).
+    `env_overrides` change its env config (e.g. the belief filter's profile) before the run."""
     state = load_checkpoint(path)
     cfg = TrialConfig.model_validate_json(state["config"])
+    updates = dict(env_overrides or {}) | ({} if start is None else {"start": start})
     env_cfg = (
-        cfg.env
-        if start is None
-        else build(EnvConfig, {**cfg.env.model_dump(), "start": start}, "--start")
+        build(EnvConfig, {**cfg.env.model_dump(), **updates}, "--start/--set")
+        if updates
+        else cfg.env
     )
     env = UAVBSVectorEnv(episodes, config=env_cfg)
     obs_dim, act_dim, policy_dim = env_dims(env)
@@ -104,23 +132,10 @@ def evaluate_checkpoint(
     return cfg.model_copy(update={"env": env_cfg}), run_episodes(env, seed, act).to_pandas()
 
 
-# EnvConfig fields that change what a policy sees or how it acts, not the world it flies in
-_NOT_THE_WORLD = (
-    "history",
-    "observe_position",
-    "critic_position",
-    "observe_belief",
-    "action_map",
-    "squash",
-    "shaping_weight",
-    "shaping_gamma",
-)
-
-
 def world_of(env: EnvConfig) -> EnvConfig:
     """What decides a reference policy's episodes: the env without its observation and action
     options (the references fly the same in every parameterisation, tested)."""
-    return env.model_copy(update={f: EnvConfig.model_fields[f].default for f in _NOT_THE_WORLD})
+    return env.model_copy(update={f: EnvConfig.model_fields[f].default for f in OBSERVER_FIELDS})
 
 
 def evaluate(
@@ -131,16 +146,17 @@ def evaluate(
     episodes: int = 20,
     seed: int = 10_000,
     start: str | None = None,
+    overrides: list[str] | None = None,
 ) -> pd.DataFrame:
     """Evaluate every matching trial of the experiments `path` and the references once per world
     (labelled with its radio and reward when there are several); write the parquet, the CSV and
     the figure; return the summary."""
     paths = [path] if isinstance(path, str) else list(path)
-    where = parse_start(start)
+    where, env_overrides = parse_start(start), parse_env_overrides(overrides)
     trained: list[tuple[str, str, TrialConfig, pd.DataFrame]] = []
     for p in paths:
         for tid, file in find_checkpoints(p, trial, iteration).items():
-            cfg, traj = evaluate_checkpoint(file, episodes, seed, where)
+            cfg, traj = evaluate_checkpoint(file, episodes, seed, where, env_overrides)
             label = tid if len(paths) == 1 else f"{Path(p).name}/{tid}"
             trained.append((label, tid, cfg, traj))
     worlds = {world_of(cfg.env).model_dump_json(): cfg.env for *_, cfg, _ in trained}

@@ -1,0 +1,103 @@
+"""A measurement campaign: the belief filter's RSS profile estimated from flights, not from SPEC §2.
+
+`env.belief_profile: calibrated` replaces the analytic μ(r, h), s(r, h) of `belief.rss_profile`
+with statistics of flown data: before training, a UAV with a known position (the campaign's GPS;
+the agent never sees it) hovers for `belief_calibration_steps` slots in all at random points of
+the same world, and each slot's mean normalised RSS is binned by its height and its distance to
+the cluster centre. So the filter knows only what an operator could measure in the field.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from uavbs.config import EnvConfig
+from uavbs.sim.belief import PROFILE_HEIGHTS, PROFILE_STEP_M, RssProfile
+
+CALIBRATION_SEED = 7_777_777  # the campaign's own draws, apart from every training seed
+CALIBRATION_ENVS = 500
+NEIGHBOURS = 400  # samples behind each (r, h) estimate: the nearest in r at that height
+HOVER = 10  # slots at each measurement point
+
+
+def measurement_points(cfg: EnvConfig, n: int, rng: np.random.Generator) -> np.ndarray:
+    """[n, 3] points of the search volume, uniform in distance to the cluster centre (so every
+    radius has as many samples as every other), in direction and in height."""
+    center, half = np.asarray(cfg.cluster_center), cfg.area_half_width
+    r_max = float(np.hypot(*(np.abs(center) + half)))
+    points = np.empty((0, 2))
+    while len(points) < n:
+        r, ang = rng.uniform(0, r_max, 2 * n), rng.uniform(0, 2 * np.pi, 2 * n)
+        xy = center + np.stack([r * np.cos(ang), r * np.sin(ang)], 1)
+        points = np.concatenate([points, xy[(np.abs(xy) <= half).all(1)]])
+    return np.concatenate([points[:n], rng.uniform(cfg.h_min, cfg.h_max, (n, 1))], 1)
+
+
+def campaign(cfg: EnvConfig, steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(r, h, y) of `steps` slots: horizontal distance to the cluster centre (m), height (m) and
+    the slot's mean normalised RSS. The UAV hovers `HOVER` slots at each of many
+    `measurement_points` (fresh users at each), with the world's own channel draws."""
+    from uavbs.sim.env import UAVBSVectorEnv  # here, not at the top: env.py imports belief.py
+
+    world = cfg.model_copy(
+        update={
+            "action_map": "altitude",
+            "squash": "none",
+            "history": 1,
+            "observe_belief": False,
+            "observe_position": False,
+            "critic_position": False,
+            "shaping_weight": 0.0,
+        }
+    )
+    b = min(CALIBRATION_ENVS, steps)
+    env = UAVBSVectorEnv(b, config=world)
+    rng = np.random.default_rng(CALIBRATION_SEED)
+    rows = -(-steps // b)
+    r, h, y = (np.empty((rows, b)) for _ in range(3))
+    center = np.asarray(cfg.cluster_center)
+    hover = np.zeros((b, 3))
+    for t in range(rows):
+        if t % HOVER == 0:
+            points = measurement_points(cfg, b, rng)
+            env.reset(seed=CALIBRATION_SEED + t * b, options={"uav_position": points})
+            hover[:, 2] = 2 * (points[:, 2] - cfg.h_min) / (cfg.h_max - cfg.h_min) - 1
+        else:
+            env.step(hover)
+        s = env.state
+        r[t] = np.hypot(*(s.uav[:, :2] - center).T)
+        h[t], y[t] = s.uav[:, 2], s.rss_hist[:, -1].mean(1)
+    return r.ravel()[:steps], h.ravel()[:steps], y.ravel()[:steps]
+
+
+def fit_profile(
+    r: np.ndarray, h: np.ndarray, y: np.ndarray, cfg: EnvConfig, max_radius: float
+) -> RssProfile:
+    """μ, s on the profile's grid: at each tabulated height (its samples: the nearest tabulated
+    height is theirs) and radius, the mean and standard deviation of the `NEIGHBOURS` samples
+    nearest in r; beyond the data the last window's values hold."""
+    heights = np.linspace(cfg.h_min, cfg.h_max, PROFILE_HEIGHTS)
+    radii = np.arange(0.0, max_radius + 2 * PROFILE_STEP_M, PROFILE_STEP_M)
+    which = np.rint((h - heights[0]) / (heights[1] - heights[0])).astype(int)
+    mean = np.empty((len(heights), len(radii)))
+    std = np.empty_like(mean)
+    for j in range(len(heights)):
+        order = np.argsort(r[which == j])
+        rj, yj = r[which == j][order], y[which == j][order]
+        k = min(NEIGHBOURS, len(rj))
+        if k < 2:
+            raise ValueError(
+                f"env.belief_calibration_steps: too few samples at height {heights[j]:.0f} m"
+            )
+        lo = np.clip(np.searchsorted(rj, radii) - k // 2, 0, len(rj) - k)
+        c1 = np.concatenate([[0.0], np.cumsum(yj)])
+        c2 = np.concatenate([[0.0], np.cumsum(yj * yj)])
+        m = (c1[lo + k] - c1[lo]) / k
+        mean[j] = m
+        std[j] = np.sqrt(np.maximum((c2[lo + k] - c2[lo]) / k - m * m, 1e-12) * k / (k - 1))
+    return RssProfile(heights, mean.astype(np.float32), std.astype(np.float32))
+
+
+def calibrated_profile(cfg: EnvConfig, max_radius: float) -> RssProfile:
+    """The profile of `cfg.belief_calibration_steps` slots of the campaign."""
+    return fit_profile(*campaign(cfg, cfg.belief_calibration_steps), cfg, max_radius)
