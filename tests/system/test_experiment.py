@@ -119,6 +119,52 @@ def test_interrupted_experiment_resumes_without_lost_or_duplicated_rows(tmp_path
     assert sorted(m.groupby("trial_id").iteration.apply(list).tolist()) == [list(range(1, 13))] * 4
 
 
+def test_ctrl_c_stops_cleanly_and_says_how_to_resume(tmp_path):
+    cfg = tmp_path / "stop.yaml"
+    cfg.write_text(tiny_experiment("stop", 400, grid="  seed: [0, 1, 2]\n"))
+    storage = tmp_path / "res"
+    env = {**os.environ, "RAY_ADDRESS": "", "PYTHONUNBUFFERED": "1"}
+    cmd = [sys.executable, "-m", "uavbs.tools.cli", "train", str(cfg), "--storage", str(storage)]
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True
+    )
+    lines = []
+    for line in proc.stdout:  # the first progress line: some trial is running
+        lines.append(line)
+        if "iteration" in line and "/400" in line:
+            break
+    proc.send_signal(signal.SIGINT)
+    out = "".join(lines) + proc.communicate(timeout=120)[0]
+    assert proc.returncode == 130, out[-3000:]
+    assert "Traceback" not in out and f"--storage {storage} --resume" in out, out[-3000:]
+    trials = pd.read_parquet(storage / "stop" / "trials.parquet")
+    assert set(trials.status) <= {"INTERRUPTED", "PENDING"} and "INTERRUPTED" in set(trials.status)
+
+
+def test_record_results_tells_finished_from_interrupted_and_never_started():
+    from types import SimpleNamespace
+
+    from uavbs.system.experiment import record_results
+
+    config = '{"trpo": {"iterations": 10}}'
+    trials = {t: {"status": "PENDING", "config": config} for t in ("a", "b", "c", "d")}
+
+    def res(tid, iteration, error=None):
+        return SimpleNamespace(
+            config={"trial": {"trial_id": tid}}, metrics={"iteration": iteration}, error=error
+        )
+
+    never = SimpleNamespace(config=None, metrics=None, error=None)  # what Ctrl+C leaves of one
+    record_results([res("a", 10), res("b", 4), res("c", 2, RuntimeError("boom")), never], trials)
+    assert [trials[t]["status"] for t in "abcd"] == [
+        "TERMINATED",
+        "INTERRUPTED",
+        "ERROR",
+        "PENDING",
+    ]
+    assert trials["b"]["iteration"] == 4 and "boom" in trials["c"]["error"]
+
+
 @pytest.fixture
 def stale_cluster_file():
     """What a head that died leaves behind: /tmp/ray/ray_current_cluster naming a dead address."""

@@ -307,16 +307,27 @@ def run_experiment(
                 checkpoint_config=tune.CheckpointConfig(num_to_keep=2),
             ),
         )
-    for res in tuner.fit():
-        tid = res.config.get("trial", {}).get("trial_id")
-        if tid and tid in trials:
-            trials[tid]["status"] = "ERROR" if res.error else "TERMINATED"
-            trials[tid]["error"] = str(res.error)[-2000:] if res.error else ""
-            trials[tid].update(
-                {k: res.metrics.get(k) for k in REPORTED if k in (res.metrics or {})}
-            )
+    record_results(tuner.fit(), trials)
     write_trials(storage, exp.name, trials)
     return trials
+
+
+def record_results(results: Any, trials: dict[str, dict[str, Any]]) -> None:
+    """Each Tune result's status and last metrics into its trials record: ERROR, TERMINATED (all
+    its iterations) or INTERRUPTED (stopped early, e.g. by Ctrl+C: `--resume` continues it). A
+    trial Tune never started (no config) stays PENDING."""
+    for res in results:
+        tid = (res.config or {}).get("trial", {}).get("trial_id")
+        if not tid or tid not in trials:
+            continue
+        rec, metrics = trials[tid], res.metrics or {}
+        total = json.loads(rec["config"])["trpo"]["iterations"]
+        if res.error:
+            rec["status"], rec["error"] = "ERROR", str(res.error)[-2000:]
+        else:
+            done = (metrics.get("iteration") or 0) >= total
+            rec["status"], rec["error"] = ("TERMINATED" if done else "INTERRUPTED"), ""
+        rec.update({k: metrics[k] for k in REPORTED if k in metrics})
 
 
 def _check_resume(

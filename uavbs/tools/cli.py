@@ -86,6 +86,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
             f"  not finished: {t} ({trials[t].get('status')}) {trials[t].get('error', '')[:300]}",
             file=sys.stderr,
         )
+    if failed and all(trials[t].get("status") in ("INTERRUPTED", "PENDING") for t in failed):
+        print(
+            f"interrupted; continue with: uavbs train {args.config} --storage {args.storage} --resume",
+            file=sys.stderr,
+        )
+        return 130
     return 1 if failed else 0
 
 

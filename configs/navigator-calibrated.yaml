@@ -1,0 +1,34 @@
+# Beyond the paper (#15): configs/navigator-altitude.yaml with the belief filter's RSS profile
+# measured, not derived: before training a calibration campaign hovers 2 M slots at random points
+# of the world with a known position and tabulates the slot's mean RSS against distance and height
+# (env.belief_profile: calibrated, uavbs/sim/calibration.py). So nothing the agent sees comes from
+# the SPEC's propagation formulas. Both radios, 3 seeds, 300 iterations (3 M steps per trial).
+name: navigator-calibrated
+env:
+  reward: r1
+  history: 8
+  action_map: altitude
+  squash: tanh
+  critic_position: true
+  observe_belief: true
+  belief_profile: calibrated
+trpo:
+  iterations: 300
+  batch_size: 10000
+  fvp_fraction: 0.1
+  fvp_matmul: bfloat16
+  value_matmul: bfloat16
+  value_target: lambda_returns
+  log_std: parameter
+  init: orthogonal
+rollout:
+  num_workers: 1
+  num_envs_per_worker: 20
+evaluation:
+  eval_every: 100
+  episodes: 4
+checkpoint:
+  checkpoint_every: 25
+grid:  # seeds first: trials run in grid order
+  seed: [0, 1, 2]
+  env.radio: [high-rise, suburban]
