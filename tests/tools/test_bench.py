@@ -70,3 +70,21 @@ def test_learning_interval_uses_student_t_beyond_ten_seeds():
     )
     half = 2.200985 * pd.Series(offsets).std() / 12**0.5
     assert f"+20.0 [{20 - half:+.1f}, {20 + half:+.1f}]" in line
+
+
+def test_learning_summary_pairs_bf16_with_its_float32_twin():
+    import pandas as pd
+
+    from uavbs.tools.bench_learning import summarise
+
+    rows = [
+        {"task": "T", "impl": impl, "seed": seed, "iteration": it, "episode_return": ret}
+        for seed in range(3)
+        for it in range(1, 11)
+        for impl, ret in (("uavbs", 50.0 * seed + it), ("uavbs (bf16)", 50.0 * seed + it - 2))
+    ]
+    line = next(x for x in summarise(pd.DataFrame(rows)).splitlines() if "− uavbs |" in x)
+    assert line.startswith("| T | uavbs (bf16) − uavbs | 3 |")
+    assert (
+        line.count("-2.0 [-2.0, -2.0]") == 2
+    )  # the same shift in every seed: a zero-width interval

@@ -37,7 +37,11 @@ VARIANTS = {
     },
     # all three of sb3's choices (λ-returns, free σ, orthogonal init), with the speed options
     "uavbs (sb3's choices, fast)": {**SB3_CHOICES, **FAST},
+    # the paper's settings with only the precision changed: the 4000-iteration configs' setting
+    "uavbs (bf16)": {"fvp_matmul": "bfloat16", "value_matmul": "bfloat16"},
 }
+# variant → the variant it differs from in precision alone: compared paired by seed
+PRECISION_PAIRS = {"uavbs (bf16)": "uavbs"}
 
 
 def run_learning_comparison(out: str, seeds: int = 3, only: str | None = None) -> Path:
@@ -100,7 +104,8 @@ def summarise(data: pd.DataFrame) -> str:
     """Per task and implementation, over seeds: the mean of the last 20% of iterations'
     returns, the mean over all iterations (the area under the curve), and for uavbs rows the
     difference to sb3-contrib paired by seed (same seeds, so the same env draws) with a 95%
-    t interval: an interval that contains 0 or lies above it means "at least as good"."""
+    t interval: an interval that contains 0 or lies above it means "at least as good". Then
+    each `PRECISION_PAIRS` variant against its float32 twin, the same way."""
     lines = [
         "| task | implementation | seeds | final (last 20%) | all iterations | final − sb3 (95% CI) "
         "| all − sb3 (95% CI) |",
@@ -128,4 +133,23 @@ def summarise(data: pd.DataFrame) -> str:
                 f"| {task} | {impl} | {len(final)} | {final.mean():.1f} ± {final.std():.1f} "
                 f"| {whole.mean():.1f} ± {whole.std():.1f} | {diff[0]} | {diff[1]} |"
             )
+    pairs = [
+        (task, low, high)
+        for task, t in data.groupby("task", sort=False)
+        for low, high in PRECISION_PAIRS.items()
+        if {low, high} <= set(t.impl)
+    ]
+    if pairs:
+        lines += [
+            "",
+            "| task | low precision − float32 | seeds | final (95% CI) | all iterations (95% CI) |",
+            "|---|---|---:|---|---|",
+        ]
+    for task, low, high in pairs:
+        t = data[data.task == task]
+        (f_low, w_low), (f_high, w_high) = per_seed(t[t.impl == low]), per_seed(t[t.impl == high])
+        n = len((f_low - f_high).dropna())
+        lines.append(
+            f"| {task} | {low} − {high} | {n} | {paired(f_low, f_high)} | {paired(w_low, w_high)} |"
+        )
     return "\n".join(lines)
