@@ -133,7 +133,8 @@ def _trajectory_figure(
         side.grid(alpha=0.3)
     fig.suptitle(
         "evaluation episodes (mean action): top-down path (cluster in green) and height\ngrey: "
-        "fly to the cluster (dashed) and the RSS rule (dash-dot) from the same starts",
+        "fly to the cluster (dashed), the RSS rule (dash-dot) and the RSS Bayes filter "
+        "(dash-dot-dot) from the same starts",
         fontsize=10,
     )
     fig.tight_layout()

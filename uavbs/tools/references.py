@@ -1,5 +1,6 @@
 """The reference policies beside the agents in `uavbs report`: hover in place, fly to the cluster,
-and the RSS-only rule, each run in the env of an experiment's group from its evaluation seed."""
+the RSS-only rule and the RSS Bayes filter, each run in the env of an experiment's group from its
+evaluation seed."""
 
 from __future__ import annotations
 
@@ -16,7 +17,12 @@ from uavbs.system.evaluation import evaluate_reference, reference_table, share_o
 GROUP = ("experiment", "radio", "reward_fn")  # the columns that make a curve
 Key = tuple[str, str, str]  # a group: (experiment, radio, reward function)
 HOVER, FLY_TO = "hover", "fly-to-cluster"
-STYLES = {HOVER: ":", FLY_TO: "--", "run-and-tumble (RSS only)": "-."}
+STYLES = {
+    HOVER: ":",
+    FLY_TO: "--",
+    "run-and-tumble (RSS only)": "-.",
+    "Bayes filter (RSS only, model-based)": (0, (5, 1, 1, 1, 1, 1)),
+}
 
 
 def group_envs(experiments: list[Path], keys: list[Key]) -> dict[Key, tuple[EnvConfig, int]]:
@@ -67,7 +73,8 @@ def style_legend(ax: plt.Axes) -> None:
 
 
 def trajectories(env: EnvConfig, episodes: int, seed: int) -> dict[str, pd.DataFrame]:
-    """The fly-to and RSS-rule episodes from the agent's evaluation seed (the same starts)."""
+    """The fly-to, RSS-rule and Bayes-filter episodes from the agent's evaluation seed (the same
+    starts)."""
     return {
         name: evaluate_reference(name, env, episodes, seed).to_pandas()
         for name in STYLES
