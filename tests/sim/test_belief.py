@@ -52,6 +52,12 @@ def test_update_is_the_product_of_gaussian_likelihoods_and_the_geofence_masks():
             brute[c] += -0.5 * ((y - mu[0, 0]) * inv_sd[0, 0]) ** 2 - log_sd[0, 0]
     brute -= brute.max()
     np.testing.assert_allclose(f.log_post[0], brute, atol=2e-3)
+    w = np.exp(brute) / np.exp(brute).sum()  # the summary: the posterior's mean and spread
+    mean = f.cells @ w
+    spread = np.sqrt(((f.cells - mean[:, None]) ** 2 @ w).sum())
+    here = path[-1][0, :2] - start[0, :2]
+    want = np.array([*(mean - here), spread]) / cfg.area_half_width
+    np.testing.assert_allclose(f.summary(path[-1])[0], want, atol=1e-4)
     # stopped at the +x wall 1000 m east of where it began: the cluster is not farther east,
     # nor more than the square's width (4000 m) west of the wall
     f.update(slice(None), np.array([[2000.0, 200.0, 150.0]]), np.array([-1.0]))

@@ -61,6 +61,17 @@ class RssProfile(NamedTuple):
         ir += (np.arange(len(h), dtype=np.int32) * n)[:, None]  # flat indices into [B, R]
         return mean.ravel().take(ir), (1 / std).ravel().take(ir), np.log(std).ravel().take(ir)
 
+    def log_likelihood(self, y: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """[B, R]: log N(y_b; μ(r_k, h_b), s(r_k, h_b)²) + ½·log 2π at every tabulated radius r_k,
+        for measurements y [B] at heights h [B] (linear in h, as `lookup`)."""
+        hs = self.heights
+        fh = np.clip((h - hs[0]) / (hs[1] - hs[0]), 0, len(hs) - 1 - 1e-9)
+        ih, wh = fh.astype(np.int64), (fh % 1.0)[:, None].astype(np.float32)
+        mean = self.mean[ih] * (1 - wh) + self.mean[ih + 1] * wh
+        std = self.std[ih] * (1 - wh) + self.std[ih + 1] * wh
+        z = (y.astype(np.float32)[:, None] - mean) * (1 / std)
+        return -(0.5 * z * z + np.log(std))
+
 
 def _fading_db_moments(m: float) -> tuple[tuple[float, float], tuple[float, float]]:
     """(mean, variance) of 10·log10 of the LoS Gamma(m, 1/m) and the NLoS Exp(1) power gain."""
@@ -151,10 +162,17 @@ class BeliefFilter:
         cell, span = self.cfg.belief_cell, 2 * self.cfg.area_half_width
         g = np.arange(-span + cell / 2, span, cell, dtype=np.float32)
         gx, gy = np.meshgrid(g, g)
-        self.cells = np.stack([gx.ravel(), gy.ravel()])  # [2, C] offsets from the start (m)
+        self.cells = np.stack(
+            [gx.ravel(), gy.ravel()]
+        )  # [2, C] offsets from the start (m), y-major
+        self._axis = g / np.float32(PROFILE_STEP_M)  # the cells' x (and y) values, in radius steps
+        # per cell 1, x, y, x², y²: the posterior's mass and moments in one matmul
+        self._moments = np.stack([np.ones_like(self.cells[0]), *self.cells, *self.cells**2], 1)
         self.profile = profile_for(self.cfg, math.hypot(2 * span, 2 * span))
         self.log_post = np.zeros((self.num_envs, self.cells.shape[1]), np.float32)
         self.start = np.zeros((self.num_envs, 2))
+        radii = self.profile.mean.shape[1]
+        self._rows = (np.arange(self.num_envs, dtype=np.int32) * radii)[:, None]  # flat offsets
 
     def reset(self, ids: np.ndarray, uav: np.ndarray) -> None:
         """A uniform prior for the envs `ids`, whose episodes start at uav [len(ids), 3]."""
@@ -166,10 +184,16 @@ class BeliefFilter:
         serves only as the geofence's signal: a UAV stopped at a wall knows the cluster is not
         beyond it, nor farther than the square's width behind it."""
         own = (uav[:, :2] - self.start[ids]).astype(np.float32)  # odometry
-        r = np.hypot(self.cells[0] - own[:, :1], self.cells[1] - own[:, 1:2])
-        mu, inv_sd, log_sd = self.profile.lookup(r, uav[:, 2])
-        z = (y.astype(np.float32)[:, None] - mu) * inv_sd
-        lp = self.log_post[ids] - (0.5 * z * z + log_sd)
+        n, steps = len(own), own * np.float32(1 / PROFILE_STEP_M)
+        dx, dy = self._axis - steps[:, :1], self._axis - steps[:, 1:2]  # [n, G] in radius steps
+        r = np.add((dy * dy)[:, :, None], (dx * dx)[:, None, :]).reshape(n, -1)  # [n, C], r²
+        np.sqrt(r, out=r)
+        r += 0.5
+        ir = r.astype(np.int32)  # the nearest tabulated radius of every cell
+        table = self.profile.log_likelihood(y, uav[:, 2])  # [n, R]
+        np.minimum(ir, table.shape[1] - 1, out=ir)
+        ir += self._rows[:n]
+        lp = self.log_post[ids] + table.ravel().take(ir)
         lp -= lp.max(1, keepdims=True)
         half = self.cfg.area_half_width
         high, low = uav[:, :2] >= half, uav[:, :2] <= -half
@@ -186,10 +210,8 @@ class BeliefFilter:
     def summary(self, uav: np.ndarray) -> np.ndarray:
         """[B, 3]: the posterior mean of the centre relative to the UAV (x, y) and the posterior's
         spread √(var_x + var_y), all divided by the area's half width."""
-        w = np.exp(self.log_post)
-        w /= w.sum(1, keepdims=True)
-        mean = w @ self.cells.T  # [B, 2] offsets from the start
-        second = w @ (self.cells.T**2)
+        m = np.exp(self.log_post) @ self._moments  # [B, 5]: mass, first and second moments
+        mean, second = m[:, 1:3] / m[:, :1], m[:, 3:5] / m[:, :1]  # offsets from the start
         spread = np.sqrt(np.maximum(second - mean**2, 0).sum(1, keepdims=True))
         rel = mean - (uav[:, :2] - self.start)
         return (np.concatenate([rel, spread], 1) / self.cfg.area_half_width).astype(np.float32)
