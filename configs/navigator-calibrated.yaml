@@ -3,6 +3,9 @@
 # of the world with a known position and tabulates the slot's mean RSS against distance and height
 # (env.belief_profile: calibrated, uavbs/sim/calibration.py). So nothing the agent sees comes from
 # the SPEC's propagation formulas. Both radios, 3 seeds, 300 iterations (3 M steps per trial).
+# The value net regresses R̂, not the λ-returns of the other navigator configs: with λ-returns
+# (Â + V, bootstrapped from V) 2 of 3 high-rise seeds' critics stayed constant (explained
+# variance 0 for all 300 iterations) and those seeds never learned; the same seed with R̂ learns.
 name: navigator-calibrated
 env:
   reward: r1
@@ -18,7 +21,7 @@ trpo:
   fvp_fraction: 0.1
   fvp_matmul: bfloat16
   value_matmul: bfloat16
-  value_target: lambda_returns
+  value_target: returns
   log_std: parameter
   init: orthogonal
 rollout:
