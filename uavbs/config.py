@@ -166,6 +166,11 @@ OBSERVER_FIELDS = (
 )
 
 
+def world_of(env: EnvConfig) -> EnvConfig:
+    """The world an env flies in: `env` with every `OBSERVER_FIELDS` field at its default."""
+    return env.model_copy(update={f: EnvConfig.model_fields[f].default for f in OBSERVER_FIELDS})
+
+
 class TRPOConfig(_Frozen):
     """TRPO and its networks (SPEC §5)."""
 

@@ -321,9 +321,10 @@ def test_reference_policies_fly_the_same_in_every_action_parameterisation(action
     cfg = EnvConfig(action_map=action_map, squash=squash)
     for name in REFERENCES:
         got = summarise(evaluate_reference(name, cfg, 4, 3).to_pandas())
-        # a Bayes filter flies to its posterior's argmax cell, which round-off of the maps can
-        # flip between two near-equal cells: the same flight, within a cell and a few slots
-        far, dr = (150.0, 0.03) if name.startswith("Bayes filter") else (1.0, 1e-3)
+        # the calibrated filter flies to its posterior's argmax cell, which its measured (noisier)
+        # profile lets round-off of the maps flip between two near-equal cells: the same flight
+        # within a cell and a few slots (the model-based filter keeps the tight bound)
+        far, dr = (150.0, 0.03) if name == "Bayes filter (RSS only, calibrated)" else (1.0, 1e-3)
         assert got["final_distance"] == pytest.approx(base[name]["final_distance"], abs=far), name
         assert got["delta_r"] == pytest.approx(base[name]["delta_r"], abs=dr), name
 

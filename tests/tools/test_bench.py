@@ -85,6 +85,5 @@ def test_learning_summary_pairs_bf16_with_its_float32_twin():
     ]
     line = next(x for x in summarise(pd.DataFrame(rows)).splitlines() if "− uavbs |" in x)
     assert line.startswith("| T | uavbs (bf16) − uavbs | 3 |")
-    assert (
-        line.count("-2.0 [-2.0, -2.0]") == 2
-    )  # the same shift in every seed: a zero-width interval
+    # the same shift in every seed: a zero-width interval, at the end and over all iterations
+    assert line.count("-2.0 [-2.0, -2.0]") == 2

@@ -20,7 +20,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.special import digamma, polygamma
 
-from uavbs.config import OBSERVER_FIELDS, EnvConfig
+from uavbs.config import EnvConfig, world_of
 from uavbs.sim.radio import (
     OBS_OFFSET_DB,
     OBS_SCALE_DB,
@@ -46,14 +46,19 @@ class RssProfile(NamedTuple):
     mean: np.ndarray  # [H, R]
     std: np.ndarray  # [H, R]
 
-    def lookup(self, r: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """μ, 1/s and log s at radii r [B, C] for heights h [B]: linear in h, the nearest tabulated
-        radius (clamped at the grid's ends)."""
+    def at_heights(self, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """μ and s rows [B, R] at heights h [B]: linear in h between the tabulated heights."""
         hs = self.heights
         fh = np.clip((h - hs[0]) / (hs[1] - hs[0]), 0, len(hs) - 1 - 1e-9)
         ih, wh = fh.astype(np.int64), (fh % 1.0)[:, None].astype(np.float32)
-        mean = self.mean[ih] * (1 - wh) + self.mean[ih + 1] * wh  # [B, R]
+        mean = self.mean[ih] * (1 - wh) + self.mean[ih + 1] * wh
         std = self.std[ih] * (1 - wh) + self.std[ih + 1] * wh
+        return mean, std
+
+    def lookup(self, r: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """μ, 1/s and log s at radii r [B, C] for heights h [B]: linear in h, the nearest tabulated
+        radius (clamped at the grid's ends)."""
+        mean, std = self.at_heights(h)
         n = mean.shape[1]
         ir = np.minimum(r * np.float32(1 / PROFILE_STEP_M) + np.float32(0.5), n - 1).astype(
             np.int32
@@ -64,11 +69,7 @@ class RssProfile(NamedTuple):
     def log_likelihood(self, y: np.ndarray, h: np.ndarray) -> np.ndarray:
         """[B, R]: log N(y_b; μ(r_k, h_b), s(r_k, h_b)²) + ½·log 2π at every tabulated radius r_k,
         for measurements y [B] at heights h [B] (linear in h, as `lookup`)."""
-        hs = self.heights
-        fh = np.clip((h - hs[0]) / (hs[1] - hs[0]), 0, len(hs) - 1 - 1e-9)
-        ih, wh = fh.astype(np.int64), (fh % 1.0)[:, None].astype(np.float32)
-        mean = self.mean[ih] * (1 - wh) + self.mean[ih + 1] * wh
-        std = self.std[ih] * (1 - wh) + self.std[ih + 1] * wh
+        mean, std = self.at_heights(h)
         z = (y.astype(np.float32)[:, None] - mean) * (1 / std)
         return -(0.5 * z * z + np.log(std))
 
@@ -134,13 +135,12 @@ _PROFILES: dict[tuple[str, str, int, float], RssProfile] = {}
 def profile_for(cfg: EnvConfig, max_radius: float) -> RssProfile:
     """`cfg.belief_profile`'s profile: SPEC §2's (`rss_profile`) or a measurement campaign's
     (`uavbs.sim.calibration`); computed once per process and world."""
-    world = cfg.model_dump_json(exclude=set(OBSERVER_FIELDS))
+    world = world_of(cfg).model_dump_json()
     key = (world, cfg.belief_profile, cfg.belief_calibration_steps, max_radius)
     if key not in _PROFILES:
         if cfg.belief_profile == "calibrated":
-            from uavbs.sim.calibration import (
-                calibrated_profile,
-            )  # it imports the env, which imports us
+            # imported here: calibration imports the env, which imports this module
+            from uavbs.sim.calibration import calibrated_profile
 
             profile = calibrated_profile(cfg, max_radius)
         else:
@@ -162,9 +162,8 @@ class BeliefFilter:
         cell, span = self.cfg.belief_cell, 2 * self.cfg.area_half_width
         g = np.arange(-span + cell / 2, span, cell, dtype=np.float32)
         gx, gy = np.meshgrid(g, g)
-        self.cells = np.stack(
-            [gx.ravel(), gy.ravel()]
-        )  # [2, C] offsets from the start (m), y-major
+        # [2, C] offsets from the start (m), y-major
+        self.cells = np.stack([gx.ravel(), gy.ravel()])
         self._axis = g / np.float32(PROFILE_STEP_M)  # the cells' x (and y) values, in radius steps
         # per cell 1, x, y, x², y²: the posterior's mass and moments in one matmul
         self._moments = np.stack([np.ones_like(self.cells[0]), *self.cells, *self.cells**2], 1)

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from uavbs.config import EnvConfig
+from uavbs.config import EnvConfig, world_of
 from uavbs.sim.belief import PROFILE_HEIGHTS, PROFILE_STEP_M, RssProfile
 
 CALIBRATION_SEED = 7_777_777  # the campaign's own draws, apart from every training seed
@@ -39,17 +39,7 @@ def campaign(cfg: EnvConfig, steps: int) -> tuple[np.ndarray, np.ndarray, np.nda
     `measurement_points` (fresh users at each), with the world's own channel draws."""
     from uavbs.sim.env import UAVBSVectorEnv  # here, not at the top: env.py imports belief.py
 
-    world = cfg.model_copy(
-        update={
-            "action_map": "altitude",
-            "squash": "none",
-            "history": 1,
-            "observe_belief": False,
-            "observe_position": False,
-            "critic_position": False,
-            "shaping_weight": 0.0,
-        }
-    )
+    world = world_of(cfg).model_copy(update={"action_map": "altitude"})  # hover at a set height
     b = min(CALIBRATION_ENVS, steps)
     env = UAVBSVectorEnv(b, config=world)
     rng = np.random.default_rng(CALIBRATION_SEED)
@@ -82,8 +72,9 @@ def fit_profile(
     mean = np.empty((len(heights), len(radii)))
     std = np.empty_like(mean)
     for j in range(len(heights)):
-        order = np.argsort(r[which == j])
-        rj, yj = r[which == j][order], y[which == j][order]
+        here = which == j
+        order = np.argsort(r[here])
+        rj, yj = r[here][order], y[here][order]
         k = min(NEIGHBOURS, len(rj))
         if k < 2:
             raise ValueError(

@@ -22,14 +22,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from uavbs.config import (
-    OBSERVER_FIELDS,
-    ConfigError,
-    EnvConfig,
-    TrialConfig,
-    build,
-    parse_override,
-)
+from uavbs.config import ConfigError, EnvConfig, TrialConfig, build, parse_override, world_of
 from uavbs.learn.nets import GaussianPolicy
 from uavbs.sim.env import UAVBSVectorEnv
 from uavbs.sim.policies import REFERENCES
@@ -132,12 +125,6 @@ def evaluate_checkpoint(
     return cfg.model_copy(update={"env": env_cfg}), run_episodes(env, seed, act).to_pandas()
 
 
-def world_of(env: EnvConfig) -> EnvConfig:
-    """What decides a reference policy's episodes: the env without its observation and action
-    options (the references fly the same in every parameterisation, tested)."""
-    return env.model_copy(update={f: EnvConfig.model_fields[f].default for f in OBSERVER_FIELDS})
-
-
 def evaluate(
     path: str | list[str],
     out: str,
@@ -159,6 +146,8 @@ def evaluate(
             cfg, traj = evaluate_checkpoint(file, episodes, seed, where, env_overrides)
             label = tid if len(paths) == 1 else f"{Path(p).name}/{tid}"
             trained.append((label, tid, cfg, traj))
+    # what decides a reference's episodes: the world, not the observation and action options
+    # (the references fly the same in every parameterisation, tested)
     worlds = {world_of(cfg.env).model_dump_json(): cfg.env for *_, cfg, _ in trained}
     frames, rows = [], []
     for label, tid, cfg, traj in trained:
