@@ -7,12 +7,18 @@ import torch
 
 from uavbs.config import TRPOConfig
 from uavbs.learn.fisher import (
+    PolicyJacobian,
     fisher_vector_product_analytic,
     fisher_vector_product_double_backprop,
     flat_params,
     set_flat_params,
 )
-from uavbs.learn.nets import GaussianPolicy, gaussian_kl
+from uavbs.learn.nets import (
+    GaussianPolicy,
+    gaussian_kl,
+    gaussian_log_prob,
+    surrogate_output_gradient,
+)
 from uavbs.learn.trust_region import conjugate_gradient
 
 
@@ -96,3 +102,75 @@ def test_analytic_fvp_equals_the_kl_hessian_at_an_exact_clamp_bound(bound):
     v = torch.randn(hess.shape[0], dtype=torch.float64)
     got = fisher_vector_product_analytic(policy, obs)(v)
     assert torch.linalg.norm(got - hess @ v) / torch.linalg.norm(hess @ v) <= 1e-6
+
+
+def _surrogate_setup(policy, obs, seed=1):
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        mu, ls = policy(obs)
+    actions = mu + torch.exp(ls) * torch.randn(mu.shape, generator=g, dtype=mu.dtype)
+    old = gaussian_log_prob(mu, ls, actions) + 0.1 * torch.randn(
+        obs.shape[0], generator=g, dtype=mu.dtype
+    )
+    adv = torch.randn(obs.shape[0], generator=g, dtype=mu.dtype)
+    return actions, old, adv
+
+
+def _autograd_surrogate_gradient(policy, obs, actions, old, adv):
+    mu, ls = policy(obs)
+    surrogate = (torch.exp(gaussian_log_prob(mu, ls, actions) - old) * adv).mean()
+    grads = torch.autograd.grad(surrogate, list(policy.parameters()))
+    return surrogate.detach(), torch.cat([x.reshape(-1) for x in grads])
+
+
+@pytest.mark.parametrize("log_std", ["state", "parameter"])
+def test_jacobian_gradient_equals_autograd_of_the_surrogate(log_std):
+    policy, obs = _tiny_policy(log_std)
+    actions, old, adv = _surrogate_setup(policy, obs)
+    want_value, want = _autograd_surrogate_gradient(policy, obs, actions, old, adv)
+    jac = PolicyJacobian(policy, obs)
+    value, g_mu, g_ls = surrogate_output_gradient(jac.mean, jac.log_std, actions, old, adv)
+    assert float(value) == pytest.approx(float(want_value), rel=1e-12)
+    torch.testing.assert_close(jac.vjp(g_mu, g_ls * jac.free), want, rtol=1e-10, atol=1e-12)
+
+
+def test_jacobian_vector_product_equals_forward_mode_autodiff():
+    policy, obs = _tiny_policy()
+    names = [k for k, _ in policy.named_parameters()]
+    v = {k: torch.randn_like(p) for k, p in policy.named_parameters()}
+    params = dict(policy.named_parameters())
+
+    def outputs(ps):
+        mean = torch.func.functional_call(policy, ps, (obs,))[0]
+        h = torch.func.functional_call(
+            policy.trunk, {k[6:]: p for k, p in ps.items() if k.startswith("trunk.")}, (obs,)
+        )
+        raw = h @ ps["log_std.weight"].T + ps["log_std.bias"]
+        return mean, raw
+
+    _, (want_mean, want_raw) = torch.func.jvp(outputs, (params,), (v,))
+    flat = torch.cat([v[k].reshape(-1) for k in names])
+    got_mean, got_raw = PolicyJacobian(policy, obs).jvp(flat)
+    torch.testing.assert_close(got_mean, want_mean, rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(got_raw, want_raw, rtol=1e-10, atol=1e-12)
+
+
+def test_bfloat16_gradient_is_close_to_float64():
+    torch.manual_seed(3)
+    policy = GaussianPolicy(10, 3, TRPOConfig())  # the paper's 400-300 trunk
+    obs = torch.randn(2000, 10)
+    actions, old, adv = _surrogate_setup(policy, obs)
+    exact = GaussianPolicy(10, 3, TRPOConfig()).double()
+    exact.load_state_dict(policy.state_dict())
+    _, want = _autograd_surrogate_gradient(
+        exact, obs.double(), actions.double(), old.double(), adv.double()
+    )
+    jac = PolicyJacobian(policy, obs, torch.bfloat16)
+    _, g_mu, g_ls = surrogate_output_gradient(jac.mean, jac.log_std, actions, old, adv)
+    got = jac.vjp(g_mu, g_ls * jac.free).double()
+    assert float((got - want).norm() / want.norm()) < 5e-3  # measured 1e-3
+    # π_old itself stays exact: the outputs are the float32 forward's, not the low trunk's
+    with torch.no_grad():
+        mu, ls = policy(obs)
+    torch.testing.assert_close(jac.mean, mu, rtol=0, atol=0)
+    torch.testing.assert_close(jac.log_std, ls, rtol=0, atol=0)

@@ -104,9 +104,9 @@ def test_fvp_subsample_has_its_fraction_and_floor(monkeypatch, fraction, floor, 
     seen = []
     real = trpo_module.fisher_vector_product_analytic
 
-    def spy(policy, obs, low=None):
+    def spy(policy, obs, low=None, jacobian=None):
         seen.append(obs.shape[0])
-        return real(policy, obs, low)
+        return real(policy, obs, low, jacobian)
 
     monkeypatch.setattr(trpo_module, "fisher_vector_product_analytic", spy)
     learner = TRPOLearner(

@@ -128,6 +128,22 @@ def gaussian_log_prob(
     ).sum(-1)
 
 
+def surrogate_output_gradient(
+    mean: torch.Tensor,
+    log_std: torch.Tensor,
+    actions: torch.Tensor,
+    old_log_probs: torch.Tensor,
+    advantages: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """L = (1/n)·Σ_s r_s·A_s, r_s = π(a_s|s)/π_old(a_s|s), and its gradient in the outputs:
+    ∂L/∂μ = (1/n)·r·A·z/σ and ∂L/∂log σ = (1/n)·r·A·(z² − 1), with z = (a − μ)/σ."""
+    inv_std = torch.exp(-log_std)
+    z = (actions - mean) * inv_std
+    ratio = torch.exp(gaussian_log_prob(mean, log_std, actions) - old_log_probs)
+    w = (ratio * advantages / mean.shape[0]).unsqueeze(-1)
+    return (ratio * advantages).mean(), w * z * inv_std, w * (z * z - 1.0)
+
+
 def gaussian_kl(
     mu0: torch.Tensor, ls0: torch.Tensor, mu1: torch.Tensor, ls1: torch.Tensor
 ) -> torch.Tensor:

@@ -14,6 +14,7 @@ import torch
 from uavbs.config import TRPOConfig
 from uavbs.learn.batch import Batch
 from uavbs.learn.fisher import (
+    PolicyJacobian,
     fisher_vector_product_analytic,
     fisher_vector_product_double_backprop,
     flat_params,
@@ -25,6 +26,7 @@ from uavbs.learn.nets import (
     gaussian_entropy,
     gaussian_kl,
     gaussian_log_prob,
+    surrogate_output_gradient,
 )
 from uavbs.learn.trust_region import conjugate_gradient, line_search, trust_region_step
 from uavbs.learn.value_fit import fit_value
@@ -162,10 +164,24 @@ class TRPOLearner:
 
     def _policy_step(self, batch: Batch, adv: torch.Tensor, stats: UpdateStats) -> None:
         cfg, policy = self.cfg, self.policy
-        params = list(policy.parameters())
         old = flat_params(policy)
-        mu, ls = policy(batch.obs)  # at θ_old: the surrogate's graph and π_old in one forward
-        mu_old, ls_old = mu.detach(), ls.detach()
+        low = None if cfg.fvp_matmul == "float32" else torch.bfloat16
+        jac = None
+        if cfg.fvp == "analytic":  # one forward at θ_old: π_old, the gradient and the FVP cache
+            jac = PolicyJacobian(policy, batch.obs, low)
+            mu_old, ls_old = jac.mean, jac.log_std
+            surrogate, g_mu, g_ls = surrogate_output_gradient(
+                mu_old, ls_old, batch.actions, batch.log_probs, adv
+            )
+            g = jac.vjp(g_mu, g_ls * jac.free)  # the clamp passes the gradient only inside
+        else:  # autograd, as sb3-contrib does
+            params = list(policy.parameters())
+            mu, ls = policy(batch.obs)
+            mu_old, ls_old = mu.detach(), ls.detach()
+            surrogate = (
+                torch.exp(gaussian_log_prob(mu, ls, batch.actions) - batch.log_probs) * adv
+            ).mean()
+            g = torch.cat([x.reshape(-1) for x in torch.autograd.grad(surrogate, params)])
         stats.entropy = float(gaussian_entropy(ls_old).mean())
         stats.policy_std = float(torch.exp(ls_old).mean())
 
@@ -177,10 +193,6 @@ class TRPOLearner:
                     gaussian_kl(mu_old, ls_old, mu, ls).mean()
                 )
 
-        surrogate = (
-            torch.exp(gaussian_log_prob(mu, ls, batch.actions) - batch.log_probs) * adv
-        ).mean()
-        g = torch.cat([x.reshape(-1) for x in torch.autograd.grad(surrogate, params)])
         stats.grad_norm = float(g.norm())
         if not torch.isfinite(g).all():
             stats.rejected_reason = "non-finite policy gradient"
@@ -193,8 +205,8 @@ class TRPOLearner:
                 batch.obs[torch.randperm(n, generator=self.generator)[:k]] if k < n else batch.obs
             )
         if cfg.fvp == "analytic":
-            low = None if cfg.fvp_matmul == "float32" else torch.bfloat16
-            fvp = fisher_vector_product_analytic(policy, fvp_obs, low)
+            shared = jac if fvp_obs is batch.obs else None
+            fvp = fisher_vector_product_analytic(policy, fvp_obs, low, shared)
         else:
             fvp = fisher_vector_product_double_backprop(policy, fvp_obs)
         x = conjugate_gradient(fvp, g, cfg.cg_iters, cfg.cg_damping, cfg.cg_residual_tol)
