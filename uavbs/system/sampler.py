@@ -194,10 +194,14 @@ class Sampler:
                 self.episode_ids,
                 self.steps,
             )
+            final = info.get("final_info", ())
             for name in schema.TELEMETRY:
-                if name in info or name in info.get("final_info", ()):
+                if name in info or name in final:
                     row = tele.setdefault(name, np.full((T, b), np.nan, np.float32))[t]
-                    row[:] = telemetry_values(info, name, b)
+                    if not final and f"_{name}" not in info:  # a native vector env's plain array
+                        row[:] = info[name]
+                    else:
+                        row[:] = telemetry_values(info, name, b)
             self.returns += reward
             self.steps += 1
             ended = term | trunc

@@ -257,6 +257,10 @@ def bench_trpo(iterations: int = 5, threads: int = 1) -> list[dict[str, object]]
     rows: list[dict[str, object]] = []
     for label, extra in (
         ("uavbs (FVP on the full batch)", {}),
+        (
+            "uavbs (FVP on the full batch, bfloat16 FVP and value fit: the paper configs)",
+            {"fvp_matmul": "bfloat16", "value_matmul": "bfloat16"},
+        ),
         ("uavbs (FVP on 20% of the batch)", {"fvp_fraction": 0.2}),
         ("uavbs (FVP on 10% of the batch)", {"fvp_fraction": 0.1}),
         (
