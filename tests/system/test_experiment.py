@@ -11,6 +11,8 @@ import pandas as pd
 import pytest
 from helpers import tiny_experiment
 
+from uavbs.system.experiment import CHECKPOINTS_KEPT, prune_checkpoints
+
 pytestmark = pytest.mark.ray
 GRID = "  env.radio: [high-rise, suburban]\n  seed: [0, 1]\n"
 
@@ -98,14 +100,14 @@ def test_interrupted_experiment_resumes_without_lost_or_duplicated_rows(tmp_path
     proc = subprocess.Popen(
         cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, start_new_session=True
     )
-    metrics = storage / "long" / "metrics"
+    metrics, tune_dir = storage / "long" / "metrics", storage / "long" / "tune"
+
+    def two_checkpoints() -> list[Path]:
+        return [d for d in tune_dir.glob("t0*") if len(list(d.glob("checkpoint_*"))) >= 2]
+
     deadline = time.time() + 300
-    while time.time() < deadline:  # wait until some trial has flushed rows, then pull the plug
-        if metrics.is_dir() and any(
-            p.suffix == ".parquet" and not p.name.startswith(".") for p in metrics.iterdir()
-        ):
-            break
-        time.sleep(0.5)
+    while time.time() < deadline and not two_checkpoints():  # then pull the plug
+        time.sleep(0.2)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     partial = pd.read_parquet(metrics)  # a crash leaves consistent files
@@ -113,6 +115,10 @@ def test_interrupted_experiment_resumes_without_lost_or_duplicated_rows(tmp_path
     resumed = _train(cfg, storage, "--resume")
     assert resumed.returncode == 0, resumed.stdout[-2000:] + resumed.stderr[-3000:]
     assert "snapshotting has been triggered" not in resumed.stdout + resumed.stderr
+    # Tune's own pruning, restored from a stale state, deleted missing folders with an ERROR
+    assert "Error handling checkpoint" not in resumed.stdout + resumed.stderr
+    for trial_dir in (storage / "long" / "tune").glob("t0*"):
+        assert len(list(trial_dir.glob("checkpoint_*"))) == CHECKPOINTS_KEPT, trial_dir
     m = pd.read_parquet(metrics)
     counts = m.groupby(["trial_id", "iteration"]).size()
     assert (counts == 1).all(), counts[counts != 1]
@@ -239,3 +245,21 @@ def test_resume_compares_configs_as_validated_fields_not_as_text(tmp_path):
     (tmp_path / "res" / "tiny" / "config.yaml").write_text("name: tiny\nenv: {warp: 9}\n")
     with pytest.raises(SystemExit, match="cannot read the config"):
         _check_resume(exp, str(cfg), str(tmp_path / "res"), exists=True, resume=True)
+
+
+def test_prune_checkpoints_keeps_the_newest_and_nothing_else(tmp_path):
+    trial_dir = tmp_path / "exp" / "tune" / "t000"
+    for i in (3, 1, 12, 7):
+        (trial_dir / f"checkpoint_{i:06d}").mkdir(parents=True)
+    (trial_dir / "checkpoint_000000.json").write_text("{}")  # not a checkpoint folder
+    (trial_dir / "params.json").write_text("{}")
+    deleted = prune_checkpoints(str(tmp_path), "exp", "t000", keep=2)
+    assert deleted == ["checkpoint_000001", "checkpoint_000003"]
+    assert sorted(p.name for p in trial_dir.iterdir()) == [
+        "checkpoint_000000.json",
+        "checkpoint_000007",
+        "checkpoint_000012",
+        "params.json",
+    ]
+    assert prune_checkpoints(str(tmp_path), "exp", "t000", keep=2) == []
+    assert prune_checkpoints(str(tmp_path), "exp", "missing", keep=2) == []

@@ -36,6 +36,12 @@ from uavbs.system.results import (
 )
 
 TUNE_DIR = "tune"
+# Tune checkpoints a trial keeps. uavbs prunes them itself (`prune_checkpoints`): Tune's own
+# pruning, restored from a throttled (so stale) experiment state, deletes paths already gone
+# and logs an ERROR traceback on every resume. One more than the 2 that Tune itself still keeps
+# in experiments started before this, so that the two never delete the same folder.
+CHECKPOINTS_KEPT = 3
+_TUNE_CHECKPOINT = re.compile(r"checkpoint_(\d{6})")
 PROGRESS_EVERY_S = 10.0  # a progress line per trial at most this often (and on every finish)
 # Metrics reported to Tune (and shown in the progress log); the full rows go to parquet.
 REPORTED = (
@@ -163,7 +169,12 @@ def run_trial(config: dict[str, Any]) -> None:
             row = trial.step(callbacks)
             metrics = {k: row[k] for k in REPORTED if k in row}
             metrics["iterations_total"] = cfg.trpo.iterations
-            tune.report(metrics, checkpoint=pending.pop("checkpoint", None))
+            checkpoint = pending.pop("checkpoint", None)
+            tune.report(metrics, checkpoint=checkpoint)  # persists the checkpoint before it returns
+            if checkpoint is not None:
+                prune_checkpoints(
+                    config["storage"], config["experiment"], config["trial_id"], CHECKPOINTS_KEPT
+                )
     finally:
         trial.shutdown()
         shutil.rmtree(work, ignore_errors=True)
@@ -224,6 +235,22 @@ class ProgressLog(tune.Callback):
     def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
         err = getattr(trial, "error_message", None) or "error"
         self._finish(trial, "ERROR", str(err)[-2000:])
+
+
+def prune_checkpoints(storage: str, experiment: str, trial_id: str, keep: int) -> list[str]:
+    """Delete all but the newest `keep` of a trial's Tune checkpoint folders; their names."""
+    fs, root = filesystem(storage)
+    trial_dir = f"{root}/{experiment}/{TUNE_DIR}/{trial_id}"
+    found = sorted(
+        (
+            info.base_name
+            for info in fs.get_file_info(pa.fs.FileSelector(trial_dir, allow_not_found=True))
+            if info.type == pa.fs.FileType.Directory and _TUNE_CHECKPOINT.fullmatch(info.base_name)
+        ),
+    )
+    for name in found[:-keep]:
+        fs.delete_dir(f"{trial_dir}/{name}")
+    return found[:-keep]
 
 
 def _dirname(trial: Any) -> str:
@@ -304,7 +331,7 @@ def run_experiment(
                 verbose=0,
                 callbacks=[log],
                 failure_config=tune.FailureConfig(max_failures=exp.trial_retries),
-                checkpoint_config=tune.CheckpointConfig(num_to_keep=2),
+                checkpoint_config=tune.CheckpointConfig(num_to_keep=None),  # see CHECKPOINTS_KEPT
             ),
         )
     record_results(tuner.fit(), trials)
