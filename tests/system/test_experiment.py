@@ -263,3 +263,20 @@ def test_prune_checkpoints_keeps_the_newest_and_nothing_else(tmp_path):
     ]
     assert prune_checkpoints(str(tmp_path), "exp", "t000", keep=2) == []
     assert prune_checkpoints(str(tmp_path), "exp", "missing", keep=2) == []
+
+
+def test_progress_eta_is_the_median_of_recent_iterations_not_the_last(capsys, monkeypatch):
+    from types import SimpleNamespace
+
+    import uavbs.system.experiment as experiment
+    from uavbs.config import ExperimentConfig
+
+    monkeypatch.setattr(experiment, "PROGRESS_EVERY_S", 0.0)
+    log = experiment.ProgressLog(ExperimentConfig(name="x"), "unused", {"t0": {}})
+    trial = SimpleNamespace(config={"trial": {"trial_id": "t0"}})
+    seconds = [1.0] * 10 + [600.0]  # ten ordinary iterations, then one after a pause
+    for it, s in enumerate(seconds, 1):
+        result = {"iteration": it, "iterations_total": 71, "time_iteration": s}
+        log.on_trial_result(it, [], trial, result)
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    assert "iteration 11/71" in last and "ETA 1.0 min" in last  # 60 iterations × 1 s

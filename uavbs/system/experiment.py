@@ -10,10 +10,12 @@ parquet results (`uavbs.system.results`), the one-line-per-trial progress log, a
 
 from __future__ import annotations
 
+import collections
 import json
 import os
 import re
 import shutil
+import statistics
 import tempfile
 import time
 from typing import Any
@@ -43,6 +45,7 @@ TUNE_DIR = "tune"
 CHECKPOINTS_KEPT = 3
 _TUNE_CHECKPOINT = re.compile(r"checkpoint_(\d{6})")
 PROGRESS_EVERY_S = 10.0  # a progress line per trial at most this often (and on every finish)
+ETA_WINDOW = 50  # the ETA is the median time of a trial's latest this many iterations
 # Metrics reported to Tune (and shown in the progress log); the full rows go to parquet.
 REPORTED = (
     "iteration",
@@ -187,6 +190,7 @@ class ProgressLog(tune.Callback):
         self.exp, self.storage, self.trials = exp, storage, trials
         self.last_print: dict[str, float] = {}
         self.started: dict[str, float] = {}
+        self.recent: dict[str, collections.deque[float]] = {}  # the latest iterations' seconds
 
     def _tid(self, trial: Any) -> str:
         return trial.config["trial"]["trial_id"]
@@ -203,13 +207,15 @@ class ProgressLog(tune.Callback):
         rec["status"] = "RUNNING"
         now = time.time()
         total = result.get("iterations_total", 0)
+        recent = self.recent.setdefault(tid, collections.deque(maxlen=ETA_WINDOW))
+        recent.append(float(result.get("time_iteration") or 0.0))
         if (
             now - self.last_print.get(tid, 0.0) >= PROGRESS_EVERY_S
             or result.get("iteration") == total
         ):
             self.last_print[tid] = now
             it = result.get("iteration", 0)
-            eta = (total - it) * float(result.get("time_iteration") or 0.0)
+            eta = (total - it) * statistics.median(recent)  # not thrown by one slow iteration
             print(
                 f"[{time.strftime('%H:%M:%S')}] {tid}: iteration {it}/{total} "
                 f"delta_r={result.get('delta_r', float('nan')):.3f} reward={result.get('reward', float('nan')):.3f} "
