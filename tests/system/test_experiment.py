@@ -117,6 +117,7 @@ def test_interrupted_experiment_resumes_without_lost_or_duplicated_rows(tmp_path
     assert "snapshotting has been triggered" not in resumed.stdout + resumed.stderr
     # Tune's own pruning, restored from a stale state, deleted missing folders with an ERROR
     assert "Error handling checkpoint" not in resumed.stdout + resumed.stderr
+    assert "Failed to fetch metrics" not in resumed.stdout + resumed.stderr  # pending trials
     for trial_dir in (storage / "long" / "tune").glob("t0*"):
         assert len(list(trial_dir.glob("checkpoint_*"))) == CHECKPOINTS_KEPT, trial_dir
     m = pd.read_parquet(metrics)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import collections
 import json
+import logging
 import os
 import re
 import shutil
@@ -314,13 +315,21 @@ def run_experiment(
     log = ProgressLog(exp, storage, trials)
     param_space = {"trial": tune.grid_search(configs)}
     if exists and resume and tune.Tuner.can_restore(tune_path):
-        tuner = tune.Tuner.restore(
-            tune_path,
-            trainable=trainable,
-            resume_unfinished=True,
-            resume_errored=True,
-            param_space=param_space,
-        )
+        # Tune's restore reads every trial's results and warns, as "failed", of each trial that
+        # has not started yet (no results to read): pending trials are not failures.
+        analysis_log = logging.getLogger("ray.tune.analysis.experiment_analysis")
+        level = analysis_log.level
+        analysis_log.setLevel(logging.ERROR)
+        try:
+            tuner = tune.Tuner.restore(
+                tune_path,
+                trainable=trainable,
+                resume_unfinished=True,
+                resume_errored=True,
+                param_space=param_space,
+            )
+        finally:
+            analysis_log.setLevel(level)
         # Tuner.restore keeps the pickled RunConfig of the original run: attach this run's log.
         tuner._local_tuner.get_run_config().callbacks = [log]
     else:
