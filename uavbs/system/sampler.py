@@ -197,7 +197,9 @@ class Sampler:
             final = info.get("final_info", ())
             for name in schema.TELEMETRY:
                 if name in info or name in final:
-                    row = tele.setdefault(name, np.full((T, b), np.nan, np.float32))[t]
+                    if name not in tele:
+                        tele[name] = np.full((T, b), np.nan, np.float32)
+                    row = tele[name][t]
                     if not final and f"_{name}" not in info:  # a native vector env's plain array
                         row[:] = info[name]
                     else:
