@@ -124,6 +124,8 @@ def test_interrupted_experiment_resumes_without_lost_or_duplicated_rows(tmp_path
     counts = m.groupby(["trial_id", "iteration"]).size()
     assert (counts == 1).all(), counts[counts != 1]
     assert sorted(m.groupby("trial_id").iteration.apply(list).tolist()) == [list(range(1, 13))] * 4
+    trials = pd.read_parquet(storage / "long" / "trials.parquet")
+    assert (trials.train_time_s > 0).all() and (trials.status == "TERMINATED").all()
 
 
 def test_ctrl_c_stops_cleanly_and_says_how_to_resume(tmp_path):

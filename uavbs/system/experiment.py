@@ -206,6 +206,8 @@ class ProgressLog(tune.Callback):
         rec = self.trials[tid]
         rec.update({k: result.get(k) for k in REPORTED if k in result})
         rec["status"] = "RUNNING"
+        # Tune's running time of the trial, summed over every session that resumed it
+        rec["train_time_s"] = result.get("time_total_s")
         now = time.time()
         total = result.get("iterations_total", 0)
         recent = self.recent.setdefault(tid, collections.deque(maxlen=ETA_WINDOW))
@@ -228,7 +230,7 @@ class ProgressLog(tune.Callback):
         tid = self._tid(trial)
         rec = self.trials[tid]
         rec["status"], rec["error"] = status, error
-        rec["wall_time_s"] = time.time() - self.started.get(tid, time.time())
+        rec["wall_time_s"] = time.time() - self.started.get(tid, time.time())  # this session's
         write_trials(self.storage, self.exp.name, self.trials)
         print(
             f"[{time.strftime('%H:%M:%S')}] {tid}: {status}"
