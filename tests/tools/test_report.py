@@ -141,3 +141,22 @@ def test_zero_spread_gives_no_verdict():
     same = GroupStat(5.0, 0.0, 3)
     text, verdict = _compare(GroupStat(6.0, 0.0, 3), same, ">")
     assert verdict.startswith("no test possible") and "t = " not in text
+
+
+def test_finished_only_keeps_the_trials_that_ran_all_their_iterations(tmp_path):
+    import pytest
+
+    from uavbs.system.results import ResultsError
+    from uavbs.tools.report import load
+
+    _experiment(tmp_path, "grid", [("high-rise", "r1", BASE)])
+    ids = [f"high-rise-r1-{s}" for s in range(3)]
+    statuses = ["TERMINATED", "INTERRUPTED", "RUNNING"]
+    trials = pd.DataFrame({"trial_id": ids, "status": statuses})
+    trials.to_parquet(tmp_path / "grid" / "trials.parquet")
+    m, t = load([str(tmp_path / "grid")], finished_only=True)
+    assert set(m.trial_id) == set(t.trial_id) == {ids[0]}
+    assert len(load([str(tmp_path / "grid")])[0].trial_id.unique()) == 3  # the default: all
+    trials.assign(status="INTERRUPTED").to_parquet(tmp_path / "grid" / "trials.parquet")
+    with pytest.raises(ResultsError, match="no trial has finished"):
+        load([str(tmp_path / "grid")], finished_only=True)

@@ -25,6 +25,11 @@ import pyarrow as pa
 import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 
+
+class ResultsError(Exception):
+    """Stored results that cannot serve the request (the CLI prints it, without a traceback)."""
+
+
 METRICS, TRAJECTORIES, TRIALS, CONFIG = "metrics", "trajectories", "trials.parquet", "config.yaml"
 _CHUNK = re.compile(r"^(?P<trial>.+)-(?P<first>\d{6})-(?P<last>\d{6})\.parquet$")
 _EVAL = re.compile(

@@ -8,6 +8,7 @@ import sys
 
 from uavbs.config import ConfigError
 from uavbs.system.checkpoint import CheckpointError
+from uavbs.system.results import ResultsError
 from uavbs.tools.jobs_client import DEFAULT_JOBS_ADDRESS, JobsClientError, jobs_client
 
 
@@ -196,6 +197,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
         smooth=args.smooth,
         oracle_draws=args.oracle_draws,
         reference_episodes=args.reference_episodes,
+        finished_only=args.finished_only,
     )
     print(path.read_text())
     print(f"figures and summary in {path.parent}", file=sys.stderr)
@@ -270,6 +272,11 @@ def build_parser() -> argparse.ArgumentParser:
         default=20,
         help="episodes of each reference policy (hover, fly-to, RSS rule) per group",
     )
+    r.add_argument(
+        "--finished-only",
+        action="store_true",
+        help="only trials that ran all their iterations (of a grid still running or interrupted)",
+    )
     r.set_defaults(func=_cmd_report)
 
     e = sub.add_parser("evaluate", help="a trained policy's episodes beside the reference policies")
@@ -340,6 +347,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except FileNotFoundError as err:
         print(f"error: {err}", file=sys.stderr)
+        return 2
+    except ResultsError as err:
+        print(f"error: {args.command}: {err}", file=sys.stderr)
         return 2
     except (ConnectionError, RuntimeError, ValueError) as err:
         if args.command not in ("submit", "status", "logs", "stop"):

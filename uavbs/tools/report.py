@@ -19,6 +19,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
+from uavbs.system.results import TRIALS, ResultsError
 from uavbs.tools import references
 from uavbs.tools.claims import claims
 from uavbs.tools.figures import experiment_figures
@@ -56,16 +57,30 @@ def find_experiments(paths: list[str]) -> list[Path]:
     return found
 
 
-def load(paths: list[str]) -> tuple[pd.DataFrame, pd.DataFrame]:
+def finished_trials(exp: Path) -> set[str]:
+    """The trials that ran all their iterations (TERMINATED in the experiment's trials.parquet)."""
+    path = exp / TRIALS
+    if not path.is_file():
+        return set()
+    t = pd.read_parquet(path, columns=["trial_id", "status"])
+    return set(t.trial_id[t.status == "TERMINATED"])
+
+
+def load(paths: list[str], finished_only: bool = False) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Every experiment's metrics and trajectories; `finished_only` keeps the trials that ran all
+    their iterations (a running or interrupted grid's others would mix budgets in the means)."""
     metrics, traj = [], []
     for exp in find_experiments(paths):
+        keep = finished_trials(exp) if finished_only else None
         m = pd.read_parquet(exp / "metrics")
         m["experiment"] = exp.name
-        metrics.append(m)
+        metrics.append(m if keep is None else m[m.trial_id.isin(keep)])
         if (exp / "trajectories").is_dir():
             t = pd.read_parquet(exp / "trajectories")
             t["experiment"] = exp.name
-            traj.append(t)
+            traj.append(t if keep is None else t[t.trial_id.isin(keep)])
+    if finished_only and not any(len(m) for m in metrics):
+        raise ResultsError(f"{', '.join(paths)}: no trial has finished all its iterations yet")
     return pd.concat(metrics, ignore_index=True), (
         pd.concat(traj, ignore_index=True) if traj else pd.DataFrame()
     )
@@ -125,9 +140,14 @@ def oracle_table(radios: list[str], draws: int = 3) -> pd.DataFrame:
 
 
 def write_report(
-    paths: list[str], out: str, smooth: int = 5, oracle_draws: int = 3, reference_episodes: int = 20
+    paths: list[str],
+    out: str,
+    smooth: int = 5,
+    oracle_draws: int = 3,
+    reference_episodes: int = 20,
+    finished_only: bool = False,
 ) -> Path:
-    m, t = load(paths)
+    m, t = load(paths, finished_only)
     outdir = Path(out)
     outdir.mkdir(parents=True, exist_ok=True)
     keys = sorted(m.groupby(list(GROUP)).groups)
