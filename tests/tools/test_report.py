@@ -160,3 +160,16 @@ def test_finished_only_keeps_the_trials_that_ran_all_their_iterations(tmp_path):
     trials.assign(status="INTERRUPTED").to_parquet(tmp_path / "grid" / "trials.parquet")
     with pytest.raises(ResultsError, match="no trial has finished"):
         load([str(tmp_path / "grid")], finished_only=True)
+
+
+def test_approaching_means_ending_nearer_than_hovering_at_the_start():
+    from uavbs.tools.claims import _approach_verdict
+    from uavbs.tools.references import FLY_TO, HOVER
+
+    refs = pd.DataFrame({"distance": [2132.0, 56.0]}, index=[HOVER, FLY_TO])
+    assert _approach_verdict(824.0, 1572.0, refs) == "holds"
+    # falls from a flight to the wall (2980 m) but ends farther than where it started
+    verdict = _approach_verdict(2450.0, 2980.0, refs)
+    assert verdict.startswith("does not hold") and "2132 m" in verdict
+    assert _approach_verdict(2500.0, 2400.0, refs) == "does not hold"
+    assert _approach_verdict(2450.0, 2980.0, None) == "holds"  # no reference to compare with

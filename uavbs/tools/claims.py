@@ -24,7 +24,7 @@ class GroupStat:
     n: int
 
     def __str__(self) -> str:
-        return f"{self.mean:.3g} ± {self.std:.2g}"
+        return f"{self.mean:.3g} ± {self.std:.2g}" if self.n > 1 else f"{self.mean:.3g} (1 seed)"
 
 
 def first_fraction_mean(m: pd.DataFrame, metric: str, fraction: float = 0.1) -> pd.Series:
@@ -152,7 +152,7 @@ def _reward_claims(m: pd.DataFrame, s: pd.DataFrame, rew: str, refs: dict) -> li
                 (
                     f"{rw} approaches the cluster (distance falls during training)",
                     f"first 10%: {start:.0f} m → last 10%: {last} m" + where("distance", rw),
-                    "holds" if last.mean < start else "does not hold",
+                    _approach_verdict(last.mean, start, refs.get((rew, "high-rise", rw))),
                 )
             )
     return out + [
@@ -162,6 +162,19 @@ def _reward_claims(m: pd.DataFrame, s: pd.DataFrame, rew: str, refs: dict) -> li
         )
         for rw in ("r1", "r2")
     ]
+
+
+def _approach_verdict(last: float, start: float, table: pd.DataFrame | None) -> str:
+    """Approaching means ending nearer than the first iterations and nearer than hovering where
+    the UAV starts: a distance that falls from a flight to the wall, but stays farther than
+    the start, is not an approach."""
+    if not last < start:
+        return "does not hold"
+    if table is not None and "distance" in table.columns:
+        hover = float(table.loc[references.HOVER, "distance"])
+        if not last < hover:
+            return f"does not hold (it falls, but stays farther than hovering at the start: {hover:.0f} m)"
+    return "holds"
 
 
 def _radio_claims(s: pd.DataFrame, rad: str, refs: dict) -> list[Claim]:

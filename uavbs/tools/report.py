@@ -182,7 +182,10 @@ def write_report(
         "|---|---|---|---:|---:|---|---|---|---|---|---|---|---|---|---:|---:|",
     ]
     for _, r in s.iterrows():
-        cells = [f"{r[f'{k}_mean']:.3g} ± {r[f'{k}_std']:.2g}" for k in TABLE_METRICS]
+        cells = [  # one seed has no spread to show
+            f"{r[f'{k}_mean']:.3g}" + (f" ± {r[f'{k}_std']:.2g}" if r["trials"] > 1 else "")
+            for k in TABLE_METRICS
+        ]
         lines.append(
             f"| {r.experiment} | {r.radio} | {r.reward_fn} | {r.trials} | {r.iterations} | "
             + " | ".join(cells)
