@@ -174,3 +174,13 @@ def test_bfloat16_gradient_is_close_to_float64():
         mu, ls = policy(obs)
     torch.testing.assert_close(jac.mean, mu, rtol=0, atol=0)
     torch.testing.assert_close(jac.log_std, ls, rtol=0, atol=0)
+
+
+def test_jacobian_products_stay_at_theta_old_when_the_policy_moves():
+    # the line search moves the live weights after the FVP is built: the cache must not follow
+    policy, obs = _tiny_policy()
+    jac = PolicyJacobian(policy, obs)
+    v = torch.randn(flat_params(policy).shape[0], dtype=torch.float64)
+    before = jac.vjp(*jac.jvp(v))
+    set_flat_params(policy, flat_params(policy) + 0.5)
+    torch.testing.assert_close(jac.vjp(*jac.jvp(v)), before, rtol=0, atol=0)

@@ -100,7 +100,8 @@ class PolicyJacobian:
             raw = policy.log_std(h)
             self.log_std = raw.clamp(policy.log_std_min, policy.log_std_max)
             self.free = ((raw >= policy.log_std_min) & (raw <= policy.log_std_max)).to(dt)
-            self.weights = [lin.weight.to(lo) for lin in self.linears]
+            # copies at θ_old (a float32 `.to` would alias the live weights the line search moves)
+            self.weights = [lin.weight.to(lo, copy=True) for lin in self.linears]
             self.weights_t = [w.T.contiguous() for w in self.weights]
             self.w_heads = torch.cat([m.weight for m in self.heads]).detach()
             self.w_heads_t = self.w_heads.T.contiguous()
