@@ -159,9 +159,8 @@ def test_record_results_tells_finished_from_interrupted_and_never_started():
     trials = {t: {"status": "PENDING", "config": config} for t in ("a", "b", "c", "d")}
 
     def res(tid, iteration, error=None):
-        return SimpleNamespace(
-            config={"trial": {"trial_id": tid}}, metrics={"iteration": iteration}, error=error
-        )
+        metrics = {"iteration": iteration, "time_total_s": 3.0 * iteration}
+        return SimpleNamespace(config={"trial": {"trial_id": tid}}, metrics=metrics, error=error)
 
     never = SimpleNamespace(config=None, metrics=None, error=None)  # what Ctrl+C leaves of one
     record_results([res("a", 10), res("b", 4), res("c", 2, RuntimeError("boom")), never], trials)
@@ -172,6 +171,7 @@ def test_record_results_tells_finished_from_interrupted_and_never_started():
         "PENDING",
     ]
     assert trials["b"]["iteration"] == 4 and "boom" in trials["c"]["error"]
+    assert trials["a"]["train_time_s"] == 30.0 and "train_time_s" not in trials["d"]
 
 
 @pytest.fixture

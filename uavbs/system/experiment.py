@@ -372,6 +372,8 @@ def record_results(results: Any, trials: dict[str, dict[str, Any]]) -> None:
             done = (metrics.get("iteration") or 0) >= total
             rec["status"], rec["error"] = ("TERMINATED" if done else "INTERRUPTED"), ""
         rec.update({k: metrics[k] for k in REPORTED if k in metrics})
+        if "time_total_s" in metrics:  # also for trials that finished in an earlier session
+            rec["train_time_s"] = metrics["time_total_s"]
 
 
 def _check_resume(
