@@ -146,6 +146,7 @@ def test_ctrl_c_stops_cleanly_and_says_how_to_resume(tmp_path):
     out = "".join(lines) + proc.communicate(timeout=120)[0]
     assert proc.returncode == 130, out[-3000:]
     assert "Traceback" not in out and f"--storage {storage} --resume" in out, out[-3000:]
+    assert "Failed to fetch metrics" not in out, out[-3000:]  # the trial not started yet
     trials = pd.read_parquet(storage / "stop" / "trials.parquet")
     assert set(trials.status) <= {"INTERRUPTED", "PENDING"} and "INTERRUPTED" in set(trials.status)
 
@@ -283,3 +284,20 @@ def test_progress_eta_is_the_median_of_recent_iterations_not_the_last(capsys, mo
         log.on_trial_result(it, [], trial, result)
     last = capsys.readouterr().out.strip().splitlines()[-1]
     assert "iteration 11/71" in last and "ETA 1.0 min" in last  # 60 iterations × 1 s
+
+
+def test_train_outcome_of_records_read_back_from_parquet(capsys):
+    # a resumed run's records come from trials.parquet, where a missing error reads back as None:
+    # Ctrl+C on a resumed grid printed a TypeError instead of the --resume command
+    from uavbs.tools.cli import train_outcome
+
+    trials = {
+        "t0": {"status": "TERMINATED", "error": None},
+        "t1": {"status": "INTERRUPTED", "error": None},
+        "t2": {"status": "PENDING", "error": None},
+    }
+    assert train_outcome(trials, "res/x", "x.yaml", "res") == 130
+    err = capsys.readouterr().err
+    assert "not finished: t1 (INTERRUPTED)" in err and "--storage res --resume" in err
+    trials["t2"] = {"status": "ERROR", "error": "boom"}
+    assert train_outcome(trials, "res/x", "x.yaml", "res") == 1

@@ -11,6 +11,7 @@ parquet results (`uavbs.system.results`), the one-line-per-trial progress log, a
 from __future__ import annotations
 
 import collections
+import contextlib
 import json
 import logging
 import os
@@ -19,6 +20,7 @@ import shutil
 import statistics
 import tempfile
 import time
+from collections.abc import Iterator
 from typing import Any
 
 import pyarrow as pa
@@ -317,12 +319,7 @@ def run_experiment(
     log = ProgressLog(exp, storage, trials)
     param_space = {"trial": tune.grid_search(configs)}
     if exists and resume and tune.Tuner.can_restore(tune_path):
-        # Tune's restore reads every trial's results and warns, as "failed", of each trial that
-        # has not started yet (no results to read): pending trials are not failures.
-        analysis_log = logging.getLogger("ray.tune.analysis.experiment_analysis")
-        level = analysis_log.level
-        analysis_log.setLevel(logging.ERROR)
-        try:
+        with _quiet_about_pending_trials():
             tuner = tune.Tuner.restore(
                 tune_path,
                 trainable=trainable,
@@ -330,8 +327,6 @@ def run_experiment(
                 resume_errored=True,
                 param_space=param_space,
             )
-        finally:
-            analysis_log.setLevel(level)
         # Tuner.restore keeps the pickled RunConfig of the original run: attach this run's log.
         tuner._local_tuner.get_run_config().callbacks = [log]
     else:
@@ -351,9 +346,24 @@ def run_experiment(
                 checkpoint_config=tune.CheckpointConfig(num_to_keep=None),  # see CHECKPOINTS_KEPT
             ),
         )
-    record_results(tuner.fit(), trials)
+    with _quiet_about_pending_trials():
+        results = tuner.fit()
+    record_results(results, trials)
     write_trials(storage, exp.name, trials)
     return trials
+
+
+@contextlib.contextmanager
+def _quiet_about_pending_trials() -> Iterator[None]:
+    """Tune reads every trial's results on a restore and at the end of a run, and warns, as
+    "failed", of each trial that has not started yet (no results to read): they are not failures."""
+    log = logging.getLogger("ray.tune.analysis.experiment_analysis")
+    level = log.level
+    log.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        log.setLevel(level)
 
 
 def record_results(results: Any, trials: dict[str, dict[str, Any]]) -> None:

@@ -79,17 +79,21 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     ensure_ray()
     trials = run_experiment(exp, args.config, args.storage, resume=args.resume)
-    failed = [t for t, rec in trials.items() if rec.get("status") != "TERMINATED"]
     where = f"{resolve_storage(args.storage)}/{exp.name}"
+    return train_outcome(trials, where, args.config, args.storage)
+
+
+def train_outcome(trials: dict[str, dict], where: str, config: str, storage: str) -> int:
+    """Print what a `train` run left and return its exit code: 0 all finished, 130 interrupted
+    (with the --resume command), 1 a trial failed."""
+    failed = [t for t, rec in trials.items() if rec.get("status") != "TERMINATED"]
     print(f"{len(trials) - len(failed)}/{len(trials)} trials finished; results in {where}")
     for t in failed:
-        print(
-            f"  not finished: {t} ({trials[t].get('status')}) {trials[t].get('error', '')[:300]}",
-            file=sys.stderr,
-        )
+        error = trials[t].get("error") or ""  # None in records read back from trials.parquet
+        print(f"  not finished: {t} ({trials[t].get('status')}) {error[:300]}", file=sys.stderr)
     if failed and all(trials[t].get("status") in ("INTERRUPTED", "PENDING") for t in failed):
         print(
-            f"interrupted; continue with: uavbs train {args.config} --storage {args.storage} --resume",
+            f"interrupted; continue with: uavbs train {config} --storage {storage} --resume",
             file=sys.stderr,
         )
         return 130
