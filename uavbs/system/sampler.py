@@ -48,6 +48,10 @@ def telemetry_values(info: dict[str, Any], name: str, num_envs: int | None = Non
     """`info[name]` as float64 per env, NaN where it is missing: absent, or masked out by
     Gymnasium's `_name`. An env that a Gymnasium vector env reset inside this step has its step's
     info in `final_info` (masked by `_final_info`): it is read from there."""
+    final = info.get("final_info")
+    plain = name in info and f"_{name}" not in info
+    if plain and not (isinstance(final, dict) and name in final) and np.ndim(info[name]) == 1:
+        return np.array(info[name], np.float64)  # a native vector env's per-env array (a copy)
     n = num_envs or len(next((v for k, v in info.items() if k.startswith("_")), ()))
     values = np.full(n, np.nan)
     if name in info:
@@ -55,7 +59,6 @@ def telemetry_values(info: dict[str, Any], name: str, num_envs: int | None = Non
         mask = info.get(f"_{name}")
         if mask is not None:
             values[~np.asarray(mask, bool)] = np.nan
-    final = info.get("final_info")
     if isinstance(final, dict) and name in final:
         done = np.asarray(info["_final_info"], bool) & ~np.isnan(telemetry_values(final, name, n))
         values[done] = telemetry_values(final, name, n)[done]
@@ -199,11 +202,7 @@ class Sampler:
                 if name in info or name in final:
                     if name not in tele:
                         tele[name] = np.full((T, b), np.nan, np.float32)
-                    row = tele[name][t]
-                    if not final and f"_{name}" not in info:  # a native vector env's plain array
-                        row[:] = info[name]
-                    else:
-                        row[:] = telemetry_values(info, name, b)
+                    tele[name][t] = telemetry_values(info, name, b)
             self.returns += reward
             self.steps += 1
             ended = term | trunc
