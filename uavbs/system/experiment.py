@@ -32,12 +32,12 @@ from ray import tune
 from uavbs.config import ExperimentConfig, TrialConfig, expand_grid
 from uavbs.system.results import (
     CONFIG,
-    TRIALS,
     TrialWriter,
     filesystem,
+    read_trials,
     resolve_storage,
-    rows_to_table,
     write_atomic,
+    write_trials,
 )
 
 TUNE_DIR = "tune"
@@ -266,25 +266,6 @@ def prune_checkpoints(storage: str, experiment: str, trial_id: str, keep: int) -
 
 def _dirname(trial: Any) -> str:
     return trial.config["trial"]["trial_id"]
-
-
-def write_trials(storage: str, experiment: str, trials: dict[str, dict[str, Any]]) -> None:
-    fs, root = filesystem(storage)
-    rows = [
-        {"trial_id": tid, **{k: v for k, v in rec.items() if k != "columns"}}
-        for tid, rec in trials.items()
-    ]
-    write_atomic(fs, f"{root}/{experiment}/{TRIALS}", rows_to_table(rows))
-
-
-def read_trials(storage: str, experiment: str) -> list[dict[str, Any]]:
-    fs, root = filesystem(storage)
-    path = f"{root}/{experiment}/{TRIALS}"
-    if fs.get_file_info(path).type == pa.fs.FileType.NotFound:
-        return []
-    import pyarrow.parquet as pq
-
-    return pq.read_table(path, filesystem=fs).to_pylist()
 
 
 def _resources(cfg: TrialConfig) -> tune.PlacementGroupFactory:

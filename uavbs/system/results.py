@@ -122,6 +122,25 @@ class TrialWriter:
         self.truncate_after(0)
 
 
+def write_trials(storage: str, experiment: str, trials: dict[str, dict[str, Any]]) -> None:
+    """The trials table (one record per trial id, without its grid `columns`), atomically."""
+    fs, root = filesystem(storage)
+    rows = [
+        {"trial_id": tid, **{k: v for k, v in rec.items() if k != "columns"}}
+        for tid, rec in trials.items()
+    ]
+    write_atomic(fs, f"{root}/{experiment}/{TRIALS}", rows_to_table(rows))
+
+
+def read_trials(storage: str, experiment: str) -> list[dict[str, Any]]:
+    """The trials table's records; none if the experiment has not written one yet."""
+    fs, root = filesystem(storage)
+    path = f"{root}/{experiment}/{TRIALS}"
+    if fs.get_file_info(path).type == pa.fs.FileType.NotFound:
+        return []
+    return pq.read_table(path, filesystem=fs).to_pylist()
+
+
 def _list(fs: pafs.FileSystem, path: str) -> list[pafs.FileInfo]:
     info = fs.get_file_info(path)
     if info.type != pafs.FileType.Directory:

@@ -19,7 +19,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from uavbs.system.results import TRIALS, ResultsError
+from uavbs.system.results import ResultsError, read_trials
 from uavbs.tools import references
 from uavbs.tools.claims import claims
 from uavbs.tools.figures import experiment_figures
@@ -59,11 +59,11 @@ def find_experiments(paths: list[str]) -> list[Path]:
 
 def finished_trials(exp: Path) -> set[str]:
     """The trials that ran all their iterations (TERMINATED in the experiment's trials.parquet)."""
-    path = exp / TRIALS
-    if not path.is_file():
-        return set()
-    t = pd.read_parquet(path, columns=["trial_id", "status"])
-    return set(t.trial_id[t.status == "TERMINATED"])
+    return {
+        r["trial_id"]
+        for r in read_trials(str(exp.parent), exp.name)
+        if r.get("status") == "TERMINATED"
+    }
 
 
 def load(paths: list[str], finished_only: bool = False) -> tuple[pd.DataFrame, pd.DataFrame]:
