@@ -78,6 +78,7 @@ class PolicyJacobian:
         self.policy, self.dtype, self.low = policy, dt, lo
         self.linears = [m for m in policy.trunk if isinstance(m, torch.nn.Linear)]
         act = next(m for m in policy.trunk if not isinstance(m, torch.nn.Linear))
+        tanh = isinstance(act, torch.nn.Tanh)
         self.heads = [m for m in (policy.mean, policy.log_std) if isinstance(m, torch.nn.Linear)]
         self.params = list(policy.parameters())
         last = len(self.linears) - 1
@@ -87,7 +88,6 @@ class PolicyJacobian:
             self.inputs, self.derivs = [_augmented(h, lo)], []
             for i, lin in enumerate(self.linears):
                 h = act(lin(h))
-                tanh = isinstance(act, torch.nn.Tanh)
                 d = (
                     torch.addcmul(torch.ones((), dtype=dt), h, h, value=-1)
                     if tanh
