@@ -14,8 +14,8 @@ trpo:
   iterations: 1000
   batch_size: 10000
   fvp_fraction: 0.1
-  fvp_matmul: bfloat16
-  value_matmul: bfloat16
+  fvp_matmul: auto
+  value_matmul: auto
   value_target: lambda_returns
   log_std: parameter
   init: orthogonal

@@ -6,10 +6,11 @@ env:
 trpo:
   iterations: 4000
   batch_size: 10000
-  # bfloat16 matmuls (float32 accumulation) in the FVP and the value fit, the KL and the line
-  # search in float32, as SPEC §5 allows (tests bound the error; docs/learning.md: no loss)
-  fvp_matmul: bfloat16
-  value_matmul: bfloat16
+  # bfloat16 matmuls (float32 accumulation) in the FVP and the value fit where the CPU has AMX or
+  # AVX-512 BF16, float32 elsewhere (emulated bfloat16 is slower); the KL and the line search in
+  # float32, as SPEC §5 allows (tests bound the error; docs/learning.md: no loss)
+  fvp_matmul: auto
+  value_matmul: auto
 rollout:
   num_workers: 1
   num_envs_per_worker: 20  # 20 whole episodes of T = 500 per batch (Algorithm 1)

@@ -201,9 +201,11 @@ class TRPOConfig(_Frozen):
         ge=1,
         description="the FVP subsample never has fewer states (a few hundred made Pendulum unstable)",
     )
-    fvp_matmul: Literal["float32", "bfloat16"] = Field(
+    fvp_matmul: Literal["float32", "bfloat16", "auto"] = Field(
         "float32",
-        description="analytic FVP: hidden-to-hidden matmuls in bfloat16 (mixed precision) or float32",
+        description="analytic FVP: hidden-to-hidden matmuls in bfloat16 (mixed precision) or float32; "
+        "auto: bfloat16 where the CPU has AMX or AVX-512 BF16, else float32 (emulated bfloat16 is "
+        "slower than float32)",
     )
     hidden_sizes: tuple[int, ...] = Field((400, 300), min_length=1, description="trunk widths")
     activation: Literal["tanh", "relu"] = Field("tanh", description="hidden activation")
@@ -221,9 +223,11 @@ class TRPOConfig(_Frozen):
     value_lr: float = Field(1e-3, gt=0, description="Adam learning rate of the value net")
     value_epochs: int = Field(5, ge=1, description="value-fit epochs per iteration")
     value_minibatch: int = Field(256, ge=1, description="value-fit minibatch")
-    value_matmul: Literal["float32", "bfloat16"] = Field(
+    value_matmul: Literal["float32", "bfloat16", "auto"] = Field(
         "float32",
-        description="value fit: hidden-to-hidden matmuls in bfloat16 (mixed precision) or float32",
+        description="value fit: hidden-to-hidden matmuls in bfloat16 (mixed precision) or float32; "
+        "auto: bfloat16 where the CPU has AMX or AVX-512 BF16, else float32 (emulated bfloat16 is "
+        "slower than float32)",
     )
     concurrent_value_fit: bool = Field(
         False,

@@ -138,3 +138,35 @@ def test_orthogonal_init_has_the_baselines_gains():
     default = GaussianPolicy(20, 3, TRPOConfig(hidden_sizes=(16, 8)))
     w = default.trunk[0].weight
     assert not torch.allclose(w @ w.T, (w @ w.T).diag().mean() * torch.eye(16), atol=1e-2)
+
+
+@pytest.mark.parametrize("native", [False, True])
+def test_auto_precision_runs_exactly_the_precision_the_cpu_multiplies_natively(monkeypatch, native):
+    """`auto` is bfloat16 with AMX / AVX-512 BF16 and float32 without: bit-equal to the explicit
+    choice, and every stats row says which precision ran."""
+    import uavbs.learn.precision as precision
+
+    monkeypatch.setattr(precision, "native_bfloat16", lambda: native)
+    want = "bfloat16" if native else "float32"
+    out = {}
+    for choice in ("auto", want):
+        cfg = TRPOConfig(hidden_sizes=(32, 32), fvp_matmul=choice, value_matmul=choice)
+        learner = TRPOLearner(3, 2, cfg, seed=5)
+        stats = [learner.update(bandit_batch(learner.policy, seed=s)).as_dict() for s in range(2)]
+        out[choice] = (stats, flat_params(learner.policy), flat_params(learner.value))
+    (s_auto, p_auto, v_auto), (s_want, p_want, v_want) = out["auto"], out[want]
+    for a, b in zip(s_auto, s_want, strict=True):
+        assert a["fvp_matmul"] == a["value_matmul"] == want
+        assert {k: v for k, v in a.items() if not k.startswith("time")} == {
+            k: v for k, v in b.items() if not k.startswith("time")
+        }
+    assert torch.equal(p_auto, p_want) and torch.equal(v_auto, v_want)
+
+
+def test_resolve_matmul_refuses_an_unknown_precision():
+    from uavbs.learn.precision import resolve_matmul
+
+    assert resolve_matmul("float32", native=True) == "float32"
+    assert resolve_matmul("auto", native=False) == "float32"
+    with pytest.raises(ValueError, match="float16"):
+        resolve_matmul("float16")

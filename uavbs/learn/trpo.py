@@ -28,6 +28,7 @@ from uavbs.learn.nets import (
     gaussian_log_prob,
     surrogate_output_gradient,
 )
+from uavbs.learn.precision import low_dtype, resolve_matmul
 from uavbs.learn.trust_region import conjugate_gradient, line_search, trust_region_step
 from uavbs.learn.value_fit import fit_value
 
@@ -51,6 +52,8 @@ class UpdateStats:
     time_gae: float = 0.0
     time_policy: float = 0.0
     time_value: float = 0.0
+    fvp_matmul: str = ""  # the precisions that ran ("auto" resolved on this machine)
+    value_matmul: str = ""
 
     def as_dict(self) -> dict[str, float | bool | str]:
         return asdict(self)
@@ -73,6 +76,8 @@ class TRPOLearner:
         torch.manual_seed(seed)
         self.cfg = cfg
         self.version = 0
+        self.fvp_matmul = resolve_matmul(cfg.fvp_matmul)
+        self.value_matmul = resolve_matmul(cfg.value_matmul)
         self.policy = GaussianPolicy(obs_dim, act_dim, cfg, policy_dim)
         self.value = ValueNet(obs_dim, cfg)
         self.value_opt = torch.optim.Adam(self.value.parameters(), lr=cfg.value_lr, fused=True)
@@ -84,7 +89,8 @@ class TRPOLearner:
         )  # the value fit's minibatches
 
     def update(self, batch: Batch) -> UpdateStats:
-        cfg, stats = self.cfg, UpdateStats()
+        cfg = self.cfg
+        stats = UpdateStats(fvp_matmul=self.fvp_matmul, value_matmul=self.value_matmul)
         t0 = time.perf_counter()
         floats = (batch.obs, batch.actions, batch.log_probs, batch.rewards, batch.next_obs)
         if not all(bool(torch.isfinite(x).all()) for x in floats):
@@ -121,7 +127,7 @@ class TRPOLearner:
         # net, optimiser, generator), so with two or more torch threads they can run at once,
         # one thread each (docs/performance.md).
         self.value.update_stats(returns)
-        low = None if cfg.value_matmul == "float32" else torch.bfloat16
+        low = low_dtype(self.value_matmul)
 
         def value_fit() -> tuple[float, float, float]:
             t = time.perf_counter()
@@ -165,7 +171,7 @@ class TRPOLearner:
     def _policy_step(self, batch: Batch, adv: torch.Tensor, stats: UpdateStats) -> None:
         cfg, policy = self.cfg, self.policy
         old = flat_params(policy)
-        low = None if cfg.fvp_matmul == "float32" else torch.bfloat16
+        low = low_dtype(self.fvp_matmul)
         jac = None
         if cfg.fvp == "analytic":  # one forward at θ_old: π_old, the gradient and the FVP cache
             jac = PolicyJacobian(policy, batch.obs, low)

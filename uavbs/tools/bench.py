@@ -120,12 +120,12 @@ def print_env_table(rows: list[dict[str, float]]) -> None:
 
 
 # The speed options together: the FVP on a tenth of the batch, the big matmuls of the FVP and
-# of the value fit in bfloat16 (mixed precision), and (with ≥ 2 threads) the value fit beside
-# the policy step; `uavbs bench learning` checks what they cost.
+# of the value fit in bfloat16 (mixed precision) where the CPU multiplies it natively, and (with
+# ≥ 2 threads) the value fit beside the policy step; `uavbs bench learning` checks what they cost.
 FAST: dict[str, object] = {
     "fvp_fraction": 0.1,
-    "fvp_matmul": "bfloat16",
-    "value_matmul": "bfloat16",
+    "fvp_matmul": "auto",
+    "value_matmul": "auto",
     "concurrent_value_fit": True,
 }
 # sb3-contrib's algorithmic choices where the paper's differ: λ-return value targets, a free
@@ -258,7 +258,8 @@ def bench_trpo(iterations: int = 5, threads: int = 1) -> list[dict[str, object]]
     for label, extra in (
         ("uavbs (FVP on the full batch)", {}),
         (
-            "uavbs (FVP on the full batch, bfloat16 FVP and value fit: the paper configs)",
+            "uavbs (FVP on the full batch, bfloat16 FVP and value fit: the paper configs with "
+            "AMX / AVX-512 BF16)",
             {"fvp_matmul": "bfloat16", "value_matmul": "bfloat16"},
         ),
         ("uavbs (FVP on 20% of the batch)", {"fvp_fraction": 0.2}),
@@ -267,7 +268,7 @@ def bench_trpo(iterations: int = 5, threads: int = 1) -> list[dict[str, object]]
             "uavbs (FVP on 10%, bfloat16 value fit)",
             {"fvp_fraction": 0.1, "value_matmul": "bfloat16"},
         ),
-        ("uavbs (FAST: FVP on 10%, bfloat16 FVP and value fit, concurrent)", FAST),
+        ("uavbs (FAST: FVP on 10%, auto-precision FVP and value fit, concurrent)", FAST),
         (
             "uavbs (FAST, sb3's choices: λ-returns, free σ, orthogonal init)",
             {**FAST, **SB3_CHOICES},
@@ -303,10 +304,16 @@ def bench_trpo(iterations: int = 5, threads: int = 1) -> list[dict[str, object]]
 
 
 def print_trpo_table(rows: list[dict[str, object]], threads: int) -> None:
+    from uavbs.learn.precision import native_bfloat16, resolve_matmul
+
     sb3 = rows[-1]["iteration"]
     print(
         f"one TRPO iteration, N = 10 000, 400-300 tanh nets, torch threads = {threads} (median of repeats)"
     )
+    native = (
+        "native (AMX / AVX-512 BF16)" if native_bfloat16() else "emulated (no AMX, no AVX-512 BF16)"
+    )
+    print(f"this CPU: bfloat16 matmuls {native}; auto runs {resolve_matmul('auto')}")
     print(
         "| implementation | collect (s) | update (s) | of which policy step / value fit (s) | iteration (s) "
         "| sb3 / this |"

@@ -24,7 +24,8 @@ TASKS = (
 
 # The SPEC defaults; λ-return value targets (sb3's choice) instead of R̂; and also sb3's
 # state-independent log σ (and its orthogonal init); and the speed options (`bench.FAST`: the
-# FVP on 10% of the batch, the FVP's and the value fit's big matmuls in bfloat16) alone and with those.
+# FVP on 10% of the batch, the FVP's and the value fit's big matmuls in bfloat16 where the CPU has
+# it natively) alone and with those.
 VARIANTS = {
     "uavbs": {},
     "uavbs (λ-returns)": {"value_target": "lambda_returns"},
