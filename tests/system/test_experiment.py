@@ -299,5 +299,9 @@ def test_train_outcome_of_records_read_back_from_parquet(capsys):
     assert train_outcome(trials, "res/x", "x.yaml", "res") == 130
     err = capsys.readouterr().err
     assert "not finished: t1 (INTERRUPTED)" in err and "--storage res --resume" in err
+    # the --set overrides belong to the config a resume must repeat, quoted for the shell
+    assert train_outcome(trials, "res/x", "x.yaml", "res", ["grid.seed=[1, 2]"]) == 130
+    err = capsys.readouterr().err
+    assert "uavbs train x.yaml --set 'grid.seed=[1, 2]' --storage res --resume" in err
     trials["t2"] = {"status": "ERROR", "error": "boom"}
     assert train_outcome(trials, "res/x", "x.yaml", "res") == 1

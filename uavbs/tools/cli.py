@@ -80,22 +80,30 @@ def _cmd_train(args: argparse.Namespace) -> int:
     ensure_ray()
     trials = run_experiment(exp, args.config, args.storage, resume=args.resume)
     where = f"{resolve_storage(args.storage)}/{exp.name}"
-    return train_outcome(trials, where, args.config, args.storage)
+    return train_outcome(trials, where, args.config, args.storage, args.set)
 
 
-def train_outcome(trials: dict[str, dict], where: str, config: str, storage: str) -> int:
+def train_outcome(
+    trials: dict[str, dict],
+    where: str,
+    config: str,
+    storage: str,
+    overrides: list[str] | None = None,
+) -> int:
     """Print what a `train` run left and return its exit code: 0 all finished, 130 interrupted
-    (with the --resume command), 1 a trial failed."""
+    (with the --resume command, --set overrides included: a resume needs the same config), 1 a
+    trial failed."""
+    import shlex
+
     failed = [t for t, rec in trials.items() if rec.get("status") != "TERMINATED"]
     print(f"{len(trials) - len(failed)}/{len(trials)} trials finished; results in {where}")
     for t in failed:
         error = trials[t].get("error") or ""  # None in records read back from trials.parquet
         print(f"  not finished: {t} ({trials[t].get('status')}) {error[:300]}", file=sys.stderr)
     if failed and all(trials[t].get("status") in ("INTERRUPTED", "PENDING") for t in failed):
-        print(
-            f"interrupted; continue with: uavbs train {config} --storage {storage} --resume",
-            file=sys.stderr,
-        )
+        sets = [x for item in overrides or [] for x in ("--set", item)]
+        cmd = ["uavbs", "train", config, *sets, "--storage", storage, "--resume"]
+        print(f"interrupted; continue with: {shlex.join(cmd)}", file=sys.stderr)
         return 130
     return 1 if failed else 0
 
