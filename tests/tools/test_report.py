@@ -162,6 +162,22 @@ def test_finished_only_keeps_the_trials_that_ran_all_their_iterations(tmp_path):
         load([str(tmp_path / "grid")], finished_only=True)
 
 
+def test_a_trial_in_two_sources_counts_once_from_the_longer(tmp_path):
+    from uavbs.tools.report import load
+
+    _experiment(tmp_path / "storage", "grid", [("high-rise", "r1", BASE)], iterations=20)
+    _experiment(tmp_path / "fetched", "grid", [("high-rise", "r1", BASE)], iterations=12)
+    alone, _ = load([str(tmp_path / "storage" / "grid")])
+    for paths in (["storage", "fetched"], ["fetched", "storage"], ["storage", "storage"]):
+        m, t = load([str(tmp_path / p / "grid") for p in paths])
+        assert len(m) == len(alone) == 3 * 20 and m.iteration.max() == 20
+        assert len(t) == 3 * 10  # the trajectories of the same source
+        pd.testing.assert_frame_equal(
+            m.sort_values(["trial_id", "iteration"]).reset_index(drop=True),
+            alone.sort_values(["trial_id", "iteration"]).reset_index(drop=True),
+        )
+
+
 def test_approaching_means_ending_nearer_than_hovering_at_the_start():
     from uavbs.tools.claims import _approach_verdict
     from uavbs.tools.references import FLY_TO, HOVER

@@ -68,17 +68,30 @@ def finished_trials(exp: Path) -> set[str]:
 
 def load(paths: list[str], finished_only: bool = False) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Every experiment's metrics and trajectories; `finished_only` keeps the trials that ran all
-    their iterations (a running or interrupted grid's others would mix budgets in the means)."""
-    metrics, traj = [], []
+    their iterations (a running or interrupted grid's others would mix budgets in the means).
+
+    A trial found in two sources (a storage folder and a `uavbs fetch` copy of it, or the same
+    folder twice) counts once: from the source holding most of its iterations."""
+    sources = []
     for exp in find_experiments(paths):
         keep = finished_trials(exp) if finished_only else None
         m = pd.read_parquet(exp / "metrics")
-        m["experiment"] = exp.name
-        metrics.append(m if keep is None else m[m.trial_id.isin(keep)])
-        if (exp / "trajectories").is_dir():
-            t = pd.read_parquet(exp / "trajectories")
-            t["experiment"] = exp.name
-            traj.append(t if keep is None else t[t.trial_id.isin(keep)])
+        t = pd.read_parquet(exp / "trajectories") if (exp / "trajectories").is_dir() else None
+        if keep is not None:
+            m = m[m.trial_id.isin(keep)]
+            t = None if t is None else t[t.trial_id.isin(keep)]
+        sources.append((exp.name, m, t))
+    best: dict[tuple[str, str], tuple[int, int]] = {}  # (experiment, trial) → (iterations, source)
+    for i, (name, m, _) in enumerate(sources):
+        for tid, last in m.groupby("trial_id").iteration.max().items():
+            if (name, tid) not in best or last > best[name, tid][0]:
+                best[name, tid] = (int(last), i)
+    metrics, traj = [], []
+    for i, (name, m, t) in enumerate(sources):
+        mine = {tid for (n, tid), (_, j) in best.items() if n == name and j == i}
+        metrics.append(m[m.trial_id.isin(mine)].assign(experiment=name))
+        if t is not None:
+            traj.append(t[t.trial_id.isin(mine)].assign(experiment=name))
     if finished_only and not any(len(m) for m in metrics):
         raise ResultsError(f"{', '.join(paths)}: no trial has finished all its iterations yet")
     return pd.concat(metrics, ignore_index=True), (
