@@ -170,3 +170,17 @@ def test_resolve_matmul_refuses_an_unknown_precision():
     assert resolve_matmul("auto", native=False) == "float32"
     with pytest.raises(ValueError, match="float16"):
         resolve_matmul("float16")
+
+
+def test_train_says_what_auto_precision_runs_here(monkeypatch):
+    import uavbs.learn.precision as precision
+    from uavbs.config import ExperimentConfig
+    from uavbs.tools.cli import uses_auto_precision
+
+    for native, want in ((False, "runs float32"), (True, "runs bfloat16")):
+        monkeypatch.setattr(precision, "native_bfloat16", lambda native=native: native)
+        assert want in precision.auto_note()
+    base = {"name": "x", "trpo": {"iterations": 1}}
+    assert not uses_auto_precision(ExperimentConfig.model_validate(base))
+    grid = {**base, "grid": {"trpo.value_matmul": ["float32", "auto"]}}
+    assert uses_auto_precision(ExperimentConfig.model_validate(grid))

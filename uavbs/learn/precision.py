@@ -30,3 +30,13 @@ def resolve_matmul(choice: MatmulChoice, native: bool | None = None) -> str:
 def low_dtype(resolved: str) -> torch.dtype | None:
     """The dtype of the low-precision matmuls, None for plain float32."""
     return torch.bfloat16 if resolved == "bfloat16" else None
+
+
+def auto_note() -> str:
+    """One line for the progress log: what `auto` resolves to on this machine, and why."""
+    native = native_bfloat16()
+    why = "it has AMX or AVX-512 BF16" if native else "no AMX or AVX-512 BF16: bfloat16 is emulated"
+    return (
+        f"trpo matmul precision auto runs {resolve_matmul('auto', native)} on this machine ({why}); "
+        "each learner resolves it where it runs and records it (trpo_fvp_matmul, trpo_value_matmul)"
+    )
