@@ -305,3 +305,31 @@ def test_train_outcome_of_records_read_back_from_parquet(capsys):
     assert "uavbs train x.yaml --set 'grid.seed=[1, 2]' --storage res --resume" in err
     trials["t2"] = {"status": "ERROR", "error": "boom"}
     assert train_outcome(trials, "res/x", "x.yaml", "res") == 1
+
+
+def test_grid_order_runs_the_lowest_waiting_grid_index_first():
+    # after a restore Tune lists the trials newest result first; the grid's order must still hold
+    from types import SimpleNamespace
+
+    from ray.tune.experiment import Trial
+
+    from uavbs.system.experiment import GridOrder
+
+    def trial(index: int, status: str) -> SimpleNamespace:
+        return SimpleNamespace(status=status, config={"trial": {"trial_id": f"t{index:03d}_x=1"}})
+
+    listed = [
+        trial(5, Trial.PENDING),
+        trial(4, Trial.PENDING),
+        trial(0, Trial.TERMINATED),
+        trial(3, Trial.PAUSED),
+        trial(2, Trial.PENDING),
+        trial(1, Trial.RUNNING),
+        trial(1000, Trial.PENDING),
+    ]
+    controller = SimpleNamespace(get_trials=lambda: listed)
+    order = []
+    while (chosen := GridOrder().choose_trial_to_run(controller)) is not None:
+        order.append(chosen.config["trial"]["trial_id"][:5])
+        chosen.status = Trial.RUNNING
+    assert order == ["t002_", "t004_", "t005_", "t1000", "t003_"]  # pending first, then paused

@@ -28,6 +28,8 @@ import ray
 import yaml
 from pydantic import ValidationError
 from ray import tune
+from ray.tune.experiment import Trial
+from ray.tune.schedulers import FIFOScheduler
 
 from uavbs.config import ExperimentConfig, TrialConfig, expand_grid
 from uavbs.system.results import (
@@ -248,6 +250,25 @@ class ProgressLog(tune.Callback):
         self._finish(trial, "ERROR", str(err)[-2000:])
 
 
+class GridOrder(FIFOScheduler):
+    """FIFO in grid order: the waiting trial with the lowest grid index runs next, also after a
+    restore, where Tune re-queues the restored trials newest result first (so a resumed grid ran
+    seed 2 before seed 1). Pending before paused, as Tune's FIFO."""
+
+    def choose_trial_to_run(self, tune_controller: Any) -> Trial | None:
+        waiting = [
+            t for t in tune_controller.get_trials() if t.status in (Trial.PENDING, Trial.PAUSED)
+        ]
+        if not waiting:
+            return None
+        return min(waiting, key=lambda t: (t.status != Trial.PENDING, grid_index(t)))
+
+
+def grid_index(trial: Any) -> int:
+    """The grid index in a Tune trial's uavbs id (`t003_…` → 3)."""
+    return int(re.match(r"t(\d+)", trial.config["trial"]["trial_id"]).group(1))
+
+
 def prune_checkpoints(storage: str, experiment: str, trial_id: str, keep: int) -> list[str]:
     """Delete all but the newest `keep` of a trial's Tune checkpoint folders; their names."""
     fs, root = filesystem(storage)
@@ -308,8 +329,10 @@ def run_experiment(
                 resume_errored=True,
                 param_space=param_space,
             )
-        # Tuner.restore keeps the pickled RunConfig of the original run: attach this run's log.
+        # Tuner.restore keeps the pickled configs of the original run: attach this run's log,
+        # and grid order also to experiments started before GridOrder.
         tuner._local_tuner.get_run_config().callbacks = [log]
+        tuner._local_tuner._tune_config.scheduler = GridOrder()
     else:
         tuner = tune.Tuner(
             trainable,
@@ -317,6 +340,7 @@ def run_experiment(
             tune_config=tune.TuneConfig(
                 max_concurrent_trials=exp.max_concurrent_trials or None,
                 trial_dirname_creator=_dirname,
+                scheduler=GridOrder(),
             ),
             run_config=tune.RunConfig(
                 name=TUNE_DIR,
