@@ -29,6 +29,9 @@ from uavbs.system.local_trial import iteration_row, split_batch
 from uavbs.system.sampler import Sampler, worker_seed
 
 DRIVER_CPUS = 0.01  # the trial's driver loop; taken out of the learner's `learner_cpus`
+# A restarted worker has this long at least to answer (a new process importing torch on a busy
+# machine), however short `rollout.sample_timeout_s` is
+RESTART_TIMEOUT_S = 120.0
 
 
 def learner_actor_cpus(cfg: TrialConfig) -> float:
@@ -224,7 +227,7 @@ class RayTrial:
         slot.restarts += 1
         if slot.restarts > self.cfg.rollout.max_worker_restarts:
             raise RuntimeError(f"worker {i} failed {slot.restarts} times during {what}: {reason}")
-        self._await_restart(i, self.cfg.rollout.sample_timeout_s)
+        self._await_restart(i, max(self.cfg.rollout.sample_timeout_s, RESTART_TIMEOUT_S))
         slot.boot_id = ray.get(slot.actor.reseed.remote(slot.restarts))
         slot.events.append(
             f"iteration {self.iteration + 1}: worker {i} {reason} during {what}; restarted "
@@ -240,9 +243,11 @@ class RayTrial:
                     self.slots[i].actor.pid.remote(), timeout=max(1.0, deadline - time.monotonic())
                 )
                 return
-            except ActorUnavailableError:  # still restarting
+            except (ActorUnavailableError, GetTimeoutError) as err:  # still restarting
                 if time.monotonic() > deadline:
-                    raise
+                    raise RuntimeError(
+                        f"worker {i} did not come back within {timeout:g}s of its restart"
+                    ) from err
                 time.sleep(0.2)
 
     # ------------------------------------------------------------------ loop
