@@ -174,13 +174,12 @@ def test_resolve_matmul_refuses_an_unknown_precision():
 
 def test_train_says_what_auto_precision_runs_here(monkeypatch):
     import uavbs.learn.precision as precision
-    from uavbs.config import ExperimentConfig
-    from uavbs.tools.cli import uses_auto_precision
+    from uavbs.config import ExperimentConfig, expand_grid
 
     for native, want in ((False, "runs float32"), (True, "runs bfloat16")):
         monkeypatch.setattr(precision, "native_bfloat16", lambda native=native: native)
         assert want in precision.auto_note()
-    base = {"name": "x", "trpo": {"iterations": 1}}
-    assert not uses_auto_precision(ExperimentConfig.model_validate(base))
-    grid = {**base, "grid": {"trpo.value_matmul": ["float32", "auto"]}}
-    assert uses_auto_precision(ExperimentConfig.model_validate(grid))
+    assert not precision.uses_auto(TRPOConfig())
+    grid = {"name": "x", "grid": {"trpo.value_matmul": ["float32", "auto"]}}
+    trials = expand_grid(ExperimentConfig.model_validate(grid), "x.yaml")
+    assert [precision.uses_auto(cfg.trpo) for _, cfg in trials] == [False, True]

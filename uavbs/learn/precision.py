@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import torch
 
+from uavbs.config import TRPOConfig
+
 MatmulChoice = str  # "float32" | "bfloat16" | "auto" (validated by TRPOConfig)
 
 
@@ -30,6 +32,11 @@ def resolve_matmul(choice: MatmulChoice, native: bool | None = None) -> str:
 def low_dtype(resolved: str) -> torch.dtype | None:
     """The dtype of the low-precision matmuls, None for plain float32."""
     return torch.bfloat16 if resolved == "bfloat16" else None
+
+
+def uses_auto(cfg: TRPOConfig) -> bool:
+    """True if `cfg` leaves a matmul precision to the CPU."""
+    return "auto" in (cfg.fvp_matmul, cfg.value_matmul)
 
 
 def auto_note() -> str:

@@ -32,6 +32,7 @@ from ray.tune.experiment import Trial
 from ray.tune.schedulers import FIFOScheduler
 
 from uavbs.config import ExperimentConfig, TrialConfig, expand_grid
+from uavbs.learn.precision import auto_note, uses_auto
 from uavbs.system.results import (
     CONFIG,
     TrialWriter,
@@ -306,6 +307,8 @@ def run_experiment(
 ) -> dict[str, dict]:
     """Run (or `resume`) every trial of `exp`; results under `<storage>/<exp.name>/`."""
     points = expand_grid(exp, source)
+    if any(uses_auto(cfg.trpo) for _, cfg in points):
+        print(f"uavbs: {auto_note()}", flush=True)
     fs, root = filesystem(storage)
     exp_dir = f"{root}/{exp.name}"
     tune_path = f"{exp_dir}/{TUNE_DIR}"

@@ -304,16 +304,13 @@ def bench_trpo(iterations: int = 5, threads: int = 1) -> list[dict[str, object]]
 
 
 def print_trpo_table(rows: list[dict[str, object]], threads: int) -> None:
-    from uavbs.learn.precision import native_bfloat16, resolve_matmul
+    from uavbs.learn.precision import auto_note
 
     sb3 = rows[-1]["iteration"]
     print(
         f"one TRPO iteration, N = 10 000, 400-300 tanh nets, torch threads = {threads} (median of repeats)"
     )
-    native = (
-        "native (AMX / AVX-512 BF16)" if native_bfloat16() else "emulated (no AMX, no AVX-512 BF16)"
-    )
-    print(f"this CPU: bfloat16 matmuls {native}; auto runs {resolve_matmul('auto')}")
+    print(auto_note())
     print(
         "| implementation | collect (s) | update (s) | of which policy step / value fit (s) | iteration (s) "
         "| sb3 / this |"

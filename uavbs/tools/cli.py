@@ -6,7 +6,7 @@ import argparse
 import os
 import sys
 
-from uavbs.config import ConfigError, ExperimentConfig
+from uavbs.config import ConfigError
 from uavbs.system.checkpoint import CheckpointError
 from uavbs.system.results import ResultsError
 from uavbs.tools.jobs_client import DEFAULT_JOBS_ADDRESS, JobsClientError, jobs_client
@@ -78,23 +78,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from uavbs.system.results import resolve_storage
 
     ensure_ray()
-    if uses_auto_precision(exp):
-        from uavbs.learn.precision import auto_note
-
-        print(f"uavbs: {auto_note()}", flush=True)
     trials = run_experiment(exp, args.config, args.storage, resume=args.resume)
     where = f"{resolve_storage(args.storage)}/{exp.name}"
     return train_outcome(trials, where, args.config, args.storage, args.set)
-
-
-def uses_auto_precision(exp: ExperimentConfig) -> bool:
-    """True if any trial of the grid leaves a matmul precision to the CPU (`auto`)."""
-    from uavbs.config import expand_grid
-
-    return any(
-        "auto" in (cfg.trpo.fvp_matmul, cfg.trpo.value_matmul)
-        for _, cfg in expand_grid(exp, "<grid>")
-    )
 
 
 def train_outcome(
