@@ -1,9 +1,11 @@
 """Grids through `uavbs train` on an embedded Ray: parquet results, refusal to clobber, resume."""
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -18,9 +20,9 @@ GRID = "  env.radio: [high-rise, suburban]\n  seed: [0, 1]\n"
 
 
 def _train(
-    cfg: Path, storage: Path, *extra: str, timeout: float = 600
+    cfg: Path, storage: Path, *extra: str, timeout: float = 600, env: dict | None = None
 ) -> subprocess.CompletedProcess:
-    env = {**os.environ, "RAY_ADDRESS": "", "PYTHONUNBUFFERED": "1"}
+    env = {**os.environ, "RAY_ADDRESS": "", "PYTHONUNBUFFERED": "1", **(env or {})}
     return subprocess.run(
         [
             sys.executable,
@@ -89,6 +91,64 @@ def test_grid_writes_tidy_parquet_and_refuses_to_clobber(tmp_path):
     changed = _train(cfg, tmp_path / "res", "--resume")
     assert changed.returncode != 0 and "differs from the config" in changed.stderr
     assert before == {p: p.stat().st_mtime_ns for p in (exp / "metrics").iterdir()}
+
+
+def test_grid_over_workers_places_every_trial_and_leaves_no_temp_files(tmp_path):
+    # every trial's placement group was sized from grid point 0, so the 2-worker trial waited
+    # forever for its second worker; and every checkpoint left a copy in the temp dir
+    tmp = Path(tempfile.mkdtemp(prefix="uv-"))  # short: Ray's own socket paths stay in /tmp
+    cfg = tmp_path / "workers.yaml"
+    cfg.write_text(tiny_experiment("workers", 4, grid="  rollout.num_workers: [1, 2]\n"))
+    try:
+        proc = _train(
+            cfg, tmp_path / "res", timeout=300, env={"TMPDIR": str(tmp), "RAY_TMPDIR": "/tmp"}
+        )
+        assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+        assert "2/2 trials finished" in proc.stdout
+        m = pd.read_parquet(tmp_path / "res" / "workers" / "metrics")
+        assert sorted(m.groupby("rollout.num_workers").iteration.max().items()) == [(1, 4), (2, 4)]
+        left = [p.name for p in tmp.iterdir() if p.name.startswith(("uavbs-", "checkpoint_tmp"))]
+        assert left == []  # scratch folders and checkpoint copies gone (torch's caches may stay)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def test_a_trial_the_cluster_cannot_place_is_refused_before_anything_starts(monkeypatch, tmp_path):
+    from uavbs.config import ConfigError, expand_grid, load_experiment
+    from uavbs.system import experiment
+
+    cfg = tmp_path / "big.yaml"
+    cfg.write_text(tiny_experiment("big", 2, grid="  rollout.num_workers: [1, 2]\n"))
+    configs = [c for _, c in expand_grid(load_experiment(cfg), str(cfg))]
+    node = {"Alive": True, "Resources": {"CPU": 1.0}}
+    monkeypatch.setattr(experiment.ray, "cluster_resources", lambda: {"CPU": 1.0})
+    monkeypatch.setattr(experiment.ray, "nodes", lambda: [node])
+    experiment._check_resources(configs[:1], str(cfg))  # 0.5 + 1 × 0.5 CPUs: fits
+    with pytest.raises(ConfigError, match=r"big.yaml: a trial .* needs 1.5 CPUs .* cluster has 1;"):
+        experiment._check_resources(configs, str(cfg))  # the second trial's 2 workers do not
+    monkeypatch.setattr(experiment.ray, "cluster_resources", lambda: {"CPU": 2.0})
+    monkeypatch.setattr(
+        experiment.ray, "nodes", lambda: [{"Alive": True, "Resources": {"CPU": 0.4}}] * 5
+    )
+    with pytest.raises(ConfigError, match=r"one actor of 0.5 CPUs .* largest node has 0.4"):
+        experiment._check_resources(configs[:1], str(cfg))
+
+
+def test_scratch_dirs_of_dead_trial_processes_are_removed(monkeypatch, tmp_path):
+    from uavbs.system import experiment
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
+    )
+    stale = tmp_path / f"uavbs-trial-{int(dead.stdout)}-abc123"
+    live = tmp_path / f"uavbs-trial-{os.getpid()}-def456"
+    other = tmp_path / "uavbs-trial-notes"
+    for d in (stale, live, other):
+        (d / "checkpoints").mkdir(parents=True)
+    mine = Path(experiment.scratch_dir())
+    assert mine.parent == tmp_path and mine.name.startswith(f"uavbs-trial-{os.getpid()}-")
+    assert not stale.exists() and live.exists() and other.exists()
 
 
 def test_interrupted_experiment_resumes_without_lost_or_duplicated_rows(tmp_path):
@@ -231,7 +291,7 @@ def test_resume_compares_configs_as_validated_fields_not_as_text(tmp_path):
     # same experiment; a changed value is refused, naming the field
     import yaml
 
-    from uavbs.config import load_experiment
+    from uavbs.config import ConfigError, load_experiment
     from uavbs.system.experiment import _check_resume
 
     cfg = tmp_path / "tiny.yaml"
@@ -244,10 +304,10 @@ def test_resume_compares_configs_as_validated_fields_not_as_text(tmp_path):
     _check_resume(exp, str(cfg), str(tmp_path / "res"), exists=True, resume=True)  # accepted
     old["trpo"]["max_kl"] = 0.05
     (tmp_path / "res" / "tiny" / "config.yaml").write_text(yaml.safe_dump(old))
-    with pytest.raises(SystemExit, match=r"differs .* in trpo\.max_kl"):
+    with pytest.raises(ConfigError, match=r"differs .* in trpo\.max_kl"):
         _check_resume(exp, str(cfg), str(tmp_path / "res"), exists=True, resume=True)
     (tmp_path / "res" / "tiny" / "config.yaml").write_text("name: tiny\nenv: {warp: 9}\n")
-    with pytest.raises(SystemExit, match="cannot read the config"):
+    with pytest.raises(ConfigError, match="cannot read the config"):
         _check_resume(exp, str(cfg), str(tmp_path / "res"), exists=True, resume=True)
 
 

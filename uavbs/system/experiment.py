@@ -31,7 +31,7 @@ from ray import tune
 from ray.tune.experiment import Trial
 from ray.tune.schedulers import FIFOScheduler
 
-from uavbs.config import ExperimentConfig, TrialConfig, expand_grid
+from uavbs.config import ConfigError, ExperimentConfig, TrialConfig, expand_grid
 from uavbs.learn.precision import auto_note, uses_auto
 from uavbs.system.results import (
     CONFIG,
@@ -151,24 +151,24 @@ def run_trial(config: dict[str, Any]) -> None:
     writer = TrialWriter(
         config["storage"], config["experiment"], config["trial_id"], config["columns"]
     )
+    work = scratch_dir()  # this trial's local files; Tune copies each checkpoint to storage
     resume_from = None
     ckpt = tune.get_checkpoint()
     if ckpt is not None:
-        local = ckpt.to_directory()
-        resume_from = latest_checkpoint(local)
+        resume_from = latest_checkpoint(ckpt.to_directory(os.path.join(work, "restored")))
     if resume_from:
         writer.truncate_after(int(load_checkpoint(resume_from)["iteration"]))
     else:
         writer.clear()  # a trial that restarts from scratch leaves no stale rows behind
-    work = tempfile.mkdtemp(prefix="uavbs-ckpt-")
-    trial = RayTrial(cfg, checkpoint_dir=work, resume_from=resume_from)
-    pending: dict[str, Any] = {}
+    trial = RayTrial(cfg, checkpoint_dir=os.path.join(work, "checkpoints"), resume_from=resume_from)
+    pending: dict[str, str] = {}
 
     def on_checkpoint(it: int, path: str) -> None:
         writer.flush()  # rows first, then the checkpoint that vouches for them
-        out = tempfile.mkdtemp(prefix="uavbs-report-")
-        shutil.copy(path, out)
-        pending["checkpoint"] = Checkpoint.from_directory(out)
+        out = os.path.join(work, f"report-{it:06d}")
+        os.makedirs(out)
+        os.replace(path, os.path.join(out, os.path.basename(path)))
+        pending["checkpoint"] = out
 
     callbacks = TrialCallbacks(
         on_row=writer.add_row, on_eval=writer.add_eval, on_checkpoint=on_checkpoint
@@ -178,15 +178,42 @@ def run_trial(config: dict[str, Any]) -> None:
             row = trial.step(callbacks)
             metrics = {k: row[k] for k in REPORTED if k in row}
             metrics["iterations_total"] = cfg.trpo.iterations
-            checkpoint = pending.pop("checkpoint", None)
+            out = pending.pop("checkpoint", None)
+            checkpoint = Checkpoint.from_directory(out) if out else None
             tune.report(metrics, checkpoint=checkpoint)  # persists the checkpoint before it returns
-            if checkpoint is not None:
+            if out:
+                shutil.rmtree(out)  # Tune holds its copy in storage now
                 prune_checkpoints(
                     config["storage"], config["experiment"], config["trial_id"], CHECKPOINTS_KEPT
                 )
     finally:
         trial.shutdown()
         shutil.rmtree(work, ignore_errors=True)
+
+
+SCRATCH_PREFIX = "uavbs-trial-"
+
+
+def scratch_dir() -> str:
+    """A new local folder for one trial process (`uavbs-trial-<pid>-…` in the temp dir), after
+    removing those of processes that no longer run (a trial killed by Ctrl+C, a crash or Tune's
+    stop never reaches its own clean-up)."""
+    root = tempfile.gettempdir()
+    for name in os.listdir(root):
+        m = re.fullmatch(re.escape(SCRATCH_PREFIX) + r"(\d+)-\w+", name)
+        if m and not _alive(int(m[1])):
+            shutil.rmtree(os.path.join(root, name), ignore_errors=True)
+    return tempfile.mkdtemp(prefix=f"{SCRATCH_PREFIX}{os.getpid()}-")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # another user's process
+    return True
 
 
 class ProgressLog(tune.Callback):
@@ -315,12 +342,12 @@ def run_experiment(
     exists = fs.get_file_info(tune_path).type != pa.fs.FileType.NotFound
     resolved, previous = _check_resume(exp, source, storage, exists, resume)
     trials, configs = trial_records(exp, points, storage, previous)
-    resources = _check_resources(points[0][1], source)
+    _check_resources([cfg for _, cfg in points], source)
     write_atomic(fs, f"{exp_dir}/{CONFIG}", resolved.encode())
     write_trials(storage, exp.name, trials)
     # uavbs checkpoints on purpose as often as its config says: Tune need not warn of it
     os.environ.setdefault("TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S", "0")
-    trainable = tune.with_resources(run_trial, resources)
+    trainable = tune.with_resources(run_trial, trial_resources)  # each trial its own
     log = ProgressLog(exp, storage, trials)
     param_space = {"trial": tune.grid_search(configs)}
     if exists and resume and tune.Tuner.can_restore(tune_path):
@@ -402,8 +429,8 @@ def _check_resume(
     fs, root = filesystem(storage)
     exp_dir = f"{root}/{exp.name}"
     if exists and not resume:
-        raise SystemExit(
-            f"error: {exp_dir} already holds experiment '{exp.name}': pass --resume to continue it, "
+        raise ConfigError(
+            f"{exp_dir} already holds experiment '{exp.name}': pass --resume to continue it, "
             "or choose another name / --storage (nothing was changed)"
         )
     dumped = json.loads(exp.model_dump_json())
@@ -418,14 +445,14 @@ def _check_resume(
         stored = ExperimentConfig.model_validate(yaml.safe_load(stored_text))
     except (yaml.YAMLError, ValidationError) as err:
         first = str(err).splitlines()[0]
-        raise SystemExit(
-            f"error: {exp_dir}/{CONFIG}: this uavbs cannot read the config the experiment was started "
+        raise ConfigError(
+            f"{exp_dir}/{CONFIG}: this uavbs cannot read the config the experiment was started "
             f"with ({first}); nothing was changed"
         ) from None
     changed = _differences(json.loads(stored.model_dump_json()), dumped | {"name": exp.name})
     if changed:
-        raise SystemExit(
-            f"error: {source}: differs from the config experiment '{exp.name}' was started "
+        raise ConfigError(
+            f"{source}: differs from the config experiment '{exp.name}' was started "
             f"with ({exp_dir}/{CONFIG}) in {', '.join(changed)}; --resume needs the same config "
             "(nothing was changed)"
         )
@@ -442,19 +469,38 @@ def _differences(a: Any, b: Any, path: str = "") -> list[str]:
     return [] if a == b else [path or "<top>"]
 
 
-def _check_resources(cfg: TrialConfig, source: str) -> tune.PlacementGroupFactory:
-    """One trial's placement group; refused if the cluster cannot hold it."""
-    resources = _resources(cfg)
-    need = resources.required_resources.get("CPU", 0.0)
+def trial_resources(spec: dict[str, Any]) -> tune.PlacementGroupFactory:
+    """The placement group of the trial whose Tune config is `spec` (a grid may vary
+    `rollout.num_workers`, `worker_cpus` or `learner_cpus` between its trials)."""
+    return _resources(TrialConfig.model_validate_json(spec["trial"]["trial_json"]))
+
+
+def _check_resources(configs: list[TrialConfig], source: str) -> None:
+    """Refuse a grid any of whose trials the cluster cannot place: more CPUs than the cluster has,
+    or one bundle (the learner, a worker) larger than its largest node. Tune would wait forever."""
     have = ray.cluster_resources().get("CPU", 0.0)
-    if need > have + 1e-9:
+    largest = max(
+        (n["Resources"].get("CPU", 0.0) for n in ray.nodes() if n.get("Alive")), default=have
+    )
+    for cfg in configs:
+        resources = _resources(cfg)
+        need = resources.required_resources.get("CPU", 0.0)
+        bundle = max(b.get("CPU", 0.0) for b in resources.bundles)
         r = cfg.rollout
-        raise SystemExit(
-            f"error: {source}: one trial needs {need:g} CPUs (rollout.learner_cpus {r.learner_cpus:g} + "
-            f"num_workers {r.num_workers} × worker_cpus {r.worker_cpus:g}) but the cluster has "
-            f"{have:g}; nothing was started"
+        what = (
+            f"rollout.learner_cpus {r.learner_cpus:g} + num_workers {r.num_workers} × "
+            f"worker_cpus {r.worker_cpus:g}"
         )
-    return resources
+        if need > have + 1e-9:
+            raise ConfigError(
+                f"{source}: a trial (seed {cfg.seed}) needs {need:g} CPUs ({what}) but the "
+                f"cluster has {have:g}; nothing was started"
+            )
+        if bundle > largest + 1e-9:
+            raise ConfigError(
+                f"{source}: a trial (seed {cfg.seed}) has one actor of {bundle:g} CPUs ({what}) "
+                f"but the largest node has {largest:g}; nothing was started"
+            )
 
 
 def ensure_ray() -> None:
