@@ -107,3 +107,16 @@ def test_cli_reports_the_error_without_traceback_and_writes_nothing(tmp_path):
     assert proc.returncode == 2
     assert "env.raido" in proc.stderr and "Traceback" not in proc.stderr
     assert not storage.exists()
+
+
+def test_set_overrides_a_dotted_grid_axis_and_keeps_the_others(tmp_path):
+    radio = CONFIGS / "radio.yaml"
+    exp = load_experiment(radio, ["grid.env.radio=[suburban]", "grid.seed=[3, 4]"])
+    assert exp.grid == {"env.radio": ["suburban"], "seed": [3, 4]}
+    assert [c.env.radio for _, c in expand_grid(exp, str(radio))] == ["suburban"] * 2
+    with pytest.raises(
+        ConfigError, match=r"grid\.env\.radi: names no field .*did you mean 'radio'"
+    ):
+        load_experiment(radio, ["grid.env.radi=[suburban]"])
+    with pytest.raises(ConfigError, match="radio"):
+        load_experiment(radio, ["grid.env.radio=[mars]"])

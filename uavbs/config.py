@@ -448,6 +448,16 @@ def parse_override(text: str) -> tuple[str, Any]:
         raise ConfigError(f"--set {key}: value is not valid YAML: {err}") from None
 
 
+def differences(a: Any, b: Any, path: str = "") -> list[str]:
+    """The dotted paths at which two nested dicts (e.g. two dumped configs) differ."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for key in sorted(set(a) | set(b), key=str):
+            out += differences(a.get(key), b.get(key), f"{path}.{key}" if path else str(key))
+        return out
+    return [] if a == b else [path or "<top>"]
+
+
 def load_experiment(path: str | Path, overrides: list[str] | None = None) -> ExperimentConfig:
     """Read and validate one YAML experiment file (safe loader), applying `--set` overrides."""
     import yaml
@@ -464,7 +474,13 @@ def load_experiment(path: str | Path, overrides: list[str] | None = None) -> Exp
         raise ConfigError(f"{source}: expected a mapping at the top, got {type(data).__name__}")
     for text in overrides or []:
         key, value = parse_override(text)
-        if key.split(".")[0] not in ExperimentConfig.model_fields:
+        head, _, axis = key.partition(".")
+        if head == "grid" and axis:  # a grid axis is a dotted path itself: grid.env.radio=[…]
+            _check_path(axis, f"{source} (--set)")
+            grid = data.get("grid")
+            data["grid"] = {**(grid if isinstance(grid, dict) else {}), axis: value}
+            continue
+        if head not in ExperimentConfig.model_fields:
             _check_path(key, f"{source} (--set)")
         set_dotted(data, key, value)
     exp = build(ExperimentConfig, data, source)

@@ -16,7 +16,7 @@ from typing import Any
 
 import torch
 
-_NAME = re.compile(r"^checkpoint_(\d{6})\.pt$")
+CHECKPOINT_FILE = re.compile(r"^checkpoint_(\d{6})\.pt$")
 KEEP = 2  # checkpoints kept per trial (the newest ones)
 
 
@@ -47,7 +47,7 @@ def list_checkpoints(directory: str | os.PathLike) -> list[Path]:
     d = Path(directory)
     if not d.is_dir():
         return []
-    return sorted(p for p in d.iterdir() if _NAME.match(p.name))
+    return sorted(p for p in d.iterdir() if CHECKPOINT_FILE.match(p.name))
 
 
 def latest_checkpoint(directory: str | os.PathLike) -> str | None:
@@ -55,16 +55,18 @@ def latest_checkpoint(directory: str | os.PathLike) -> str | None:
     return str(found[-1]) if found else None
 
 
-def load_checkpoint(path: str | os.PathLike, expect_workers: int | None = None) -> dict[str, Any]:
-    p = Path(path)
+def _read(p: Path) -> Any:
     if not p.is_file():
         raise CheckpointError(f"{p}: no such checkpoint file")
     try:
-        state = torch.load(p, map_location="cpu", weights_only=True)
+        return torch.load(p, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises several kinds for a truncated or foreign file
         raise CheckpointError(
             f"{p}: not a readable uavbs checkpoint ({type(err).__name__}: {err})"
         ) from None
+
+
+def _check(p: Path, state: Any, expect_workers: int | None = None) -> dict[str, Any]:
     missing = {"iteration", "env_steps", "learner", "workers", "config"} - set(
         state if isinstance(state, dict) else {}
     )
@@ -76,3 +78,37 @@ def load_checkpoint(path: str | os.PathLike, expect_workers: int | None = None) 
             "(rollout.num_workers must match the checkpointed run)"
         )
     return state
+
+
+def load_checkpoint(path: str | os.PathLike, expect_workers: int | None = None) -> dict[str, Any]:
+    p = Path(path)
+    return _check(p, _read(p), expect_workers)
+
+
+POLICY_KEYS = ("iteration", "env_steps", "config", "policy")
+
+
+def save_policy(path: str | os.PathLike, state: dict[str, Any]) -> None:
+    """A trained policy alone (what `uavbs export` keeps): a full checkpoint's iteration, env
+    steps, trial config and policy weights, written atomically (~0.5 MB for the paper's nets)."""
+    d = Path(path).parent
+    d.mkdir(parents=True, exist_ok=True)
+    policy = {k: state[k] for k in POLICY_KEYS[:-1]} | {"policy": state["learner"]["policy"]}
+    fd, tmp = tempfile.mkstemp(prefix=".policy-", suffix=".tmp", dir=d)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(policy, f)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_policy(path: str | os.PathLike) -> dict[str, Any]:
+    """{iteration, env_steps, config, policy} of a trial checkpoint or of an exported policy."""
+    p = Path(path)
+    state = _read(p)
+    if isinstance(state, dict) and set(POLICY_KEYS) <= set(state):
+        return state
+    state = _check(p, state)
+    return {k: state[k] for k in POLICY_KEYS[:-1]} | {"policy": state["learner"]["policy"]}

@@ -31,10 +31,12 @@ from ray import tune
 from ray.tune.experiment import Trial
 from ray.tune.schedulers import FIFOScheduler
 
-from uavbs.config import ConfigError, ExperimentConfig, TrialConfig, expand_grid
+from uavbs.config import ConfigError, ExperimentConfig, TrialConfig, differences, expand_grid
 from uavbs.learn.precision import auto_note, uses_auto
 from uavbs.system.results import (
     CONFIG,
+    TUNE_CHECKPOINT,
+    TUNE_DIR,
     TrialWriter,
     filesystem,
     read_trials,
@@ -43,13 +45,11 @@ from uavbs.system.results import (
     write_trials,
 )
 
-TUNE_DIR = "tune"
 # Tune checkpoints a trial keeps. uavbs prunes them itself (`prune_checkpoints`): Tune's own
 # pruning, restored from a throttled (so stale) experiment state, deletes paths already gone
 # and logs an ERROR traceback on every resume. One more than the 2 that Tune itself still keeps
 # in experiments started before this, so that the two never delete the same folder.
 CHECKPOINTS_KEPT = 3
-_TUNE_CHECKPOINT = re.compile(r"checkpoint_(\d{6})")
 PROGRESS_EVERY_S = 10.0  # a progress line per trial at most this often (and on every finish)
 ETA_WINDOW = 50  # the ETA is the median time of a trial's latest this many iterations
 # Metrics reported to Tune (and shown in the progress log); the full rows go to parquet.
@@ -305,7 +305,7 @@ def prune_checkpoints(storage: str, experiment: str, trial_id: str, keep: int) -
         (
             info.base_name
             for info in fs.get_file_info(pa.fs.FileSelector(trial_dir, allow_not_found=True))
-            if info.type == pa.fs.FileType.Directory and _TUNE_CHECKPOINT.fullmatch(info.base_name)
+            if info.type == pa.fs.FileType.Directory and TUNE_CHECKPOINT.fullmatch(info.base_name)
         ),
     )
     for name in found[:-keep]:
@@ -449,7 +449,7 @@ def _check_resume(
             f"{exp_dir}/{CONFIG}: this uavbs cannot read the config the experiment was started "
             f"with ({first}); nothing was changed"
         ) from None
-    changed = _differences(json.loads(stored.model_dump_json()), dumped | {"name": exp.name})
+    changed = differences(json.loads(stored.model_dump_json()), dumped | {"name": exp.name})
     if changed:
         raise ConfigError(
             f"{source}: differs from the config experiment '{exp.name}' was started "
@@ -457,16 +457,6 @@ def _check_resume(
             "(nothing was changed)"
         )
     return resolved, {r["trial_id"]: r for r in read_trials(storage, exp.name)}
-
-
-def _differences(a: Any, b: Any, path: str = "") -> list[str]:
-    """The dotted paths at which two nested dicts differ."""
-    if isinstance(a, dict) and isinstance(b, dict):
-        out = []
-        for key in sorted(set(a) | set(b), key=str):
-            out += _differences(a.get(key), b.get(key), f"{path}.{key}" if path else str(key))
-        return out
-    return [] if a == b else [path or "<top>"]
 
 
 def trial_resources(spec: dict[str, Any]) -> tune.PlacementGroupFactory:

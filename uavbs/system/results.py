@@ -31,7 +31,9 @@ class ResultsError(Exception):
 
 
 METRICS, TRAJECTORIES, TRIALS, CONFIG = "metrics", "trajectories", "trials.parquet", "config.yaml"
-_CHUNK = re.compile(r"^(?P<trial>.+)-(?P<first>\d{6})-(?P<last>\d{6})\.parquet$")
+TUNE_DIR = "tune"  # Tune's state: a folder per trial, in it checkpoint_<n>/ folders
+TUNE_CHECKPOINT = re.compile(r"checkpoint_(\d{6})")  # a Tune checkpoint folder's name
+METRIC_FILE = re.compile(r"^(?P<trial>.+)-(?P<first>\d{6})-(?P<last>\d{6})\.parquet$")
 _EVAL = re.compile(
     r"^(?P<trial>.+)-(?P<first>\d{6})\.parquet$"
 )  # `first`: the evaluation's iteration
@@ -111,7 +113,7 @@ class TrialWriter:
 
     def truncate_after(self, iteration: int) -> None:
         """Delete this trial's files beyond `iteration` (a resume from that checkpoint)."""
-        for sub, pattern in ((METRICS, _CHUNK), (TRAJECTORIES, _EVAL)):
+        for sub, pattern in ((METRICS, METRIC_FILE), (TRAJECTORIES, _EVAL)):
             for info in _list(self.fs, f"{self.dir}/{sub}"):
                 m = pattern.match(info.base_name)
                 if m and m["trial"] == self.trial_id and int(m["first"]) > iteration:
@@ -176,7 +178,7 @@ def fetch_experiment(storage: str, experiment: str, to: str) -> int:
         rel = info.path[len(src) + 1 :]
         if (
             info.type != pafs.FileType.File
-            or rel.startswith("tune/")
+            or rel.startswith(f"{TUNE_DIR}/")
             or any(part.startswith(".") for part in rel.split("/"))
         ):
             continue

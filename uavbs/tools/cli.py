@@ -1,4 +1,5 @@
-"""The `uavbs` command line: train, submit, status, logs, stop, fetch, report, bench, oracle."""
+"""The `uavbs` command line: train, submit, status, logs, stop, fetch, export, report, evaluate,
+bench, oracle."""
 
 from __future__ import annotations
 
@@ -182,6 +183,17 @@ def _cmd_fetch(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_export(args: argparse.Namespace) -> int:
+    from uavbs.system.export import export_experiment
+
+    done = export_experiment(args.storage, args.experiment, args.to)
+    dst = os.path.join(args.to, args.experiment)
+    print(f"exported {len(done)} finished trials of '{args.experiment}' into {dst}")
+    for tid in done:
+        print(f"  {tid}")
+    return 0
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from uavbs.tools.evaluate import evaluate, summary_table
 
@@ -266,6 +278,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     f.add_argument("--storage", default=DEFAULT_STORAGE)
     f.set_defaults(func=_cmd_fetch)
+
+    x = sub.add_parser(
+        "export",
+        help="the finished trials of an experiment in a compact, committable form (metrics, final "
+        "evaluation and policy), pooled with earlier exports of it",
+    )
+    x.add_argument("experiment")
+    x.add_argument("--to", required=True, help="folder; the trials land in <to>/<experiment>")
+    x.add_argument("--storage", default=DEFAULT_STORAGE)
+    x.set_defaults(func=_cmd_export)
 
     r = sub.add_parser(
         "report", help="the paper's figures, a summary and the claims table from parquet"

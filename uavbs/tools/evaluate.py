@@ -14,7 +14,6 @@ the first slot within it) and `trajectories.png` (the paths, one panel per polic
 from __future__ import annotations
 
 import os
-import re
 from pathlib import Path
 from typing import Any
 
@@ -26,34 +25,48 @@ from uavbs.config import ConfigError, EnvConfig, TrialConfig, build, parse_overr
 from uavbs.learn.nets import GaussianPolicy
 from uavbs.sim.env import UAVBSVectorEnv
 from uavbs.sim.policies import REFERENCES
-from uavbs.system.checkpoint import CheckpointError, load_checkpoint
+from uavbs.system.checkpoint import CHECKPOINT_FILE, CheckpointError, load_policy
 from uavbs.system.evaluation import evaluate_reference, summarise
+from uavbs.system.export import POLICIES
+from uavbs.system.results import TUNE_DIR
 from uavbs.system.sampler import env_dims, run_episodes
 from uavbs.system.schema import EVAL_EPISODE, STEP
-
-_CKPT = re.compile(r"^checkpoint_(\d{6})\.pt$")
 
 
 def find_checkpoints(
     path: str, trial: str | list[str] | None, iteration: int | None
 ) -> dict[str, Path]:
-    """{trial id: checkpoint file} under an experiment folder (its `tune/`), or the file given;
-    `trial`: only the trials whose id contains it (or one of them, for a list)."""
+    """{trial id: checkpoint or policy file} under an experiment folder (its Tune checkpoints in
+    `tune/`, or an export's final policies in `policies/`), or the file given; `trial`: only the
+    trials whose id contains it (or one of them, for a list)."""
     p = Path(path)
     if p.is_file():
-        return {p.parent.parent.name: p}
-    tune = p / "tune"
-    if not tune.is_dir():
-        raise FileNotFoundError(
-            f"{p}: neither a checkpoint file nor an experiment folder (no tune/)"
-        )
+        return {p.stem if p.parent.name == POLICIES else p.parent.parent.name: p}
     wanted = [trial] if isinstance(trial, str) else list(trial or [])
+    if (p / POLICIES).is_dir():
+        found = _exported(p / POLICIES, wanted, iteration)
+    elif (p / TUNE_DIR).is_dir():
+        found = _checkpointed(p / TUNE_DIR, wanted, iteration)
+    else:
+        raise FileNotFoundError(
+            f"{p}: neither a checkpoint file nor an experiment folder (no tune/ or {POLICIES}/)"
+        )
+    if not found:
+        raise FileNotFoundError(
+            f"{p}: no trial checkpoint" + (f" matching {' or '.join(wanted)}" if wanted else "")
+        )
+    return found
+
+
+def _checkpointed(tune: Path, wanted: list[str], iteration: int | None) -> dict[str, Path]:
     found: dict[str, Path] = {}
     for trial_dir in sorted(d for d in tune.iterdir() if d.is_dir()):
         if wanted and not any(w in trial_dir.name for w in wanted):
             continue
         files = {
-            int(m[1]): f for f in trial_dir.glob("checkpoint_*/*.pt") if (m := _CKPT.match(f.name))
+            int(m[1]): f
+            for f in trial_dir.glob("checkpoint_*/*.pt")
+            if (m := CHECKPOINT_FILE.match(f.name))
         }
         if not files:
             continue
@@ -63,10 +76,22 @@ def find_checkpoints(
                 f"{trial_dir}: no checkpoint of iteration {it} (has {sorted(files)})"
             )
         found[trial_dir.name] = files[it]
-    if not found:
-        raise FileNotFoundError(
-            f"{tune}: no trial checkpoint" + (f" matching {' or '.join(wanted)}" if wanted else "")
-        )
+    return found
+
+
+def _exported(policies: Path, wanted: list[str], iteration: int | None) -> dict[str, Path]:
+    found = {
+        f.stem: f
+        for f in sorted(policies.glob("*.pt"))
+        if not wanted or any(w in f.stem for w in wanted)
+    }
+    if iteration is not None:
+        for f in found.values():
+            last = load_policy(f)["iteration"]
+            if last != iteration:
+                raise CheckpointError(
+                    f"{f}: an export keeps the final policy only (iteration {last})"
+                )
     return found
 
 
@@ -101,7 +126,7 @@ def evaluate_checkpoint(
 ) -> tuple[TrialConfig, pd.DataFrame]:
     """The checkpoint's policy (mean action) on `episodes` episodes: (its config, trajectories).
     `env_overrides` change its env config (e.g. the belief filter's profile) before the run."""
-    state = load_checkpoint(path)
+    state = load_policy(path)
     cfg = TrialConfig.model_validate_json(state["config"])
     updates = dict(env_overrides or {}) | ({} if start is None else {"start": start})
     env_cfg = (
@@ -113,7 +138,7 @@ def evaluate_checkpoint(
     obs_dim, act_dim, policy_dim = env_dims(env)
     policy = GaussianPolicy(obs_dim, act_dim, cfg.trpo, policy_dim)
     try:
-        policy.load_state_dict(state["learner"]["policy"])
+        policy.load_state_dict(state["policy"])
     except (KeyError, RuntimeError) as err:
         raise CheckpointError(f"{path}: its policy does not fit its own config ({err})") from None
     policy.requires_grad_(False)

@@ -19,6 +19,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
+from uavbs.system.export import trial_key
 from uavbs.system.results import ResultsError, read_trials
 from uavbs.tools import references
 from uavbs.tools.claims import claims
@@ -70,8 +71,9 @@ def load(paths: list[str], finished_only: bool = False) -> tuple[pd.DataFrame, p
     """Every experiment's metrics and trajectories; `finished_only` keeps the trials that ran all
     their iterations (a running or interrupted grid's others would mix budgets in the means).
 
-    A trial found in two sources (a storage folder and a `uavbs fetch` copy of it, or the same
-    folder twice) counts once: from the source holding most of its iterations."""
+    A trial found in two sources (a storage folder and a `uavbs fetch` or `uavbs export` copy of
+    it, the same folder twice, or two runs of parts of a grid) counts once: from the source holding
+    most of its iterations."""
     sources = []
     for exp in find_experiments(paths):
         keep = finished_trials(exp) if finished_only else None
@@ -81,14 +83,17 @@ def load(paths: list[str], finished_only: bool = False) -> tuple[pd.DataFrame, p
             m = m[m.trial_id.isin(keep)]
             t = None if t is None else t[t.trial_id.isin(keep)]
         sources.append((exp.name, m, t))
-    best: dict[tuple[str, str], tuple[int, int]] = {}  # (experiment, trial) → (iterations, source)
+    # a trial is its grid values (`trial_key`): the same trial under another grid index (a run of
+    # a part of the grid) counts once too
+    best: dict[tuple[str, str], tuple[int, int, str]] = {}  # → (iterations, source, trial id)
     for i, (name, m, _) in enumerate(sources):
         for tid, last in m.groupby("trial_id").iteration.max().items():
-            if (name, tid) not in best or last > best[name, tid][0]:
-                best[name, tid] = (int(last), i)
+            key = (name, trial_key(tid))
+            if key not in best or last > best[key][0]:
+                best[key] = (int(last), i, tid)
     metrics, traj = [], []
     for i, (name, m, t) in enumerate(sources):
-        mine = {tid for (n, tid), (_, j) in best.items() if n == name and j == i}
+        mine = {tid for (n, _), (_, j, tid) in best.items() if n == name and j == i}
         metrics.append(m[m.trial_id.isin(mine)].assign(experiment=name))
         if t is not None:
             traj.append(t[t.trial_id.isin(mine)].assign(experiment=name))

@@ -1,0 +1,211 @@
+"""`uavbs export`: the finished trials of an experiment in a compact form meant to be committed.
+
+Under `<to>/<experiment>/`, in the storage layout, so that `uavbs report` and `uavbs evaluate`
+read an export folder as they read a storage folder:
+    config.yaml                            the experiment's resolved config
+    trials.parquet                         one row per exported trial (its config, status, times)
+    metrics/<trial>-000001-<last>.parquet  every iteration's row: the non-float columns and the
+                                           float columns of `KEPT_FLOATS`, in float32
+    trajectories/<trial>-<last>.parquet    the final evaluation's episodes
+    policies/<trial>.pt                    the final policy (`checkpoint.save_policy`)
+
+Exports of one experiment from several machines (e.g. each run with its own
+`--set grid.seed=[…]`) pool into one folder; a trial exported twice (the same grid values, even
+under another grid index) is kept once, from the export holding most of its iterations. Only
+trials that ran all their iterations (TERMINATED) are exported. Every file is written under a
+temporary name and renamed.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.dataset as ds
+import pyarrow.fs as pafs
+import pyarrow.parquet as pq
+import yaml
+
+from uavbs.config import differences
+from uavbs.system.checkpoint import CHECKPOINT_FILE, load_checkpoint, save_policy
+from uavbs.system.results import (
+    CONFIG,
+    METRIC_FILE,
+    METRICS,
+    TRAJECTORIES,
+    TRIALS,
+    TUNE_CHECKPOINT,
+    TUNE_DIR,
+    ResultsError,
+    filesystem,
+    read_trials,
+    write_atomic,
+    write_trials,
+)
+
+POLICIES = "policies"
+# The float metric columns kept: what the report, its claims and figures, and a reader of the
+# learning diagnostics use. The non-float columns (ids, grid keys, counts, flags) are all kept.
+KEPT_FLOATS = (
+    "reward",
+    "shaping",
+    "x",
+    "y",
+    "h",
+    "speed",
+    "distance",
+    "sum_rate",
+    "heuristic_sum_rate",
+    "delta_r",
+    "log_sum_snr",
+    "speed_violation",
+    "angle_violation",
+    "boundary_violation",
+    "episode_return",
+    "episodes",
+    "trpo_kl",
+    "trpo_entropy",
+    "trpo_policy_std",
+    "trpo_explained_variance",
+    "trpo_value_loss_after",
+    "time_iteration",
+)
+_INDEX = re.compile(r"^t\d+_")
+
+
+def trial_key(trial_id: str) -> str:
+    """A trial's identity within its experiment: its grid values, without the grid index (which
+    depends on how much of the grid a run was given: `t002_seed=1_reward=r1` → `seed=1_reward=r1`)."""
+    return _INDEX.sub("", trial_id)
+
+
+def compact_metrics(table: pa.Table) -> pa.Table:
+    """`table` with the float columns outside `KEPT_FLOATS` dropped and the others as float32."""
+    keep = [
+        f.name for f in table.schema if not pa.types.is_floating(f.type) or f.name in KEPT_FLOATS
+    ]
+    table = table.select(keep)
+    for i, f in enumerate(table.schema):
+        if pa.types.is_floating(f.type):
+            table = table.set_column(i, f.name, pc.cast(table[f.name], pa.float32()))
+    return table
+
+
+def export_experiment(storage: str, experiment: str, to: str) -> list[str]:
+    """Export every TERMINATED trial of `experiment` in `storage` into `<to>/<experiment>/`;
+    returns the exported trial ids. Refuses (before writing anything) an experiment with no
+    finished trial, and a folder holding an export of the same name under another config."""
+    fs, root = filesystem(storage)
+    src = f"{root}/{experiment}"
+    records = {r["trial_id"]: r for r in read_trials(storage, experiment)}
+    if not records:
+        raise ResultsError(f"{src}: no {TRIALS}: not an experiment folder of uavbs train")
+    done = [tid for tid, r in records.items() if r.get("status") == "TERMINATED"]
+    if not done:
+        raise ResultsError(f"{src}: no trial has finished all its iterations (TERMINATED) yet")
+    dst = Path(to).absolute() / experiment
+    local = pafs.LocalFileSystem()
+    with fs.open_input_stream(f"{src}/{CONFIG}") as f:
+        config_text = f.read().decode()
+    _check_same_experiment(dst / CONFIG, config_text)
+    # read everything first: a missing file refuses the export before anything is written
+    found = {tid: _read_trial(fs, src, tid) for tid in done}
+    previous = {r["trial_id"]: r for r in read_trials(str(dst.parent), experiment)}
+    if not (dst / CONFIG).is_file():
+        write_atomic(local, str(dst / CONFIG), config_text.encode())
+    for tid in done:
+        metrics, final_eval, state = found[tid]
+        last = int(metrics["iteration"][-1].as_py())
+        for old in [t for t in previous if trial_key(t) == trial_key(tid)]:
+            old_last = int(previous[old].get("iteration") or 0)
+            if old != tid and old_last > last:
+                break  # a longer export of the same trial is already there
+            _remove(dst, old)
+            del previous[old]
+        else:
+            write_atomic(local, f"{dst}/{METRICS}/{tid}-000001-{last:06d}.parquet", metrics)
+            if final_eval is not None:
+                write_atomic(local, f"{dst}/{TRAJECTORIES}/{tid}-{last:06d}.parquet", final_eval)
+            save_policy(dst / POLICIES / f"{tid}.pt", state)
+            previous[tid] = records[tid]
+    write_trials(str(dst.parent), experiment, previous)
+    return done
+
+
+def _check_same_experiment(path: Path, config_text: str) -> None:
+    """An export folder holds one experiment: the same config but for its grid (each machine may
+    run other seeds) and its scheduling fields."""
+    if not path.is_file():
+        return
+    loose = ("grid", "max_concurrent_trials", "trial_retries")
+    ours, theirs = yaml.safe_load(config_text), yaml.safe_load(path.read_text())
+    changed = differences(
+        {k: v for k, v in theirs.items() if k not in loose},
+        {k: v for k, v in ours.items() if k not in loose},
+    )
+    if changed:
+        raise ResultsError(
+            f"{path}: the trials there ran another config (it differs in {', '.join(changed)}); "
+            "export into another folder (nothing was written)"
+        )
+
+
+def _read_trial(fs: pafs.FileSystem, src: str, tid: str) -> tuple[pa.Table, pa.Table | None, dict]:
+    """(compact metrics in iteration order, the final evaluation or None, the final checkpoint)."""
+    files = sorted(
+        i.path
+        for i in fs.get_file_info(pafs.FileSelector(f"{src}/{METRICS}", allow_not_found=True))
+        if (m := METRIC_FILE.match(i.base_name)) and m["trial"] == tid
+    )
+    if not files:
+        raise ResultsError(f"{src}/{METRICS}: no metrics of trial {tid}")
+    table = ds.dataset(files, filesystem=fs, format="parquet").to_table()
+    table = compact_metrics(table.sort_by("iteration"))
+    its = table["iteration"].to_pylist()
+    if its != list(range(1, len(its) + 1)):
+        raise ResultsError(
+            f"{src}/{METRICS}: trial {tid}'s iterations are not 1…{len(its)} once each"
+        )
+    last = its[-1]
+    eval_path = f"{src}/{TRAJECTORIES}/{tid}-{last:06d}.parquet"
+    final_eval = (
+        pq.read_table(eval_path, filesystem=fs)
+        if fs.get_file_info(eval_path).type == pafs.FileType.File
+        else None
+    )
+    return table, final_eval, _final_checkpoint(fs, src, tid, last)
+
+
+def _final_checkpoint(fs: pafs.FileSystem, src: str, tid: str, last: int) -> dict[str, Any]:
+    """The trial's checkpoint of iteration `last`, from Tune's folder in storage."""
+    trial_dir = f"{src}/{TUNE_DIR}/{tid}"
+    for info in fs.get_file_info(
+        pafs.FileSelector(trial_dir, allow_not_found=True, recursive=True)
+    ):
+        m = CHECKPOINT_FILE.match(info.base_name)
+        parent = info.path.rsplit("/", 2)[-2]
+        if m and int(m[1]) == last and TUNE_CHECKPOINT.fullmatch(parent):
+            with tempfile.TemporaryDirectory(prefix="uavbs-export-") as tmp:
+                local = Path(tmp) / info.base_name
+                with fs.open_input_stream(info.path) as f:
+                    local.write_bytes(f.read())
+                state = load_checkpoint(local)
+            if json.loads(state["config"])["trpo"]["iterations"] != last:
+                raise ResultsError(f"{info.path}: not the trial's final checkpoint")
+            return state
+    raise ResultsError(f"{trial_dir}: no checkpoint of the final iteration {last}")
+
+
+def _remove(dst: Path, tid: str) -> None:
+    """An exported trial's files (it is replaced by a longer or newer export of itself)."""
+    for path in (
+        *(dst / METRICS).glob(f"{tid}-*.parquet"),
+        *(dst / TRAJECTORIES).glob(f"{tid}-*.parquet"),
+        dst / POLICIES / f"{tid}.pt",
+    ):
+        path.unlink(missing_ok=True)
