@@ -245,6 +245,12 @@ class TRPOConfig(_Frozen):
     value_norm_rate: float = Field(
         0.1, gt=0, le=1, description="per-batch rate of the running return stats"
     )
+    max_nonfinite_updates: int = Field(
+        3,
+        ge=0,
+        description="consecutive updates rejected for a NaN or infinite number (batch, advantages, "
+        "gradient, curvature) before the trial fails with an error naming it; 0 = never fail",
+    )
 
     @model_validator(mode="after")
     def _consistent(self) -> TRPOConfig:

@@ -64,9 +64,28 @@ def test_accepted_step_respects_kl_and_nan_batch_changes_nothing():
     bad = bandit_batch(learner.policy, seed=1)
     bad.rewards[5] = float("nan")
     stats = learner.update(bad)
-    assert not stats.accepted and "non-finite" in stats.rejected_reason
+    assert not stats.accepted and stats.nonfinite
+    assert stats.rejected_reason == "non-finite rewards in the batch"
     assert torch.equal(p_before, flat_params(learner.policy))
     assert torch.equal(v_before, flat_params(learner.value))
+
+
+def test_non_finite_guard_fails_at_its_limit_of_consecutive_updates_only():
+    from uavbs.system.local_trial import NonFiniteGuard, NonFiniteUpdateError
+
+    def row(it, bad):
+        return {"iteration": it, "trpo_nonfinite": bad, "trpo_rejected_reason": f"why {it}"}
+
+    guard = NonFiniteGuard(3)
+    for it, bad in enumerate([True, True, False, True, True], 1):  # a good update resets the count
+        guard.observe(row(it, bad))
+    with pytest.raises(
+        NonFiniteUpdateError, match=r"iterations 4-6: 3 consecutive .*iteration 4: why 4"
+    ):
+        guard.observe(row(6, True))
+    never = NonFiniteGuard(0)
+    for it in range(1, 50):
+        never.observe(row(it, True))
 
 
 def test_trpo_learns_the_bandit():

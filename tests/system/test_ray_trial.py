@@ -10,7 +10,8 @@ import torch
 
 from uavbs.config import TrialConfig
 from uavbs.system.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
-from uavbs.system.faults import CrashingWorker, HangingWorker
+from uavbs.system.faults import CrashingWorker, HangingWorker, NaNRewardWorker
+from uavbs.system.local_trial import NonFiniteUpdateError
 from uavbs.system.ray_trial import RayTrial, TrialCallbacks
 
 pytestmark = pytest.mark.ray
@@ -198,3 +199,20 @@ def test_malformed_checkpoint_is_one_clear_error(tmp_path):
     torch.save({"iteration": 1}, bad)
     with pytest.raises(CheckpointError, match="missing"):
         load_checkpoint(bad)
+
+
+def test_repeated_non_finite_updates_fail_the_trial_naming_the_quantity(tmp_path):
+    # an env that emits NaN used to run all its iterations, every update rejected, and end as if
+    # it had finished
+    cfg = _cfg(iterations=8).model_copy(deep=True)
+    rows = []
+    trial = RayTrial(cfg, worker_cls=NaNRewardWorker)  # NaN rewards from the 2nd batch on
+    try:
+        with pytest.raises(
+            NonFiniteUpdateError,
+            match=r"iterations 2-4: 3 consecutive .* at iteration 2: non-finite rewards in the batch",
+        ):
+            trial.run(TrialCallbacks(on_row=rows.append))
+    finally:
+        trial.shutdown()
+    assert [r["trpo_nonfinite"] for r in rows] == [False, True, True, True]

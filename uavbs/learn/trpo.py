@@ -37,6 +37,7 @@ from uavbs.learn.value_fit import fit_value
 class UpdateStats:
     accepted: bool = False
     rejected_reason: str = ""
+    nonfinite: bool = False  # rejected because a number it needed was NaN or infinite
     kl: float = 0.0
     expected_improvement: float = 0.0
     actual_improvement: float = 0.0
@@ -92,9 +93,16 @@ class TRPOLearner:
         cfg = self.cfg
         stats = UpdateStats(fvp_matmul=self.fvp_matmul, value_matmul=self.value_matmul)
         t0 = time.perf_counter()
-        floats = (batch.obs, batch.actions, batch.log_probs, batch.rewards, batch.next_obs)
-        if not all(bool(torch.isfinite(x).all()) for x in floats):
-            stats.rejected_reason = "non-finite values in the batch"
+        floats = {
+            "observations": batch.obs,
+            "actions": batch.actions,
+            "log-probabilities": batch.log_probs,
+            "rewards": batch.rewards,
+            "next observations": batch.next_obs,
+        }
+        bad = next((name for name, x in floats.items() if not torch.isfinite(x).all()), None)
+        if bad:
+            stats.rejected_reason, stats.nonfinite = f"non-finite {bad} in the batch", True
             return stats
         with torch.no_grad():
             values = self.value(batch.obs)
@@ -118,9 +126,10 @@ class TRPOLearner:
         stats.advantage_mean = float(adv.mean())
         if cfg.normalize_advantages and adv.numel() > 1:
             adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-        if not (torch.isfinite(adv).all() and torch.isfinite(returns).all()):
-            stats.rejected_reason = "non-finite advantages or returns"
-            return stats
+        for name, x in (("advantages", adv), ("value targets", returns)):
+            if not torch.isfinite(x).all():  # e.g. a value net that diverged
+                stats.rejected_reason, stats.nonfinite = f"non-finite {name}", True
+                return stats
         stats.time_gae = time.perf_counter() - t0
 
         # Given Â and R̂, the policy step and the value fit touch disjoint state (policy vs value
@@ -201,7 +210,7 @@ class TRPOLearner:
 
         stats.grad_norm = float(g.norm())
         if not torch.isfinite(g).all():
-            stats.rejected_reason = "non-finite policy gradient"
+            stats.rejected_reason, stats.nonfinite = "non-finite policy gradient", True
             return
         fvp_obs = batch.obs
         if cfg.fvp_fraction < 1.0:
@@ -217,9 +226,16 @@ class TRPOLearner:
             fvp = fisher_vector_product_double_backprop(policy, fvp_obs)
         x = conjugate_gradient(fvp, g, cfg.cg_iters, cfg.cg_damping, cfg.cg_residual_tol)
         # the step length uses the damped curvature xᵀ(F + damping·I)x, as CG does
-        step = trust_region_step(x, fvp(x) + cfg.cg_damping * x, cfg.max_kl)
-        if step is None or not torch.isfinite(step).all():
-            stats.rejected_reason = "xᵀFx not positive and finite"
+        fx = fvp(x) + cfg.cg_damping * x
+        if not (torch.isfinite(x).all() and torch.isfinite(fx).all()):
+            stats.rejected_reason, stats.nonfinite = (
+                "non-finite curvature (CG solution or FVP)",
+                True,
+            )
+            return
+        step = trust_region_step(x, fx, cfg.max_kl)
+        if step is None:
+            stats.rejected_reason = "xᵀFx not positive"
             return
         stats.expected_improvement = float(g @ step)
         result = line_search(

@@ -40,3 +40,19 @@ class HangingWorker(RolloutWorker):
         if self.index > 0 and _first_time("hang", self.index):
             time.sleep(3600)
         return super().sample(weights, version, num_steps)
+
+
+class NaNRewardWorker(RolloutWorker):
+    """Every batch's rewards are NaN from iteration `UAVBS_FAULT_NAN_FROM` (default 2) on."""
+
+    def sample(self, weights: dict[str, Any], version: int, num_steps: int) -> Any:
+        import numpy as np
+        import pyarrow as pa
+
+        batch, info = super().sample(weights, version, num_steps)
+        self.calls = getattr(self, "calls", 0) + 1
+        if self.calls < int(os.environ.get("UAVBS_FAULT_NAN_FROM", "2")):
+            return batch, info
+        i = batch.schema.get_field_index("reward")
+        nan = pa.array(np.full(batch.num_rows, np.nan, np.float32))
+        return batch.set_column(i, "reward", nan), info

@@ -40,6 +40,33 @@ def iteration_row(
     return row
 
 
+class NonFiniteUpdateError(RuntimeError):
+    """A trial whose updates kept meeting NaN or infinite numbers: it fails instead of running all
+    its iterations without learning (and ending as if it had finished)."""
+
+
+class NonFiniteGuard:
+    """Counts consecutive updates rejected for non-finite numbers (`trpo_nonfinite` in a metrics
+    row) and raises `NonFiniteUpdateError` at `limit` of them (0: never)."""
+
+    def __init__(self, limit: int):
+        self.limit = limit
+        self.streak: list[tuple[int, str]] = []  # (iteration, reason) of the current run
+
+    def observe(self, row: dict[str, Any]) -> None:
+        if not row.get("trpo_nonfinite"):
+            self.streak = []
+            return
+        self.streak.append((row["iteration"], row["trpo_rejected_reason"]))
+        if self.limit and len(self.streak) >= self.limit:
+            (first, reason), last = self.streak[0], self.streak[-1][0]
+            raise NonFiniteUpdateError(
+                f"iterations {first}-{last}: {len(self.streak)} consecutive updates rejected for "
+                f"non-finite numbers (trpo.max_nonfinite_updates {self.limit}); the first, at "
+                f"iteration {first}: {reason}"
+            )
+
+
 class LocalTrainer:
     """One trial in this process: `rollout.num_workers` samplers stepped one after another."""
 
@@ -52,6 +79,7 @@ class LocalTrainer:
         self.learner = TRPOLearner(s0.obs_dim, s0.act_dim, cfg.trpo, cfg.seed, s0.policy_dim)
         self.steps = split_batch(cfg.trpo.batch_size, n, e)
         self.iteration = 0
+        self.guard = NonFiniteGuard(cfg.trpo.max_nonfinite_updates)
         for s in self.samplers:
             s.set_weights(self.learner.policy_state(), self.learner.version)
 
@@ -69,4 +97,6 @@ class LocalTrainer:
         self.iteration += 1
         env_steps = sum(s.env_steps for s in self.samplers)
         times = {"sample": t1 - t0, "update": t2 - t1, "broadcast": t3 - t2, "iteration": t3 - t0}
-        return iteration_row(self.iteration, schema.batch_means(batches), stats, env_steps, times)
+        row = iteration_row(self.iteration, schema.batch_means(batches), stats, env_steps, times)
+        self.guard.observe(row)
+        return row

@@ -25,7 +25,7 @@ from uavbs.config import TrialConfig
 from uavbs.learn.trpo import TRPOLearner
 from uavbs.system import schema
 from uavbs.system.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from uavbs.system.local_trial import iteration_row, split_batch
+from uavbs.system.local_trial import NonFiniteGuard, iteration_row, split_batch
 from uavbs.system.sampler import Sampler, worker_seed
 
 DRIVER_CPUS = 0.01  # the trial's driver loop; taken out of the learner's `learner_cpus`
@@ -174,6 +174,7 @@ class RayTrial:
         self.steps = split_batch(cfg.trpo.batch_size, n, cfg.rollout.num_envs_per_worker)
         self.iteration = 0
         self.env_steps = 0
+        self.guard = NonFiniteGuard(cfg.trpo.max_nonfinite_updates)
         if resume_from:
             try:
                 self._restore(resume_from)
@@ -270,6 +271,7 @@ class RayTrial:
         row["events"] = "; ".join(events)
         row["worker_restarts"] = sum(s.restarts for s in self.slots)
         cb.on_row(row)
+        self.guard.observe(row)
         ev = self.cfg.evaluation
         last = self.iteration == self.cfg.trpo.iterations
         if last or (ev.eval_every and self.iteration % ev.eval_every == 0):

@@ -38,11 +38,28 @@ VARIANTS = {
     },
     # all three of sb3's choices (λ-returns, free σ, orthogonal init), with the speed options
     "uavbs (sb3's choices, fast)": {**SB3_CHOICES, **FAST},
-    # the paper's settings with only the precision changed: the 4000-iteration configs' setting
+    # the paper's settings with only the precision changed
     "uavbs (bf16)": {"fvp_matmul": "bfloat16", "value_matmul": "bfloat16"},
+    # and the cheaper iterations: the FVP on every 5th state (OpenAI Baselines' choice), and also
+    # 2 value-fit epochs instead of 5
+    "uavbs (bf16, FVP 20%)": {
+        "fvp_matmul": "bfloat16",
+        "value_matmul": "bfloat16",
+        "fvp_fraction": 0.2,
+    },
+    "uavbs (bf16, FVP 20%, 2 value epochs)": {
+        "fvp_matmul": "bfloat16",
+        "value_matmul": "bfloat16",
+        "fvp_fraction": 0.2,
+        "value_epochs": 2,
+    },
 }
-# variant → the variant it differs from in precision alone: compared paired by seed
-PRECISION_PAIRS = {"uavbs (bf16)": "uavbs"}
+# variant → the variant it differs from in one speed choice: compared paired by seed
+PAIRS = {
+    "uavbs (bf16)": "uavbs",
+    "uavbs (bf16, FVP 20%)": "uavbs (bf16)",
+    "uavbs (bf16, FVP 20%, 2 value epochs)": "uavbs (bf16)",
+}
 
 
 def run_learning_comparison(out: str, seeds: int = 3, only: str | None = None) -> Path:
@@ -106,7 +123,7 @@ def summarise(data: pd.DataFrame) -> str:
     returns, the mean over all iterations (the area under the curve), and for uavbs rows the
     difference to sb3-contrib paired by seed (same seeds, so the same env draws) with a 95%
     t interval: an interval that contains 0 or lies above it means "at least as good". Then
-    each `PRECISION_PAIRS` variant against its float32 twin, the same way."""
+    each `PAIRS` variant against its reference, the same way."""
     lines = [
         "| task | implementation | seeds | final (last 20%) | all iterations | final − sb3 (95% CI) "
         "| all − sb3 (95% CI) |",
@@ -137,13 +154,13 @@ def summarise(data: pd.DataFrame) -> str:
     pairs = [
         (task, low, high)
         for task, t in data.groupby("task", sort=False)
-        for low, high in PRECISION_PAIRS.items()
+        for low, high in PAIRS.items()
         if {low, high} <= set(t.impl)
     ]
     if pairs:
         lines += [
             "",
-            "| task | low precision − float32 | seeds | final (95% CI) | all iterations (95% CI) |",
+            "| task | variant − its reference | seeds | final (95% CI) | all iterations (95% CI) |",
             "|---|---|---:|---|---|",
         ]
     for task, low, high in pairs:
