@@ -15,6 +15,7 @@ from uavbs.learn.fisher import (
 )
 from uavbs.learn.nets import (
     GaussianPolicy,
+    ValueNet,
     gaussian_kl,
     gaussian_log_prob,
     surrogate_output_gradient,
@@ -184,3 +185,20 @@ def test_jacobian_products_stay_at_theta_old_when_the_policy_moves():
     before = jac.vjp(*jac.jvp(v))
     set_flat_params(policy, flat_params(policy) + 0.5)
     torch.testing.assert_close(jac.vjp(*jac.jvp(v)), before, rtol=0, atol=0)
+
+
+def test_hand_written_products_refuse_an_activation_they_do_not_implement():
+    # a new entry in nets._ACTIVATIONS would otherwise get the ReLU derivative, silently
+    from uavbs.learn.fisher import PolicyJacobian
+    from uavbs.learn.value_fit import fit_value
+
+    cfg = TRPOConfig(hidden_sizes=(8,))
+    policy, value = GaussianPolicy(3, 2, cfg), ValueNet(3, cfg)
+    obs = torch.randn(16, 3)
+    PolicyJacobian(policy, obs)  # tanh: fine
+    policy.trunk[1], value.trunk[1] = torch.nn.GELU(), torch.nn.GELU()
+    with pytest.raises(NotImplementedError, match=r"tanh or of relu only \(found: GELU\)"):
+        PolicyJacobian(policy, obs)
+    opt = torch.optim.Adam(value.parameters())
+    with pytest.raises(NotImplementedError, match="found: GELU"):
+        fit_value(value, opt, obs, torch.randn(16), 1, 8, torch.Generator())

@@ -46,6 +46,16 @@ def test_registered_with_both_entry_points_and_kwargs():
     assert obs.shape == (3, 2 * 10 + 3 + 3)
 
 
+def test_keyword_fields_override_a_given_config_and_are_validated():
+    # they were dropped silently beside `config=`
+    base = EnvConfig(radio="urban", num_users=4)
+    env = UAVBSVectorEnv(2, config=base, radio="suburban")
+    assert (env.cfg.radio, env.cfg.num_users) == ("suburban", 4)
+    assert UAVBSVectorEnv(2, config=base).cfg is base
+    with pytest.raises(ConfigError, match="radio"):
+        UAVBSVectorEnv(2, config=base, radio="mars")
+
+
 def test_check_env_passes():
     check_env(UAVBSEnv(), skip_render_check=True)
 

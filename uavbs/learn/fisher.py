@@ -6,7 +6,7 @@ from collections.abc import Callable
 
 import torch
 
-from uavbs.learn.nets import GaussianPolicy, gaussian_kl
+from uavbs.learn.nets import GaussianPolicy, gaussian_kl, trunk_activation
 
 FVP = Callable[[torch.Tensor], torch.Tensor]
 
@@ -78,7 +78,7 @@ class PolicyJacobian:
         self.policy, self.dtype, self.low = policy, dt, lo
         self.linears = [m for m in policy.trunk if isinstance(m, torch.nn.Linear)]
         act = next(m for m in policy.trunk if not isinstance(m, torch.nn.Linear))
-        tanh = isinstance(act, torch.nn.Tanh)
+        tanh = trunk_activation(policy.trunk) == "tanh"
         self.heads = [m for m in (policy.mean, policy.log_std) if isinstance(m, torch.nn.Linear)]
         self.params = list(policy.parameters())
         last = len(self.linears) - 1

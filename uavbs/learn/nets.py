@@ -12,6 +12,20 @@ from uavbs.config import TRPOConfig
 _ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
 
 
+def trunk_activation(trunk: nn.Sequential) -> str:
+    """ "tanh" or "relu": the one activation of a trunk, for the hand-written gradients and
+    Fisher-vector products (`fisher.PolicyJacobian`, `value_fit`), which implement exactly these
+    two. Any other is refused, not treated as one of them."""
+    acts = {type(m) for m in trunk if not isinstance(m, nn.Linear)}
+    names = [name for name in ("tanh", "relu") if acts == {_ACTIVATIONS[name]}]
+    if not names:
+        found = ", ".join(sorted(c.__name__ for c in acts)) or "none"
+        raise NotImplementedError(
+            f"hand-written gradients implement a trunk of tanh or of relu only (found: {found})"
+        )
+    return names[0]
+
+
 def mlp(sizes: list[int], activation: str) -> nn.Sequential:
     layers: list[nn.Module] = []
     for a, b in itertools.pairwise(sizes):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from uavbs.learn.nets import ValueNet
+from uavbs.learn.nets import ValueNet, trunk_activation
 
 
 def mlp_regression_grads(
@@ -72,7 +72,7 @@ def fit_value(
     before the fit, if the caller has it (saves a forward pass). The gradients are
     `mlp_regression_grads`: autograd's numbers (tested) without its overhead."""
     linears = [m for m in value.trunk if isinstance(m, torch.nn.Linear)] + [value.head]
-    tanh = isinstance(value.trunk[1], torch.nn.Tanh)
+    tanh = trunk_activation(value.trunk) == "tanh"
     with torch.no_grad():
         before = float(
             (((value(obs) if predictions is None else predictions) - targets) ** 2).mean()

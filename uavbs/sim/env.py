@@ -136,7 +136,12 @@ class UAVBSVectorEnv(VectorEnv):
     def __init__(self, num_envs: int = 1, *, _autoreset: bool = True, **kwargs: Any):
         if not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs: must be a positive integer (got {num_envs!r})")
-        self.cfg: EnvConfig = kwargs.pop("config", None) or env_config(**kwargs)
+        base = kwargs.pop("config", None)  # an EnvConfig; keyword fields override it
+        self.cfg: EnvConfig = (
+            env_config(**{**base.model_dump(), **kwargs})
+            if base and kwargs
+            else base or env_config(**kwargs)
+        )
         self.radio = RadioParams.from_config(self.cfg)
         self.num_envs = num_envs
         self._autoreset = _autoreset
