@@ -120,3 +120,12 @@ def test_set_overrides_a_dotted_grid_axis_and_keeps_the_others(tmp_path):
         load_experiment(radio, ["grid.env.radi=[suburban]"])
     with pytest.raises(ConfigError, match="radio"):
         load_experiment(radio, ["grid.env.radio=[mars]"])
+
+
+def test_debug_shows_the_traceback_of_a_refusal(tmp_path, capsys):
+    from uavbs.tools.cli import main
+
+    assert main(["report", str(tmp_path / "none")]) == 2
+    assert "no such folder" in capsys.readouterr().err
+    with pytest.raises(FileNotFoundError, match="no such folder"):
+        main(["--debug", "report", str(tmp_path / "none")])

@@ -230,6 +230,9 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="uavbs", description=__doc__)
+    parser.add_argument(
+        "--debug", action="store_true", help="show the traceback of an error, not just its line"
+    )
     sub = parser.add_subparsers(dest="command", required=True)
 
     t = sub.add_parser(
@@ -367,30 +370,31 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command. Expected refusals (a bad config, checkpoint, file, stored result, or an
+    answer of the Ray Jobs API) print one `error:` line, exit 2 (1 for a refused job request);
+    `--debug` shows their traceback instead. Anything else is a bug and keeps its traceback."""
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    except CheckpointError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    except JobsClientError as err:
-        print(f"error: {args.command}: {err}", file=sys.stderr)
-        return 2
-    except FileNotFoundError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    except ResultsError as err:
-        print(f"error: {args.command}: {err}", file=sys.stderr)
-        return 2
+    except (ConfigError, CheckpointError, FileNotFoundError) as err:
+        return _refused(args, err, f"error: {err}", 2)
+    except (JobsClientError, ResultsError) as err:
+        return _refused(args, err, f"error: {args.command}: {err}", 2)
     except (ConnectionError, RuntimeError, ValueError) as err:
         if args.command not in ("submit", "status", "logs", "stop"):
             raise
         # the Jobs API answers refusals (e.g. a missing or wrong auth token) with these
-        print(f"error: {args.command}: {err}", file=sys.stderr)
-        return 1
+        return _refused(args, err, f"error: {args.command}: {type(err).__name__}: {err}", 1)
+
+
+def _refused(args: argparse.Namespace, err: BaseException, line: str, code: int) -> int:
+    if args.debug:
+        raise err
+    # uavbs's own errors say all there is; a system or Ray error may come from deeper down
+    own = isinstance(err, ConfigError | CheckpointError | JobsClientError | ResultsError)
+    hint = "" if own else " (uavbs --debug … shows where it came from)"
+    print(line + hint, file=sys.stderr)
+    return code
 
 
 if __name__ == "__main__":
