@@ -168,10 +168,13 @@ def test_interrupted_experiment_resumes_without_lost_or_duplicated_rows(tmp_path
     deadline = time.time() + 300
     while time.time() < deadline and not two_checkpoints():  # then pull the plug
         time.sleep(0.2)
+    assert two_checkpoints(), "no trial reached its second checkpoint within 300 s"
+    assert proc.poll() is None, "the grid finished before it could be interrupted"
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
-    partial = pd.read_parquet(metrics)  # a crash leaves consistent files
-    assert 0 < len(partial) < 4 * 12
+    partial = pd.read_parquet(metrics)  # a crash leaves consistent files: whole chunks from 1
+    for its in partial.groupby("trial_id").iteration.apply(sorted):
+        assert its == list(range(1, len(its) + 1))
     resumed = _train(cfg, storage, "--resume")
     assert resumed.returncode == 0, resumed.stdout[-2000:] + resumed.stderr[-3000:]
     assert "snapshotting has been triggered" not in resumed.stdout + resumed.stderr
@@ -198,10 +201,11 @@ def test_ctrl_c_stops_cleanly_and_says_how_to_resume(tmp_path):
         cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True
     )
     lines = []
-    for line in proc.stdout:  # the first progress line: some trial is running
-        lines.append(line)
+    for line in proc.stdout:  # the first progress line: some trial is running (pytest-timeout
+        lines.append(line)  # ends a run that never prints one)
         if "iteration" in line and "/400" in line:
             break
+    assert any("/400" in line for line in lines), "".join(lines)[-3000:]
     proc.send_signal(signal.SIGINT)
     out = "".join(lines) + proc.communicate(timeout=120)[0]
     assert proc.returncode == 130, out[-3000:]

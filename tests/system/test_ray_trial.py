@@ -162,6 +162,8 @@ def test_worker_killed_between_iterations_is_detected_recorded_and_reseeded():
                     break
             except ray.exceptions.RayActorError:
                 time.sleep(0.2)
+        else:
+            pytest.fail("Ray did not restart the killed worker within 120 s")
         second, third = trial.step(), trial.step()
         seeds = ray.get([s.actor.stream_seed.remote() for s in trial.slots])
         new_pid = ray.get(trial.slots[1].actor.pid.remote())
