@@ -39,7 +39,12 @@ class EnvConfig(_Frozen):
     v_max: float = Field(100.0, gt=0, description="highest UAV speed v_max (m/s)")
     dt: float = Field(1.0, gt=0, description="slot length Δt (s)")
     max_steps: int = Field(500, ge=1, description="episode length T (slots); a truncation")
-    cluster_center: tuple[float, float] = Field((1500.0, 1500.0), description="cluster centre (m)")
+    cluster_center: tuple[float, float] | list[tuple[float, float]] | Literal["random"] = Field(
+        (1500.0, 1500.0),
+        description="cluster centre (m): a fixed [x, y]; 'random', a new centre every episode, uniform "
+        "over the square less a margin of cluster_radius; or a list of [x, y], one drawn uniformly "
+        "every episode (both from the env's own streams)",
+    )
     cluster_radius: float = Field(100.0, gt=0, description="cluster disk radius (m)")
     num_users: int = Field(10, ge=1, description="users K, uniform in the disk at reset")
     user_speed: float = Field(1.5, ge=0, description="user speed ~ U[0, u_max] (m/s)")
@@ -131,13 +136,17 @@ class EnvConfig(_Frozen):
             raise ValueError(f"h_min ({self.h_min}) must be below h_max ({self.h_max})")
         if self.v_min >= self.v_max:
             raise ValueError(f"v_min ({self.v_min}) must be below v_max ({self.v_max})")
-        cx, cy = self.cluster_center
         L = self.area_half_width
-        if max(abs(cx), abs(cy)) + self.cluster_radius > L:
-            raise ValueError(
-                f"cluster_center {self.cluster_center} with cluster_radius {self.cluster_radius} "
-                f"lies outside the search area [-{L}, {L}]^2"
-            )
+        if self.cluster_radius >= L:
+            raise ValueError(f"cluster_radius {self.cluster_radius} does not fit in [-{L}, {L}]^2")
+        if isinstance(self.cluster_center, list) and not self.cluster_center:
+            raise ValueError("cluster_center: an empty list (give at least one [x, y])")
+        for cx, cy in self.cluster_centers():
+            if max(abs(cx), abs(cy)) + self.cluster_radius > L:
+                raise ValueError(
+                    f"cluster_center {[cx, cy]} with cluster_radius {self.cluster_radius} "
+                    f"lies outside the search area [-{L}, {L}]^2"
+                )
         if self.critic_position and self.observe_position:
             raise ValueError(
                 "critic_position: the policy already sees the position (observe_position)"
@@ -149,6 +158,20 @@ class EnvConfig(_Frozen):
                     f"start {self.start} lies outside the search area or altitude band"
                 )
         return self
+
+    def cluster_centers(self) -> list[tuple[float, float]]:
+        """The fixed centres an episode's cluster is drawn from: one, or the list (none if random)."""
+        if self.cluster_center == "random":
+            return []
+        if isinstance(self.cluster_center, list):
+            return [tuple(c) for c in self.cluster_center]
+        return [self.cluster_center]
+
+    @property
+    def fixed_center(self) -> tuple[float, float] | None:
+        """The cluster centre if every episode has the same one, else None."""
+        centers = self.cluster_centers()
+        return centers[0] if len(centers) == 1 else None
 
 
 # EnvConfig fields that change what a policy sees or how it acts, not the world it flies in

@@ -87,10 +87,13 @@ def test_time_limit_is_truncation_with_same_step_autoreset():
     assert (env.state.t == 0).all()
 
 
-def test_vector_env_equals_single_envs_with_same_seeds():
+@pytest.mark.parametrize(
+    "center", [(1500.0, 1500.0), "random", [(-1500.0, -1500.0), (1500.0, 1500.0), (0.0, 1800.0)]]
+)
+def test_vector_env_equals_single_envs_with_same_seeds(center):
     b, steps = 4, 520  # crosses one truncation (T = 500) and the autoreset
-    vec = UAVBSVectorEnv(b)
-    singles = [UAVBSEnv() for _ in range(b)]
+    vec = UAVBSVectorEnv(b, cluster_center=center)
+    singles = [UAVBSEnv(cluster_center=center) for _ in range(b)]
     vobs, _ = vec.reset(seed=7)
     sobs = np.stack([e.reset(seed=7 + i)[0] for i, e in enumerate(singles)])
     np.testing.assert_array_equal(vobs, sobs)
@@ -102,6 +105,7 @@ def test_vector_env_equals_single_envs_with_same_seeds():
             o, r, _, tr, info = e.step(a[i])
             assert r == vrew[i] and tr == vtrunc[i]
             assert info["delta_r"] == vinfo["delta_r"][i]
+            assert info["cluster_x"] == vinfo["cluster_x"][i]
             if tr:
                 np.testing.assert_array_equal(o, vinfo["final_obs"][i])
                 o, _ = e.reset()
@@ -177,6 +181,50 @@ def test_delta_r_is_one_at_the_heuristic_point():
         _, _, _, _, info = env.step(np.tile(HOVER, (8, 1)))
         np.testing.assert_array_equal(info["delta_r"], 1.0)
         np.testing.assert_allclose(info["h"], h)
+
+
+@pytest.mark.parametrize(
+    "center", ["random", [(-1500.0, -1500.0), (1500.0, 1500.0), (0.0, 1800.0)]]
+)
+def test_a_new_cluster_every_episode_and_everything_follows_it(center):
+    env = UAVBSVectorEnv(400, cluster_center=center, max_steps=3)
+    env.reset(seed=5)
+    seen = []
+    for _ in range(4):  # each step's centre; the third ends the episodes, the fourth is a new one
+        *_, info = env.step(np.tile(HOVER, (400, 1)))
+        c = np.stack([info["cluster_x"], info["cluster_y"]], 1)
+        seen.append(c)
+        uav = np.stack([info["x"], info["y"]], 1)
+        np.testing.assert_allclose(info["distance"], np.linalg.norm(uav - c, axis=1))
+        users = env.state.users - env.state.center[:, None, :]
+        assert (np.linalg.norm(users, axis=-1) <= 100.0 + 1e-9).all()  # users in their cluster
+    np.testing.assert_array_equal(seen[0], seen[2])  # fixed within an episode
+    assert (seen[3] != seen[2]).any(axis=1).mean() > 0.5  # new after the reset
+    allc = np.concatenate(seen)
+    if center == "random":
+        assert np.abs(allc).max() <= 1900.0 and (allc < -1000).any() and (allc > 1000).any()
+    else:
+        assert set(map(tuple, allc)) == set(center)
+
+
+def test_the_heuristic_and_fly_to_follow_the_episodes_cluster():
+    from uavbs.sim.policies import FlyToClusterPolicy
+
+    c = np.array([-1200.0, 700.0])
+    users = c + np.array([[60 * math.cos(a), 60 * math.sin(a)] for a in np.linspace(0, 6, 10)])
+    h = 60 * math.tan(math.pi / 3)
+    env = UAVBSVectorEnv(3, user_speed=0.0, cluster_center="random")
+    env.reset(
+        seed=0,
+        options={"uav_position": [*c, h], "user_positions": users, "cluster_center": c},
+    )
+    _, _, _, _, info = env.step(np.tile(HOVER, (3, 1)))
+    np.testing.assert_array_equal(info["delta_r"], 1.0)  # at the heuristic point of this cluster
+    env.reset(seed=1, options={"uav_position": [1900.0, -1900.0, 100.0], "cluster_center": c})
+    fly = FlyToClusterPolicy()
+    for _ in range(60):
+        *_, info = env.step(fly.act(None, env))
+    assert (info["distance"] < 1.0).all() and (info["delta_r"] > 0.99).all()
 
 
 def test_reset_options_place_exactly_and_validate():

@@ -109,3 +109,23 @@ def test_evaluate_takes_several_experiments_and_runs_the_references_once_per_wor
     assert sum(n.startswith("hover (") for n in summary.policy) == 2
     assert "hover (suburban, r1)" in set(summary.policy)
     assert set(summary.radio) == {"high-rise", "suburban"} and set(summary.reward_fn) == {"r1"}
+
+
+def test_placements_summarise_each_and_all_with_the_worst_quadrant(tmp_path):
+    exp = _experiment(tmp_path)
+    summary = evaluate(str(exp), str(tmp_path / "out"), episodes=2, seed=3, placements=3)
+    per = summary[summary.placement != "all"]
+    assert sorted(per.placement.unique()) == [0, 1, 2]
+    assert set(per.groupby("placement").size()) == {6}  # the policy and the five references
+    assert (per.cluster_x.abs() <= 1900).all() and set(per.quadrant) <= {"NE", "NW", "SE", "SW"}
+    fly = summary[(summary.policy == "fly-to-cluster") & (summary.placement == "all")].iloc[0]
+    assert fly.near_at_end == 1.0  # fly-to reaches every placement's own cluster
+    assert fly.delta_r == pytest.approx(per[per.policy == "fly-to-cluster"].delta_r.mean())
+    q = per[per.policy == "fly-to-cluster"].groupby("quadrant").delta_r.mean()
+    assert fly.worst_quadrant_delta_r == q.min() and fly.worst_quadrant == q.idxmin()
+    traj = pd.read_parquet(tmp_path / "out" / "trajectories.parquet")
+    centers = traj[traj.step == 0].groupby("placement")[["cluster_x", "cluster_y"]].nunique()
+    assert (centers == 1).all().all()  # one centre per placement, recorded on every step
+    from uavbs.tools.evaluate import summary_table
+
+    assert "worst quadrant" in summary_table(summary)

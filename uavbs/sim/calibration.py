@@ -20,10 +20,15 @@ NEIGHBOURS = 400  # samples behind each (r, h) estimate: the nearest in r at tha
 HOVER = 10  # slots at each measurement point
 
 
+def campaign_center(cfg: EnvConfig) -> tuple[float, float]:
+    """Where the campaign's cluster is: the world's own if fixed, else the square's middle."""
+    return cfg.fixed_center or (0.0, 0.0)
+
+
 def measurement_points(cfg: EnvConfig, n: int, rng: np.random.Generator) -> np.ndarray:
     """[n, 3] points of the search volume, uniform in distance to the cluster centre (so every
     radius has as many samples as every other), in direction and in height."""
-    center, half = np.asarray(cfg.cluster_center), cfg.area_half_width
+    center, half = np.asarray(campaign_center(cfg)), cfg.area_half_width
     r_max = float(np.hypot(*(np.abs(center) + half)))
     points = np.empty((0, 2))
     while len(points) < n:
@@ -39,13 +44,15 @@ def campaign(cfg: EnvConfig, steps: int) -> tuple[np.ndarray, np.ndarray, np.nda
     `measurement_points` (fresh users at each), with the world's own channel draws."""
     from uavbs.sim.env import UAVBSVectorEnv  # here, not at the top: env.py imports belief.py
 
-    world = world_of(cfg).model_copy(update={"action_map": "altitude"})  # hover at a set height
+    # hover at a set height, about one cluster: a profile is a function of the distance to it
+    fixed = {"action_map": "altitude", "cluster_center": campaign_center(cfg)}
+    world = world_of(cfg).model_copy(update=fixed)
     b = min(CALIBRATION_ENVS, steps)
     env = UAVBSVectorEnv(b, config=world)
     rng = np.random.default_rng(CALIBRATION_SEED)
     rows = -(-steps // b)
     r, h, y = (np.empty((rows, b)) for _ in range(3))
-    center = np.asarray(cfg.cluster_center)
+    center = np.asarray(campaign_center(cfg))
     hover = np.zeros((b, 3))
     for t in range(rows):
         if t % HOVER == 0:

@@ -56,6 +56,8 @@ TELEMETRY_SCALARS = (
     "boundary_violation",
     "reward",
     "shaping",
+    "cluster_x",  # the episode's cluster centre (m): it may change every episode
+    "cluster_y",
 )
 TELEMETRY_PER_USER = ("rss_dbm", "rate", "los")
 
@@ -72,6 +74,7 @@ class EnvState:
     inside: (
         np.ndarray
     )  # [B, K] bool: the user is in the cluster disk (then its walk is reflected at the rim)
+    center: np.ndarray  # [B, 2] the episode's cluster centre (m)
 
 
 class Flight(NamedTuple):
@@ -154,8 +157,7 @@ class UAVBSVectorEnv(VectorEnv):
             "cartesian": self._cartesian,
             "altitude": self._altitude,
         }[cfg.action_map]  # the action map, chosen once
-        self._center = np.array(cfg.cluster_center, dtype=float)
-        self._center_col = self._center[:, None]
+        self._centers = np.array(cfg.cluster_centers(), dtype=float).reshape(-1, 2)
         self._angle_scale = np.array(
             [[math.pi], [math.pi / 2]]
         )  # action → (azimuth, polar) − offset
@@ -176,6 +178,7 @@ class UAVBSVectorEnv(VectorEnv):
             np.zeros((num_envs, n, k), np.float32),
             np.zeros((num_envs, 3)),
             np.zeros((num_envs, k), bool),
+            np.zeros((num_envs, 2)),
         )
         self._r_both = np.empty((2, num_envs, k), np.float32)  # r of agent and heuristic links
         self._h_both = np.empty((2, num_envs, 1), np.float32)  # their heights
@@ -194,19 +197,18 @@ class UAVBSVectorEnv(VectorEnv):
         """Reset all envs (or those in `options["reset_mask"]`).
 
         `seed`: an int seeds env i with `seed + i` (Gymnasium's convention), a list gives
-        one seed per env. `options`: `uav_position` ([3] or [B, 3]) and `user_positions`
-        ([K, 2] or [B, K, 2]) place the UAV and the users exactly; `elapsed_steps` ([B] ints in
+        one seed per env. `options`: `uav_position` ([3] or [B, 3]), `user_positions`
+        ([K, 2] or [B, K, 2]) and `cluster_center` ([2] or [B, 2]; this reset's episode only) place
+        the UAV, the users and the cluster exactly; `elapsed_steps` ([B] ints in
         [0, T)) starts each episode that many slots into its time limit (a sampler staggers the
         envs' phases with it).
         """
         b = self.num_envs
         options = dict(options or {})
-        unknown = set(options) - {"uav_position", "user_positions", "reset_mask", "elapsed_steps"}
+        valid = ("uav_position", "user_positions", "cluster_center", "reset_mask", "elapsed_steps")
+        unknown = set(options) - set(valid)
         if unknown:
-            raise ValueError(
-                f"reset options: unknown {sorted(unknown)}; valid: "
-                "uav_position, user_positions, reset_mask, elapsed_steps"
-            )
+            raise ValueError(f"reset options: unknown {sorted(unknown)}; valid: {', '.join(valid)}")
         mask = (
             np.ones(b, bool)
             if options.get("reset_mask") is None
@@ -224,7 +226,8 @@ class UAVBSVectorEnv(VectorEnv):
         users = self._option(
             "user_positions", options.get("user_positions"), (self.cfg.num_users, 2)
         )
-        self._reset_envs(ids, uav, users)
+        center = self._option("cluster_center", options.get("cluster_center"), (2,))
+        self._reset_envs(ids, uav, users, center)
         if options.get("elapsed_steps") is not None:
             elapsed = np.asarray(options["elapsed_steps"])
             if elapsed.shape != (b,) or elapsed.min() < 0 or elapsed.max() >= self.cfg.max_steps:
@@ -253,27 +256,35 @@ class UAVBSVectorEnv(VectorEnv):
         return arr
 
     def _reset_envs(
-        self, ids: np.ndarray, uav: np.ndarray | None, users: np.ndarray | None
+        self,
+        ids: np.ndarray,
+        uav: np.ndarray | None,
+        users: np.ndarray | None,
+        center: np.ndarray | None = None,
     ) -> None:
-        """Draw new users, UAV start and the first RSS for envs `ids`: the per-env draws
-        loop (each env has its own generator), the link arithmetic runs once for all."""
+        """Draw new users, UAV start, cluster centre and the first RSS for envs `ids`: the
+        per-env draws loop (each env has its own generator), the link arithmetic runs once."""
         cfg, s, k, n = self.cfg, self.state, self.cfg.num_users, len(ids)
         # one uniform fill per env (the per-env calls are the loop's cost), shaped for all at
         # once: user radius and angle, LoS, the two Box–Muller halves, the two fading draws
-        # ([7, K] per env), then the UAV start (3, used when `start` is random)
-        draws = np.empty((n, 7 * k + 3))
+        # ([7, K] per env), the UAV start (3, used when `start` is random), then the cluster
+        # centre's (2 when random, 1 for a list, none when fixed: fixed ones draw as before)
+        extra = 2 if cfg.cluster_center == "random" else int(len(self._centers) > 1)
+        draws = np.empty((n, 7 * k + 3 + extra))
         for j, i in enumerate(ids):
             self.streams.reset_rngs[i].random(out=draws[j])
         u = draws[:, : 7 * k].reshape(n, 7, k)
         if uav is not None:
             s.uav[ids] = uav[ids]
         elif cfg.start == "random":
-            s.uav[ids] = self._lo + (self._hi - self._lo) * draws[:, 7 * k :]
+            s.uav[ids] = self._lo + (self._hi - self._lo) * draws[:, 7 * k : 7 * k + 3]
         else:
             s.uav[ids] = cfg.start
-        drawn = users_in_disk(self._center, cfg.cluster_radius, u[:, 0], u[:, 1])
+        s.center[ids] = self._draw_centers(draws[:, 7 * k + 3 :]) if center is None else center[ids]
+        mid = s.center[ids][:, None, :]
+        drawn = users_in_disk(mid, cfg.cluster_radius, u[:, 0], u[:, 1])
         s.users[ids] = drawn if users is None else users[ids]
-        rel = s.users[ids] - self._center
+        rel = s.users[ids] - mid
         s.inside[ids] = np.einsum("ijk,ijk->ij", rel, rel) <= cfg.cluster_radius**2
         start = s.uav[ids]
         r = np.hypot(s.users[ids, :, 0] - start[:, 0:1], s.users[ids, :, 1] - start[:, 1:2])
@@ -291,6 +302,17 @@ class UAVBSVectorEnv(VectorEnv):
             self.belief.reset(ids, start)
             self.belief.update(ids, start, s.rss_hist[ids, -1].mean(1))
 
+    def _draw_centers(self, u: np.ndarray) -> np.ndarray:
+        """[n, 2] centres from each env's `u` ([n, 2] random, [n, 1] a list, [n, 0] fixed)."""
+        if self.cfg.cluster_center == "random":  # uniform over the square less the radius
+            margin = self.cfg.area_half_width - self.cfg.cluster_radius
+            return -margin + 2 * margin * u
+        if u.shape[1]:  # one of the list, uniformly
+            return self._centers[
+                np.minimum((u[:, 0] * len(self._centers)).astype(int), len(self._centers) - 1)
+            ]
+        return np.broadcast_to(self._centers[0], (len(u), 2))
+
     # ------------------------------------------------------------------ step
 
     def step(
@@ -301,11 +323,12 @@ class UAVBSVectorEnv(VectorEnv):
         if self._needs_reset:
             raise RuntimeError("call reset() before step()")
         shaped = self.cfg.shaping_weight > 0
-        before = self.state.uav[:, :2] - self._center if shaped else None  # for the potential
+        center = self.state.center
+        before = self.state.uav[:, :2] - center if shaped else None  # for the potential
         flight = self._fly(self._checked(actions))
         draws = self.streams.step_draws()
         users = self._move_users(draws)
-        uav_offset = flight.uav[:2] - self._center_col  # the UAV relative to the cluster centre
+        uav_offset = flight.uav[:2] - center.T  # the UAV relative to the cluster centre
         links = self._links(flight.uav[2], uav_offset, users, draws.channel)
         reward = self._reward(flight, links)
         self._record(flight, links)
@@ -320,9 +343,8 @@ class UAVBSVectorEnv(VectorEnv):
         truncated = self.state.t >= self.cfg.max_steps
         if self._autoreset and truncated.any():
             info["final_obs"], info["_final_obs"] = obs, truncated.copy()
-            self.state.uav = (
-                self.state.uav.copy()
-            )  # the reset writes into it; the info keeps the final state
+            # the reset writes into them; the info keeps the final state
+            self.state.uav, self.state.center = self.state.uav.copy(), center.copy()
             self._reset_envs(np.flatnonzero(truncated), None, None)
             obs = self._observe()
         elif not self._autoreset and truncated.any():
@@ -401,8 +423,9 @@ class UAVBSVectorEnv(VectorEnv):
     def _move_users(self, draws: StepDraws) -> UserOffsets:
         """Each user takes its random step; one that leaves the disk is mirrored at the rim, r → 2R − r."""
         s, radius = self.state, self.cfg.cluster_radius
-        rel_x = s.users[..., 0] - self._center[0]
-        rel_y = s.users[..., 1] - self._center[1]
+        cx, cy = s.center[:, 0:1], s.center[:, 1:2]
+        rel_x = s.users[..., 0] - cx
+        rel_y = s.users[..., 1] - cy
         rel_x += draws.user_dx
         rel_y += draws.user_dy
         r_sq = rel_x * rel_x
@@ -422,8 +445,8 @@ class UAVBSVectorEnv(VectorEnv):
         rel_y *= scale
         r_center *= scale
         s.inside |= r_center <= radius
-        np.add(rel_x, self._center[0], out=s.users[..., 0])
-        np.add(rel_y, self._center[1], out=s.users[..., 1])
+        np.add(rel_x, cx, out=s.users[..., 0])
+        np.add(rel_y, cy, out=s.users[..., 1])
         return UserOffsets(rel_x, rel_y, r_center)
 
     def _links(
@@ -516,6 +539,8 @@ class UAVBSVectorEnv(VectorEnv):
             "angle_violation": flight.angle_violation,
             "boundary_violation": flight.boundary_violation,
             "reward": reward,
+            "cluster_x": self.state.center[:, 0],
+            "cluster_y": self.state.center[:, 1],
             "los": links.los,
         }
 

@@ -100,8 +100,8 @@ class FlyToClusterPolicy:
 
     def act(self, obs: np.ndarray, env: UAVBSVectorEnv) -> np.ndarray:
         cfg, s = env.cfg, env.state
-        center = np.asarray(cfg.cluster_center)
-        user_r = np.linalg.norm(s.users - center, axis=-1)
+        center = s.center  # this episode's
+        user_r = np.linalg.norm(s.users - center[:, None, :], axis=-1)
         target = np.empty_like(s.uav)
         target[:, :2] = center
         target[:, 2] = heuristic_height(user_r, cfg.beamwidth, cfg.h_min, cfg.h_max)

@@ -65,9 +65,15 @@ class OracleResult(NamedTuple):
 
 
 def oracle_hover(
-    cfg: EnvConfig, users: np.ndarray, samples: int = 512, seed: int = 0, refinements: int = 3
+    cfg: EnvConfig,
+    users: np.ndarray,
+    samples: int = 512,
+    seed: int = 0,
+    refinements: int = 3,
+    center: tuple[float, float] | None = None,
 ) -> OracleResult:
-    """Best fixed hover point for users [K, 2] on the expected sum-rate.
+    """Best fixed hover point for users [K, 2] around the cluster `center` (default: the config's
+    fixed one) on the expected sum-rate.
 
     A coarse grid over the cluster's neighbourhood (the cluster box widened by its
     radius on each side) and the whole altitude band, then `refinements` rounds of a
@@ -75,7 +81,9 @@ def oracle_hover(
     """
     radio = RadioParams.from_config(cfg)
     users = np.asarray(users, dtype=float)
-    cx, cy = cfg.cluster_center
+    if center is None and cfg.fixed_center is None:
+        raise ValueError("oracle_hover: the cluster centre changes per episode; pass the episode's")
+    cx, cy = center or cfg.fixed_center
     L = cfg.area_half_width
     user_r = np.hypot(users[:, 0] - cx, users[:, 1] - cy)
     h_heur = float(heuristic_height(user_r, cfg.beamwidth, cfg.h_min, cfg.h_max))

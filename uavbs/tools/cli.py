@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 
 from uavbs.config import ConfigError
@@ -206,6 +207,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         args.seed,
         args.start,
         args.set,
+        args.placements,
     )
     print(summary_table(summary))
     print(f"trajectories.parquet and summary.csv in {args.out}", file=sys.stderr)
@@ -226,6 +228,13 @@ def _cmd_report(args: argparse.Namespace) -> int:
     print(path.read_text())
     print(f"figures and summary in {path.parent}", file=sys.stderr)
     return 0
+
+
+def _count(text: str) -> int:
+    """A whole number ≥ 0 (argparse's type)."""
+    if not text.isdigit():
+        raise argparse.ArgumentTypeError(f"expected a whole number ≥ 0, got {text!r}")
+    return int(text)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -331,6 +340,16 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=10_000, help="seed of the first episode's env")
     e.add_argument(
         "--start", metavar="X,Y,H", help="start every episode here (m) instead of at random"
+    )
+    # `--start -2000,-2000,100`: a value that starts like a negative number is a value, not an option
+    e._negative_number_matcher = re.compile(r"^-\d[\d.,eE+-]*$")
+    e.add_argument(
+        "--placements",
+        type=_count,
+        default=0,
+        metavar="N",
+        help="N cluster centres drawn from --seed, --episodes at each: the summary per placement "
+        "(summary.csv) and over all, with the worst quadrant",
     )
     e.add_argument(
         "--set",

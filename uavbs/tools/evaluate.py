@@ -26,11 +26,12 @@ from uavbs.learn.nets import GaussianPolicy
 from uavbs.sim.env import UAVBSVectorEnv
 from uavbs.sim.policies import REFERENCES
 from uavbs.system.checkpoint import CHECKPOINT_FILE, CheckpointError, load_policy
-from uavbs.system.evaluation import evaluate_reference, summarise
+from uavbs.system.evaluation import NEAR_M, evaluate_reference, summarise
 from uavbs.system.export import POLICIES
 from uavbs.system.results import TUNE_DIR
 from uavbs.system.sampler import env_dims, run_episodes
 from uavbs.system.schema import EVAL_EPISODE, STEP
+from uavbs.tools.figures import cluster_centers_of
 
 
 def find_checkpoints(
@@ -159,18 +160,76 @@ def evaluate(
     seed: int = 10_000,
     start: str | None = None,
     overrides: list[str] | None = None,
+    placements: int = 0,
 ) -> pd.DataFrame:
     """Evaluate every matching trial of the experiments `path` and the references once per world
     (labelled with its radio and reward when there are several); write the parquet, the CSV and
-    the figure; return the summary."""
+    the figure; return the summary. `placements` > 0: as many cluster centres drawn from `seed`
+    (`draw_placements`), `episodes` episodes at each from its own seed, a summary row per policy
+    and placement, and one per policy over all (`placement` "all": the mean, and the worst
+    quadrant of the square's mean Δr)."""
     paths = [path] if isinstance(path, str) else list(path)
     where, env_overrides = parse_start(start), parse_env_overrides(overrides)
-    trained: list[tuple[str, str, TrialConfig, pd.DataFrame]] = []
-    for p in paths:
-        for tid, file in find_checkpoints(p, trial, iteration).items():
-            cfg, traj = evaluate_checkpoint(file, episodes, seed, where, env_overrides)
-            label = tid if len(paths) == 1 else f"{Path(p).name}/{tid}"
-            trained.append((label, tid, cfg, traj))
+    files = [
+        (tid if len(paths) == 1 else f"{Path(p).name}/{tid}", tid, file)
+        for p in paths
+        for tid, file in find_checkpoints(p, trial, iteration).items()
+    ]
+    if placements:
+        if "cluster_center" in env_overrides:
+            raise ConfigError(
+                "--placements draws the cluster centres: drop --set env.cluster_center"
+            )
+        trained_env = TrialConfig.model_validate_json(load_policy(files[0][2])["config"]).env
+        centers = draw_placements(placements, seed, trained_env)
+        passes = [
+            (seed + 1 + p * episodes, env_overrides | {"cluster_center": c}, p, c)
+            for p, c in enumerate(centers)
+        ]
+    else:
+        passes = [(seed, env_overrides, None, None)]
+    frames, rows, first_env = [], [], None
+    for pass_seed, pass_overrides, placement, c in passes:
+        f, r, env = _one_pass(files, episodes, pass_seed, where, pass_overrides)
+        if placement is None:
+            frames, rows = frames + f, rows + r
+        else:
+            where_c = {"cluster_x": c[0], "cluster_y": c[1], "quadrant": quadrant(*c)}
+            frames += [x.assign(placement=placement) for x in f]
+            rows += [x | {"placement": placement, **where_c} for x in r]
+        first_env = first_env or env
+    outdir = Path(out)
+    outdir.mkdir(parents=True, exist_ok=True)
+    order = ["policy", *(["placement"] if placements else []), EVAL_EPISODE, STEP]
+    traj = pd.concat(frames, ignore_index=True).sort_values(order)
+    summary = pd.DataFrame(rows)
+    if placements:
+        summary = pd.concat([summary, over_placements(summary)], ignore_index=True)
+    for name, frame, write in (
+        ("trajectories.parquet", traj, lambda f, p: f.to_parquet(p, index=False)),
+        ("summary.csv", summary, lambda f, p: f.to_csv(p, index=False)),
+    ):
+        tmp = outdir / f".{name}.tmp"
+        write(frame, tmp)
+        os.replace(tmp, outdir / name)
+    policies = list(dict.fromkeys(summary.policy))
+    plot_paths(traj, policies, first_env, outdir / "trajectories.png")
+    return summary
+
+
+def _one_pass(
+    files: list[tuple[str, str, Path]],
+    episodes: int,
+    seed: int,
+    where: tuple[float, float, float] | None,
+    env_overrides: dict[str, Any],
+) -> tuple[list[pd.DataFrame], list[dict[str, Any]], EnvConfig]:
+    """Every trained policy, then every reference once per world, on `episodes` episodes from
+    `seed`: (trajectory frames, summary rows, the first trained env config)."""
+    trained = []
+    for label, tid, file in files:
+        cfg, traj = evaluate_checkpoint(file, episodes, seed, where, env_overrides)
+        trained.append((label, tid, cfg, traj))
     # what decides a reference's episodes: the world, not the observation and action options
     # (the references fly the same in every parameterisation, tested)
     worlds = {world_of(cfg.env).model_dump_json(): cfg.env for *_, cfg, _ in trained}
@@ -186,19 +245,41 @@ def evaluate(
             ref = evaluate_reference(name, env, episodes, seed).to_pandas()
             frames.append(ref.assign(policy=name + tag, trial_id=""))
             rows.append({"policy": name + tag, "trial_id": "", **world, **summarise(ref)})
-    outdir = Path(out)
-    outdir.mkdir(parents=True, exist_ok=True)
-    traj = pd.concat(frames, ignore_index=True).sort_values(["policy", EVAL_EPISODE, STEP])
-    summary = pd.DataFrame(rows)
-    for name, frame, write in (
-        ("trajectories.parquet", traj, lambda f, p: f.to_parquet(p, index=False)),
-        ("summary.csv", summary, lambda f, p: f.to_csv(p, index=False)),
-    ):
-        tmp = outdir / f".{name}.tmp"
-        write(frame, tmp)
-        os.replace(tmp, outdir / name)
-    plot_paths(traj, list(summary.policy), trained[0][2].env, outdir / "trajectories.png")
-    return summary
+    return frames, rows, trained[0][2].env
+
+
+def draw_placements(n: int, seed: int, env: EnvConfig) -> list[tuple[float, float]]:
+    """`n` cluster centres uniform over the square less a margin of the cluster radius, as
+    `cluster_center: random` draws them, from a generator of `seed`."""
+    margin = env.area_half_width - env.cluster_radius
+    rng = np.random.default_rng(seed)
+    return [(float(x), float(y)) for x, y in rng.uniform(-margin, margin, (n, 2))]
+
+
+def quadrant(x: float, y: float) -> str:
+    """The square's quadrant of a point: NE, NW, SW or SE."""
+    return ("N" if y >= 0 else "S") + ("E" if x >= 0 else "W")
+
+
+def over_placements(summary: pd.DataFrame) -> pd.DataFrame:
+    """Per policy, the mean of every number over the placements (`placement` "all"), and
+    `worst_quadrant_delta_r`: the lowest of the quadrants' mean Δr (a quadrant by where the
+    placement's centre lies), with `worst_quadrant` naming it."""
+    rows = []
+    for policy, g in summary.groupby("policy", sort=False):
+        row = {"policy": policy, "placement": "all"}
+        for col in g.columns:
+            if col in ("policy", "placement"):
+                continue
+            values = g[col]
+            row[col] = values.mean() if pd.api.types.is_numeric_dtype(values) else values.iloc[0]
+        by_quadrant = g.groupby("quadrant").delta_r.mean()
+        row["worst_quadrant"], row["worst_quadrant_delta_r"] = (
+            by_quadrant.idxmin(),
+            by_quadrant.min(),
+        )
+        rows.append(row)
+    return pd.DataFrame(rows)
 
 
 def plot_paths(traj: pd.DataFrame, policies: list[str], env: EnvConfig, path: Path) -> None:
@@ -214,10 +295,11 @@ def plot_paths(traj: pd.DataFrame, policies: list[str], env: EnvConfig, path: Pa
     L = env.area_half_width
     for ax, policy in zip(axes.flat, policies, strict=False):
         ax.add_patch(plt.Rectangle((-L, -L), 2 * L, 2 * L, fill=False, ls="--", color="grey"))
-        ax.add_patch(
-            plt.Circle(env.cluster_center, 3 * env.cluster_radius, color="tab:green", alpha=0.3)
-        )
-        for _, ep in traj[traj.policy == policy].groupby(EVAL_EPISODE):
+        mine = traj[traj.policy == policy]
+        for c in cluster_centers_of(mine, env.fixed_center):
+            ax.add_patch(plt.Circle(c, NEAR_M, color="tab:green", alpha=0.3))
+        episode = [c for c in ("placement", EVAL_EPISODE) if c in mine.columns]
+        for _, ep in mine.groupby(episode):
             ax.plot(ep.x, ep.y, lw=0.7, alpha=0.7)
             ax.plot(ep.x.iloc[0], ep.y.iloc[0], "k.", ms=3)
         ax.set(xlim=(-1.05 * L, 1.05 * L), ylim=(-1.05 * L, 1.05 * L), aspect="equal")
@@ -226,7 +308,8 @@ def plot_paths(traj: pd.DataFrame, policies: list[str], env: EnvConfig, path: Pa
     for ax in list(axes.flat)[len(policies) :]:
         ax.axis("off")
     fig.suptitle(
-        "evaluation episodes, top-down (dots: starts; green: 300 m around the cluster centre)",
+        f"evaluation episodes, top-down (dots: starts; green: {NEAR_M:.0f} m around each "
+        "episode's cluster centre)",
         fontsize=9,
     )
     fig.tight_layout()
@@ -237,13 +320,18 @@ def plot_paths(traj: pd.DataFrame, policies: list[str], env: EnvConfig, path: Pa
 
 
 def summary_table(summary: pd.DataFrame) -> str:
-    lines = [
-        "| policy | reward / slot | Δr | final distance (m) | within 300 m at the end | first slot within |",
-        "|---|---:|---:|---:|---:|---:|",
-    ]
+    """The summary as markdown; over placements, their means and the worst quadrant's Δr."""
+    placed = "placement" in summary.columns
+    if placed:
+        summary = summary[summary.placement == "all"]
+    near = f"within {NEAR_M:.0f} m at the end"
+    head = f"| policy | reward / slot | Δr | final distance (m) | {near} | first slot within |"
+    lines = [head + (" worst quadrant: Δr |" if placed else ""), "|---|---:|---:|---:|---:|---:|"]
+    lines[1] += "---:|" if placed else ""
     for r in summary.itertuples():
         lines.append(
             f"| {r.policy} | {r.reward:.2f} | {r.delta_r:.3f} | {r.final_distance:.0f} | "
             f"{r.near_at_end:.0%} | {r.first_near_slot:.0f} |"
+            + (f" {r.worst_quadrant}: {r.worst_quadrant_delta_r:.3f} |" if placed else "")
         )
     return "\n".join(lines)

@@ -90,6 +90,15 @@ def _figure(
     plt.close(fig)
 
 
+def cluster_centers_of(episodes: pd.DataFrame, fallback: tuple[float, float] | None) -> list:
+    """The distinct cluster centres of these episodes' steps (`cluster_x`, `cluster_y`: each
+    episode may have its own), or `fallback` where the trajectories do not record them."""
+    if {"cluster_x", "cluster_y"} <= set(episodes.columns) and episodes.cluster_x.notna().any():
+        xy = episodes[["cluster_x", "cluster_y"]].dropna().drop_duplicates()
+        return [tuple(v) for v in xy.to_numpy()]
+    return [fallback] if fallback is not None else []
+
+
 def _trajectory_figure(
     t: pd.DataFrame,
     path: Path,
@@ -109,7 +118,8 @@ def _trajectory_figure(
         top.add_patch(
             plt.Rectangle((-area, -area), 2 * area, 2 * area, fill=False, ls="--", color="grey")
         )
-        top.add_patch(plt.Circle(center, radius, color="tab:green", alpha=0.35))
+        for c in cluster_centers_of(last, center):
+            top.add_patch(plt.Circle(c, radius, color="tab:green", alpha=0.35))
         for (_, _), ep in last.groupby(["trial_id", "episode"]):
             ep = ep.sort_values("step")
             top.plot(ep.x, ep.y, color=colors[key], lw=0.8, alpha=0.7)
