@@ -186,7 +186,28 @@ OBSERVER_FIELDS = (
     "squash",
     "shaping_weight",
     "shaping_gamma",
+    "belief_cell",
 )
+# World fields that do not change the RSS a UAV hovering at a point measures: a belief filter's
+# profile (and its calibration campaign) is the same whatever their values
+PROFILE_FREE_FIELDS = (
+    "start",
+    "max_steps",
+    "v_min",
+    "v_max",
+    "reward",
+    "rss_term",
+    "penalty_coef",
+    "r1_violation_scale",
+    "snr_weight",
+)
+
+
+def profile_world(env: EnvConfig) -> EnvConfig:
+    """What a belief filter's RSS profile depends on: `world_of(env)` with every
+    `PROFILE_FREE_FIELDS` field at its default too."""
+    fields = EnvConfig.model_fields
+    return world_of(env).model_copy(update={f: fields[f].default for f in PROFILE_FREE_FIELDS})
 
 
 def world_of(env: EnvConfig) -> EnvConfig:

@@ -140,3 +140,28 @@ def test_a_calibration_campaign_measures_the_models_profile(radio):
     assert gap.mean() < 0.6 and gap.max() < 4.0, (gap.mean(), gap.max())
     assert 0.9 < np.median(measured.std / model.std) < 1.1
     assert profile_for(cfg, 4000.0) is profile_for(cfg, 4000.0)  # once per process and world
+
+
+def test_the_profile_is_computed_once_for_fields_that_do_not_change_the_rss(monkeypatch):
+    # a change of start, episode length or reward triggered a new 2 M-slot campaign
+    from uavbs.sim import belief, calibration
+
+    calls = []
+    monkeypatch.setattr(belief, "_PROFILES", {})
+    monkeypatch.setattr(
+        calibration,
+        "calibrated_profile",
+        lambda cfg, r: calls.append(cfg) or belief.rss_profile(cfg, r),
+    )
+    base = EnvConfig(belief_profile="calibrated")
+    for change in (
+        {},
+        {"start": (0.0, 0.0, 100.0)},
+        {"max_steps": 100},
+        {"reward": "r2"},
+        {"belief_cell": 50.0},
+    ):
+        belief.profile_for(base.model_copy(update=change), 6000.0)
+    assert len(calls) == 1
+    belief.profile_for(base.model_copy(update={"radio": "suburban"}), 6000.0)
+    assert len(calls) == 2  # the radio does change it

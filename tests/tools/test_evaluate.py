@@ -113,7 +113,10 @@ def test_evaluate_takes_several_experiments_and_runs_the_references_once_per_wor
 
 def test_placements_summarise_each_and_all_with_the_worst_quadrant(tmp_path):
     exp = _experiment(tmp_path)
-    summary = evaluate(str(exp), str(tmp_path / "out"), episodes=2, seed=3, placements=3)
+    out = str(tmp_path / "out")
+    summary = evaluate(
+        str(exp), out, episodes=2, seed=3, overrides=["env.max_steps=100"], placements=3
+    )
     per = summary[summary.placement != "all"]
     assert sorted(per.placement.unique()) == [0, 1, 2]
     assert set(per.groupby("placement").size()) == {6}  # the policy and the five references

@@ -20,7 +20,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.special import digamma, polygamma
 
-from uavbs.config import EnvConfig, world_of
+from uavbs.config import EnvConfig, profile_world
 from uavbs.sim.radio import (
     OBS_OFFSET_DB,
     OBS_SCALE_DB,
@@ -135,7 +135,7 @@ _PROFILES: dict[tuple[str, str, int, float], RssProfile] = {}
 def profile_for(cfg: EnvConfig, max_radius: float) -> RssProfile:
     """`cfg.belief_profile`'s profile: SPEC §2's (`rss_profile`) or a measurement campaign's
     (`uavbs.sim.calibration`); computed once per process and world."""
-    world = world_of(cfg).model_dump_json()
+    world = profile_world(cfg).model_dump_json()
     key = (world, cfg.belief_profile, cfg.belief_calibration_steps, max_radius)
     if key not in _PROFILES:
         if cfg.belief_profile == "calibrated":

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from uavbs.config import EnvConfig, world_of
+from uavbs.config import EnvConfig, profile_world
 from uavbs.sim.belief import PROFILE_HEIGHTS, PROFILE_STEP_M, RssProfile
 
 CALIBRATION_SEED = 7_777_777  # the campaign's own draws, apart from every training seed
@@ -46,7 +46,7 @@ def campaign(cfg: EnvConfig, steps: int) -> tuple[np.ndarray, np.ndarray, np.nda
 
     # hover at a set height, about one cluster: a profile is a function of the distance to it
     fixed = {"action_map": "altitude", "cluster_center": campaign_center(cfg)}
-    world = world_of(cfg).model_copy(update=fixed)
+    world = profile_world(cfg).model_copy(update=fixed)  # what the profile's cache key holds
     b = min(CALIBRATION_ENVS, steps)
     env = UAVBSVectorEnv(b, config=world)
     rng = np.random.default_rng(CALIBRATION_SEED)
