@@ -185,6 +185,17 @@ def test_client_commands_without_the_token_say_what_to_source(head, tmp_path):
     _one_clear_line(_uavbs(["status"], nowhere), "cannot reach the Ray Jobs API")
 
 
+def test_a_token_where_ray_start_keeps_it_is_found_without_any_setting(head, tmp_path):
+    # `ray start --head` keeps its generated token in ~/.ray/auth_token and sets nothing in the
+    # user's shell: the jobs commands must find it there, as Ray's own clients do
+    home = tmp_path / "home"
+    (home / ".ray").mkdir(parents=True)
+    (home / ".ray" / "auth_token").write_text(Path(head["env"]["RAY_AUTH_TOKEN_PATH"]).read_text())
+    env = {**_base_env(), "HOME": str(home), "RAY_JOBS_ADDRESS": head["address"]}
+    r = _uavbs(["status"], env)
+    assert r.returncode == 0, r.stderr
+
+
 def test_stop_head_stops_only_the_head_it_started(head, tmp_path):
     ports = _free_ports(9)
     lo = 26000 + secrets.randbelow(5000)  # apart from the fixture head's 20000-25200

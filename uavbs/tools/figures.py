@@ -7,6 +7,7 @@ are drawn as lines (`uavbs.tools.references`).
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import matplotlib
@@ -177,3 +178,34 @@ def experiment_figures(
         n = int(te.episode.max()) + 1
         paths = {key: references.trajectories(envs[key][0], n, envs[key][1]) for key in refs}
         _trajectory_figure(te, outdir / f"{exp}-trajectories.png", colors, paths)
+
+
+def summary_bars(summary: pd.DataFrame, path: Path, metric: str = "delta_r") -> None:
+    """A bar per policy and radio of an `uavbs evaluate` summary: trained trials grouped by their
+    experiment (`trained (EXPERIMENT/trial)`: the mean over its trials, the bar's whisker their
+    min–max), the references as they are."""
+    s = summary.copy()
+    s["group"] = s.policy.str.extract(r"^trained \(([^/)]+)/")[0].fillna(
+        s.policy.str.replace(r" \([a-z-]+, r\d\)$", "", regex=True)
+    )
+    radios = list(dict.fromkeys(s.radio))
+    fig, axes = plt.subplots(1, len(radios), figsize=(6.2 * len(radios), 4.6), squeeze=False)
+    for ax, radio in zip(axes[0], radios, strict=True):
+        g = s[s.radio == radio].groupby("group", sort=False)[metric].agg(["mean", "min", "max"])
+        g = g.sort_values("mean")
+        trained = [name in set(s.group[s.policy.str.startswith("trained")]) for name in g.index]
+        ax.barh(
+            g.index,
+            g["mean"],
+            xerr=[g["mean"] - g["min"], g["max"] - g["mean"]],
+            color=["tab:blue" if t else "lightgrey" for t in trained],
+            capsize=2,
+        )
+        ax.set_title(f"{radio}: {metric} (blue: trained, mean and min–max over seeds)", fontsize=9)
+        ax.tick_params(labelsize=8)
+        ax.grid(axis="x", alpha=0.3)
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+    os.replace(tmp, path)

@@ -1,8 +1,10 @@
 """The Ray Jobs client of `uavbs submit | status | logs | stop`, checked before Ray is called.
 
-A head started by `cluster/start-head.sh` requires a token. A shell that did not source its
-`client.env` sends none (or the wrong one), and Ray's client then dies in a C++ check with a
-stack trace; so the address and the token are probed first with one plain HTTP request.
+Ray's heads require a token by default: `ray start` keeps the one it generates in
+`~/.ray/auth_token`, `cluster/start-head.sh` in `~/.uavbs-cluster/auth_token` (its `client.env`
+points `RAY_AUTH_TOKEN_PATH` there). A shell that sends none, or the wrong one, gets a stack trace
+from Ray's client; so the address and the token Ray's client would send are probed first with one
+plain HTTP request.
 """
 
 from __future__ import annotations
@@ -26,24 +28,28 @@ def client_env_file() -> str:
     )
 
 
-def auth_token() -> str | None:
-    """The token Ray's client would send: only with RAY_AUTH_MODE=token, from RAY_AUTH_TOKEN,
-    RAY_AUTH_TOKEN_PATH or ~/.ray/auth_token."""
-    if os.environ.get("RAY_AUTH_MODE", "").lower() != "token":
-        return None
-    if os.environ.get("RAY_AUTH_TOKEN"):
-        return os.environ["RAY_AUTH_TOKEN"].strip()
-    path = Path(os.environ.get("RAY_AUTH_TOKEN_PATH", "~/.ray/auth_token")).expanduser()
-    return path.read_text().strip() if path.is_file() else None
+def auth_headers() -> dict[str, str]:
+    """The headers Ray's own HTTP clients send: its token (RAY_AUTH_TOKEN, else the file at
+    RAY_AUTH_TOKEN_PATH, else ~/.ray/auth_token) unless RAY_AUTH_MODE turns token auth off; none
+    if no token is found (the head then says it needs one)."""
+    from ray._private.authentication.http_token_authentication import (
+        get_auth_headers_if_auth_enabled,
+    )
+    from ray.exceptions import AuthenticationError
+
+    try:
+        return dict(get_auth_headers_if_auth_enabled({}))
+    except AuthenticationError:
+        return {}
 
 
 def check_jobs_api(address: str, timeout: float = 10.0) -> None:
     """Raise `JobsClientError` if `address` does not answer, or refuses this shell's token."""
-    request = urllib.request.Request(f"{address.rstrip('/')}/api/version")
-    token = auth_token()
-    if token:
-        request.add_header("Authorization", f"Bearer {token}")
-    source = f"source {client_env_file()} (written by cluster/start-head.sh)"
+    request = urllib.request.Request(f"{address.rstrip('/')}/api/version", headers=auth_headers())
+    source = (
+        f"source {client_env_file()} (written by cluster/start-head.sh), or for a head started "
+        "by `ray start` set RAY_AUTH_TOKEN_PATH to its token file (~/.ray/auth_token on its machine)"
+    )
     try:
         with urllib.request.urlopen(request, timeout=timeout):
             return
