@@ -350,6 +350,14 @@ def test_progress_eta_is_the_median_of_recent_iterations_not_the_last(capsys, mo
     assert "iteration 11/71" in last and "ETA 1.0 min" in last  # 60 iterations × 1 s
 
 
+def test_progress_shows_the_episode_return_for_an_env_without_delta_r():
+    from uavbs.system.experiment import progress_numbers
+
+    assert progress_numbers({"delta_r": 0.4567, "reward": 12.0}) == "delta_r=0.457 reward=12.000"
+    hopper = {"delta_r": float("nan"), "reward": 3.0, "episode_return": 812.34}
+    assert progress_numbers(hopper) == "episode_return=812.3"
+
+
 def test_train_outcome_of_records_read_back_from_parquet(capsys):
     # a resumed run's records come from trials.parquet, where a missing error reads back as None:
     # Ctrl+C on a resumed grid printed a TypeError instead of the --resume command

@@ -189,3 +189,26 @@ def test_approaching_means_ending_nearer_than_hovering_at_the_start():
     assert verdict.startswith("does not hold") and "2132 m" in verdict
     assert _approach_verdict(2500.0, 2400.0, refs) == "does not hold"
     assert _approach_verdict(2450.0, 2980.0, None) == "holds"  # no reference to compare with
+
+
+def test_an_env_other_than_uavbs_gets_its_returns_without_uav_references(tmp_path):
+    # three Hopper-v5 trials were labelled "high-rise r1" and drawn beside hover and fly-to
+    rows = [
+        {
+            "trial_id": f"t00{s}_seed={s}",
+            "seed": s,
+            "radio": "high-rise",
+            "reward_fn": "r1",
+            "iteration": it,
+            "episode_return": 100.0 * it + s,
+            "delta_r": float("nan"),
+        }
+        for s in range(3)
+        for it in range(1, 21)
+    ]
+    (tmp_path / "hopper" / "metrics").mkdir(parents=True)
+    pd.DataFrame(rows).to_parquet(tmp_path / "hopper" / "metrics" / "part.parquet")
+    text = write_report([str(tmp_path / "hopper")], str(tmp_path / "out")).read_text()
+    assert "| hopper | 3 | 20 | 1951 ± 1 |" in text  # iterations 19-20: 1950 + seed
+    assert "high-rise" not in text and "hover" not in text and "claim" not in text
+    assert (tmp_path / "out" / "returns.png").stat().st_size > 5_000

@@ -252,8 +252,7 @@ class ProgressLog(tune.Callback):
             it = result.get("iteration", 0)
             eta = (total - it) * statistics.median(recent)  # not thrown by one slow iteration
             print(
-                f"[{time.strftime('%H:%M:%S')}] {tid}: iteration {it}/{total} "
-                f"delta_r={result.get('delta_r', float('nan')):.3f} reward={result.get('reward', float('nan')):.3f} "
+                f"[{time.strftime('%H:%M:%S')}] {tid}: iteration {it}/{total} {progress_numbers(result)} "
                 f"ETA {eta / 60:.1f} min",
                 flush=True,
             )
@@ -276,6 +275,15 @@ class ProgressLog(tune.Callback):
     def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
         err = getattr(trial, "error_message", None) or "error"
         self._finish(trial, "ERROR", str(err)[-2000:])
+
+
+def progress_numbers(result: dict[str, Any]) -> str:
+    """Δr and reward per slot for a uavbs env; the episode return for any other env (no Δr)."""
+    nan = float("nan")
+    delta_r = result.get("delta_r")
+    if delta_r is not None and delta_r == delta_r:
+        return f"delta_r={delta_r:.3f} reward={result.get('reward', nan):.3f}"
+    return f"episode_return={result.get('episode_return', nan):.1f}"
 
 
 class GridOrder(FIFOScheduler):

@@ -157,6 +157,47 @@ def oracle_table(radios: list[str], draws: int = 3) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def returns_report(m: pd.DataFrame, paths: list[str], outdir: Path, smooth: int) -> Path:
+    """For an env other than uavbs (no Δr, no UAV references or claims): the episode return over
+    iterations per experiment (mean ± std over its trials) and its final value."""
+    fig, ax = plt.subplots(figsize=(7, 4))
+    lines = [
+        "# uavbs report",
+        "",
+        f"Sources: {', '.join(str(p) for p in find_experiments(paths))}",
+        "",
+        "The episode return, per experiment: mean ± std over trials of each trial's mean over its "
+        "last 10% of iterations.",
+        "",
+        "| experiment | trials | iterations | episode return |",
+        "|---|---:|---:|---|",
+    ]
+    for exp, g in m.groupby("experiment"):
+        per_trial = g.pivot_table(index="iteration", columns="trial_id", values="episode_return")
+        curve = per_trial.rolling(smooth, min_periods=1).mean()
+        mean, std = curve.mean(axis=1), curve.std(axis=1).fillna(0.0)
+        ax.plot(mean.index, mean, label=f"{exp} ({per_trial.shape[1]} trials)")
+        ax.fill_between(mean.index, mean - std, mean + std, alpha=0.2)
+        k = max(1, math.ceil(0.1 * len(per_trial)))
+        final = per_trial.tail(k).mean()
+        spread = f" ± {final.std():.3g}" if len(final) > 1 else ""
+        lines.append(
+            f"| {exp} | {len(final)} | {int(g.iteration.max())} | {final.mean():.4g}{spread} |"
+        )
+    ax.set(xlabel="iteration", ylabel="episode return")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    tmp = outdir / ".returns.png.tmp.png"
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    os.replace(tmp, outdir / "returns.png")
+    tmp = outdir / ".summary.md.tmp"
+    tmp.write_text("\n".join(lines) + "\n")
+    os.replace(tmp, outdir / "summary.md")
+    return outdir / "summary.md"
+
+
 def write_report(
     paths: list[str],
     out: str,
@@ -168,6 +209,8 @@ def write_report(
     m, t = load(paths, finished_only)
     outdir = Path(out)
     outdir.mkdir(parents=True, exist_ok=True)
+    if "delta_r" not in m.columns or m.delta_r.isna().all():
+        return returns_report(m, paths, outdir, smooth)  # an env other than uavbs
     keys = sorted(m.groupby(list(GROUP)).groups)
     palette = plt.get_cmap("tab10")
     colors = {k: palette(i % 10) for i, k in enumerate(keys)}
