@@ -1,4 +1,4 @@
-# Beyond the paper (#15): configs/navigator-belief.yaml with `action_map: altitude` (the
+# Beyond the paper: configs/navigator-belief.yaml with `action_map: altitude` (the
 # third action is the target altitude in the band, so the band is never left). Why: with velocity
 # actions the trained agents hover ~100 m up, while high-rise's best altitude is the band's top,
 # where any upward jitter is a boundary violation that r1 punishes (S × 0.1). High-rise, 3 seeds,

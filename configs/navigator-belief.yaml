@@ -1,4 +1,4 @@
-# Beyond the paper (#15): configs/navigator.yaml plus the belief observation: an RSS Bayes
+# Beyond the paper: configs/navigator.yaml plus the belief observation: an RSS Bayes
 # filter's estimate of where the cluster is relative to the UAV and its spread, from the RSS, the
 # UAV's own displacement and the geofence, with the radio model's RSS profile; never the position
 # (uavbs/sim/belief.py). 400 iterations = 4 M steps per trial, 3 seeds, both radios.

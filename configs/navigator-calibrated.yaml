@@ -1,8 +1,8 @@
-# Beyond the paper (#15): configs/navigator-altitude.yaml with the belief filter's RSS profile
+# Beyond the paper: configs/navigator-altitude.yaml with the belief filter's RSS profile
 # measured, not derived: before training a calibration campaign hovers 2 M slots at random points
 # of the world with a known position and tabulates the slot's mean RSS against distance and height
 # (env.belief_profile: calibrated, uavbs/sim/calibration.py). So nothing the agent sees comes from
-# the SPEC's propagation formulas. Both radios, 3 seeds, 300 iterations (3 M steps per trial).
+# the propagation formulas of docs/spec.md §2. Both radios, 3 seeds, 300 iterations (3 M steps per trial).
 # The value net regresses R̂, not the λ-returns of the other navigator configs: with λ-returns
 # (Â + V, bootstrapped from V) 2 of 3 high-rise seeds' critics stayed constant (explained
 # variance 0 for all 300 iterations) and those seeds never learned; the same seed with R̂ learns.

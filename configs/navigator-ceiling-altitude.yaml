@@ -1,4 +1,4 @@
-# Beyond the paper (#15), the sanity ceiling with the altitude action: configs/navigator-ceiling.yaml
+# Beyond the paper, the sanity ceiling with the altitude action: configs/navigator-ceiling.yaml
 # with `action_map: altitude` (as configs/navigator-altitude.yaml), high-rise, 3 seeds, 250 iterations.
 name: navigator-ceiling-altitude
 env:

@@ -1,4 +1,4 @@
-# Beyond the paper (#15), the sanity ceiling at the RSS-only targets' full budget:
+# Beyond the paper, the sanity ceiling at the RSS-only targets' full budget:
 # configs/navigator-ceiling-altitude.yaml (position observed, altitude action, high-rise) for 1000
 # iterations (10 M steps per trial) instead of 250; at 250 its Δr was still rising (0.89 of the
 # 0.932 target). 3 seeds.

@@ -1,8 +1,7 @@
-# Beyond the paper (#15), the sanity ceiling: configs/navigator.yaml with the UAV's position in
+# Beyond the paper, the sanity ceiling: configs/navigator.yaml with the UAV's position in
 # the policy's observation (`observe_position`; the critic then sees it too): how close this TRPO
 # agent gets to flying straight to the cluster when the information is handed to it.
-# 250 iterations (2.5 M steps), 3 seeds, both radios. Its 150-iteration one-seed pilot without
-# memory: commit 512875a.
+# 250 iterations (2.5 M steps), 3 seeds, both radios.
 name: navigator-ceiling
 env:
   reward: r1

@@ -1,4 +1,4 @@
-# Beyond the paper (#15), pilot 2: navigator-pilot.yaml with a privileged critic (the value net
+# Beyond the paper, pilot 2: navigator-pilot.yaml with a privileged critic (the value net
 # also sees the position; the policy only RSS) and a stronger distance shaping. Squashed Cartesian
 # actions, sb3's algorithmic choices and the speed set; 150 iterations, high-rise r1, one seed.
 name: navigator-pilot-critic

@@ -1,4 +1,4 @@
-# Beyond the paper (#15), a pilot: which of memory (RSS history) and distance shaping lets an
+# Beyond the paper, a pilot: which of memory (RSS history) and distance shaping lets an
 # RSS-only agent find the cluster? Squashed Cartesian actions (0 hovers, no overshoot trap),
 # sb3's algorithmic choices and the speed set; 150 iterations (1.5 M steps), high-rise r1, one seed.
 name: navigator-pilot

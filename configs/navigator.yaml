@@ -1,8 +1,8 @@
-# Beyond the paper (#15): an RSS-only navigator. The policy sees only the last 8 RSS vectors and
+# Beyond the paper: an RSS-only navigator. The policy sees only the last 8 RSS vectors and
 # its last action; the value net also sees the UAV's position (a privileged critic, training
 # only). Squashed Cartesian velocities (0 hovers, no overshoot trap), sb3's algorithmic choices
-# and the speed set; 1000 iterations = 10 M steps per trial (the issue's budget), r1,
-# high-rise and suburban, 3 seeds. The pilots that chose this: README, "Beyond the paper".
+# and the speed set; 1000 iterations = 10 M steps per trial, r1,
+# high-rise and suburban, 3 seeds. The pilots that chose this: docs/navigator.md.
 name: navigator
 env:
   reward: r1

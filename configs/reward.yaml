@@ -8,7 +8,7 @@ trpo:
   batch_size: 10000
   # bfloat16 matmuls (float32 accumulation) in the FVP and the value fit where the CPU has AMX or
   # AVX-512 BF16, float32 elsewhere (emulated bfloat16 is slower); the KL and the line search in
-  # float32, as SPEC §5 allows (tests bound the error; docs/learning.md: no loss)
+  # float32, as docs/spec.md §5 allows (tests bound the error; docs/learning.md: no loss)
   fvp_matmul: auto
   value_matmul: auto
 rollout:

@@ -1,4 +1,4 @@
-# Two tiny trials (high-rise and suburban), about a minute on 2 cores: the README's main job.
+# Two tiny trials (high-rise and suburban), the README's main job.
 name: smoke
 seed: 0
 env:

@@ -1,6 +1,6 @@
 """Every configurable fact of uavbs, with its default, in one place.
 
-The sections mirror `SPEC.md`: `EnvConfig` (§1-§3), `TRPOConfig` (§5), `RolloutConfig`,
+The sections mirror `docs/spec.md`: `EnvConfig` (§1-§3), `TRPOConfig` (§5), `RolloutConfig`,
 `EvalConfig`, `CheckpointConfig` (§6) and `ExperimentConfig`, which is one YAML file of
 `configs/`. Every model forbids unknown keys and is frozen, so a config that validated
 once cannot drift. `ConfigError` turns pydantic's report into one message that names
@@ -29,9 +29,9 @@ class _Frozen(BaseModel):
 
 
 class EnvConfig(_Frozen):
-    """The UAV-BS scenario, radio model and decision problem (SPEC §1-§3)."""
+    """The UAV-BS scenario, radio model and decision problem (spec §1-§3)."""
 
-    # --- scenario (SPEC §1) ---
+    # --- scenario (spec §1) ---
     area_half_width: float = Field(2000.0, gt=0, description="search square is [-L, L]^2 (m)")
     h_min: float = Field(40.0, ge=0, description="lowest allowed altitude H_min (m)")
     h_max: float = Field(150.0, gt=0, description="highest allowed altitude H_max (m)")
@@ -51,7 +51,7 @@ class EnvConfig(_Frozen):
     start: Literal["random"] | tuple[float, float, float] = Field(
         "random", description="UAV start: 'random' (uniform) or a fixed [x, y, h]"
     )
-    # --- radio model (SPEC §2) ---
+    # --- radio model (spec §2) ---
     radio: Literal["high-rise", "dense-urban", "urban", "suburban"] = Field(
         "high-rise", description="row of the Al-Hourani table (paper env=0 is high-rise)"
     )
@@ -65,7 +65,7 @@ class EnvConfig(_Frozen):
     uav_power: float = Field(1.0, gt=0, description="UAV transmit power P (W)")
     user_power: float = Field(1.0, gt=0, description="each user's uplink power (W)")
     nakagami_m: float = Field(10.0, ge=0.5, description="Nakagami-m shape under LoS")
-    # --- decision problem (SPEC §3) ---
+    # --- decision problem (spec §3) ---
     reward: Literal["r1", "r2"] = Field("r1", description="r1 (scaled when violating) or r2")
     rss_term: Literal["db", "linear"] = Field(
         "db", description="reward's RSS term: snr in dB (default) or the paper's literal linear"
@@ -91,7 +91,7 @@ class EnvConfig(_Frozen):
     belief_profile: Literal["model", "calibrated"] = Field(
         "model",
         description="the belief filter's RSS profile μ(r, h), s(r, h): model, derived from the radio "
-        "model (SPEC §2); calibrated, measured by a campaign of random flights with a known position "
+        "model (spec §2); calibrated, measured by a campaign of random flights with a known position "
         "before training (uavbs/sim/calibration.py)",
     )
     belief_calibration_steps: int = Field(
@@ -104,7 +104,7 @@ class EnvConfig(_Frozen):
         description="append the UAV's normalised (x, y, h) for the value net only (a privileged critic in "
         "training); the policy still sees only the RSS part",
     )
-    # --- action parameterisations (beyond the paper; SPEC §3) ---
+    # --- action parameterisations (beyond the paper; spec §3) ---
     action_map: Literal["affine", "cartesian", "altitude"] = Field(
         "affine",
         description="affine: the paper's (speed, azimuth, polar) map; cartesian: velocity v_max·a in the "
@@ -216,7 +216,7 @@ def world_of(env: EnvConfig) -> EnvConfig:
 
 
 class TRPOConfig(_Frozen):
-    """TRPO and its networks (SPEC §5)."""
+    """TRPO and its networks (spec §5)."""
 
     iterations: int = Field(4000, ge=1, description="outer iterations L")
     batch_size: int = Field(10000, ge=2, description="transitions N per iteration")
@@ -304,7 +304,7 @@ class TRPOConfig(_Frozen):
 
 
 class RolloutConfig(_Frozen):
-    """Sampling: who steps the envs (SPEC §6)."""
+    """Sampling: who steps the envs (spec §6)."""
 
     env_id: str = Field("uavbs/UAVBS-v0", description="gymnasium id; any Box-action env works")
     num_workers: int = Field(1, ge=1, description="Ray rollout actors per trial")
@@ -329,7 +329,7 @@ class RolloutConfig(_Frozen):
 
 
 class EvalConfig(_Frozen):
-    """Deterministic evaluation episodes (SPEC §6)."""
+    """Deterministic evaluation episodes (spec §6)."""
 
     eval_every: int = Field(
         50, ge=0, description="iterations between evaluations; 0 = only at the end"
@@ -339,7 +339,7 @@ class EvalConfig(_Frozen):
 
 
 class CheckpointConfig(_Frozen):
-    """Trial checkpoints (SPEC §6)."""
+    """Trial checkpoints (spec §6)."""
 
     checkpoint_every: int = Field(25, ge=1, description="iterations between checkpoints")
 

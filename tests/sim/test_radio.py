@@ -1,4 +1,4 @@
-"""The radio model against hand-computed values of SPEC §2 and closed-form statistics."""
+"""The radio model against hand-computed values of spec §2 and closed-form statistics."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""Policy and value networks of SPEC §5 (the paper's 400-300 tanh nets)."""
+"""Policy and value networks of spec §5 (the paper's 400-300 tanh nets)."""
 
 from __future__ import annotations
 

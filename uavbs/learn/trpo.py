@@ -1,4 +1,4 @@
-"""TRPO (SPEC §5, the paper's Algorithm 1 corrected): `TRPOLearner` composes the pure functions
+"""TRPO (spec §5, the paper's Algorithm 1 corrected): `TRPOLearner` composes the pure functions
 of `gae`, `fisher`, `trust_region` and `value_fit` into `update(batch) -> UpdateStats`. No Ray in here.
 """
 

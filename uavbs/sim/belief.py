@@ -2,7 +2,7 @@
 
 The measurement is one slot's mean normalised RSS over the K users, y_t (the observation's
 units). A UAV at horizontal distance r from the cluster centre and height h sees
-y_t ~ N(μ(r, h), s(r, h)²), where μ and s follow from the radio model of SPEC §2
+y_t ~ N(μ(r, h), s(r, h)²), where μ and s follow from the radio model of spec §2
 (`rss_profile`): users uniform in the cluster disk, LoS with p_L(θ), shadowing N(μ_ξ, σ_ξ(θ)),
 Nakagami-m or exponential fading, all in dB. The filter knows that profile and its own
 displacement since the episode began (odometry), never its position nor the users': its grid
@@ -133,7 +133,7 @@ _PROFILES: dict[tuple[str, str, int, float], RssProfile] = {}
 
 
 def profile_for(cfg: EnvConfig, max_radius: float) -> RssProfile:
-    """`cfg.belief_profile`'s profile: SPEC §2's (`rss_profile`) or a measurement campaign's
+    """`cfg.belief_profile`'s profile: spec §2's (`rss_profile`) or a measurement campaign's
     (`uavbs.sim.calibration`); computed once per process and world."""
     world = profile_world(cfg).model_dump_json()
     key = (world, cfg.belief_profile, cfg.belief_calibration_steps, max_radius)

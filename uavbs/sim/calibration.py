@@ -1,4 +1,4 @@
-"""A measurement campaign: the belief filter's RSS profile estimated from flights, not from SPEC §2.
+"""A measurement campaign: the belief filter's RSS profile estimated from flights, not from spec §2.
 
 `env.belief_profile: calibrated` replaces the analytic μ(r, h), s(r, h) of `belief.rss_profile`
 with statistics of flown data: before training, a UAV with a known position (the campaign's GPS;

@@ -1,4 +1,4 @@
-"""The UAV-BS decision problem of SPEC §1, §3, §4 as a natively batched Gymnasium env.
+"""The UAV-BS decision problem of spec §1, §3, §4 as a natively batched Gymnasium env.
 
 `UAVBSVectorEnv` keeps the state of all envs as arrays with a leading env axis and steps
 them with array operations only (like Gymnasium's `CartPoleVectorEnv`); the frozen
@@ -40,7 +40,7 @@ from uavbs.sim.radio import (
 from uavbs.sim.reference import height_for_radius
 from uavbs.sim.streams import EnvStreams, StepDraws
 
-# Telemetry keys of `info` (SPEC §4); per-user ones carry a trailing K axis.
+# Telemetry keys of `info` (spec §4); per-user ones carry a trailing K axis.
 TELEMETRY_SCALARS = (
     "x",
     "y",
@@ -374,7 +374,7 @@ class UAVBSVectorEnv(VectorEnv):
         return Flight(uav, executed, speed, speed_violation, angle_violation, boundary_violation)
 
     def _affine(self, commanded: np.ndarray) -> tuple[np.ndarray, ...]:
-        """SPEC §3: clip into [-1, 1], penalise the overshoot, speed and angles by affine maps.
+        """spec §3: clip into [-1, 1], penalise the overshoot, speed and angles by affine maps.
         Returns (executed action, speed, speed and angle violations, displacement), [3, B] or [B]."""
         cfg = self.cfg
         executed = np.minimum(np.maximum(commanded, -1.0), 1.0)
@@ -485,7 +485,7 @@ class UAVBSVectorEnv(VectorEnv):
         return Slot(rates[0].copy(), snr_db, agent.los, sums[0], sums[1], sums[2], sums[3])
 
     def _reward(self, flight: Flight, links: Slot) -> np.ndarray:
-        """r1 or r2 of SPEC §3 from S = Σ_k (R_k + w·snr_k) and Δ_a."""
+        """r1 or r2 of spec §3 from S = Σ_k (R_k + w·snr_k) and Δ_a."""
         cfg = self.cfg
         total = cfg.snr_weight * (links.snr_db_sum if cfg.rss_term == "db" else links.snr_sum)
         total += links.sum_rate
@@ -521,7 +521,7 @@ class UAVBSVectorEnv(VectorEnv):
     def _telemetry(
         self, flight: Flight, uav_offset: np.ndarray, links: Slot, reward: np.ndarray
     ) -> dict[str, Any]:
-        """The SPEC §4 `info`; `flight.uav` is a fresh array every step, so its views stay valid."""
+        """The spec §4 `info`; `flight.uav` is a fresh array every step, so its views stay valid."""
         uav = flight.uav
         return {
             "x": uav[0],

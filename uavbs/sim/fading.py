@@ -1,4 +1,4 @@
-"""Nakagami-m fading by inversion, coupled to the Rayleigh (exponential) draw (SPEC §2).
+"""Nakagami-m fading by inversion, coupled to the Rayleigh (exponential) draw (spec §2).
 
 The small-scale power gain is Gamma(m, 1/m) under LoS and Exp(1) under NLoS. Each link draws
 one Exp(1) variate e; the NLoS gain is e and the LoS gain is the Gamma variate with the same CDF

@@ -1,4 +1,4 @@
-"""Reference policies (SPEC §3), run in the env under the agent's random draws.
+"""Reference policies (spec §3), run in the env under the agent's random draws.
 
 Each is `act(obs, env) -> actions [B, 3]` in the env's action box, with state of its own where it
 needs it (`reset(num_envs)` at the start of the episodes):
@@ -43,7 +43,7 @@ def velocity_to_action(
     velocity: np.ndarray, cfg: EnvConfig, h: np.ndarray | None = None
 ) -> np.ndarray:
     """The action that executes `velocity` [B, 3] (m/s), its speed clipped into [v_min, v_max],
-    in the env's parameterisation: `action_map` affine (SPEC §3: speed, azimuth φ = atan2(v_y, v_x),
+    in the env's parameterisation: `action_map` affine (spec §3: speed, azimuth φ = atan2(v_y, v_x),
     polar θ = acos(v_z / |v|)), cartesian (v / v_max) or altitude (v_xy / v_max and the altitude
     h + v_z·Δt in the band, which needs the UAV's altitudes `h` [B]), then atanh of it under
     `squash: tanh`."""
@@ -87,7 +87,7 @@ class HoverPolicy:
     def act(self, obs: np.ndarray, env: UAVBSVectorEnv) -> np.ndarray:
         if env.cfg.action_map == "affine" and env.cfg.squash == "none":
             actions = np.zeros((obs.shape[0], 3))
-            actions[:, 0] = -1.0  # SPEC §3's hover: speed v_min
+            actions[:, 0] = -1.0  # spec §3's hover: speed v_min
             return actions
         return velocity_to_action(np.zeros((obs.shape[0], 3)), env.cfg, env.state.uav[:, 2])
 

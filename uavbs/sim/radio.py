@@ -1,4 +1,4 @@
-"""The air-to-ground radio model of SPEC §2, as small vectorised numpy functions.
+"""The air-to-ground radio model of spec §2, as small vectorised numpy functions.
 
 Arrays carry any leading shape, typically `(num_envs, K)`: `h` is the UAV altitude
 (broadcast against the users), `r` the horizontal UAV-user distance. Angles are in
@@ -48,7 +48,7 @@ CONFIG_FIELDS = (
 
 @dataclass(frozen=True)
 class RadioParams:
-    """Frozen radio constants of one environment (SPEC §2): a table row and the `CONFIG_FIELDS`."""
+    """Frozen radio constants of one environment (spec §2): a table row and the `CONFIG_FIELDS`."""
 
     name: str
     phi: float
@@ -317,7 +317,7 @@ def downlink_rates(
 def evaluate_links(
     p: RadioParams, h: np.ndarray, r: np.ndarray, draws: ChannelDraws, num_users: int | None = None
 ) -> Links:
-    """Uplink RSS and downlink rate of every link for one slot's draws (SPEC §2).
+    """Uplink RSS and downlink rate of every link for one slot's draws (spec §2).
 
     `h` broadcasts against `r`; `draws` broadcasts against both (so one draw can serve
     the agent's and the heuristic's positions at once). `num_users` is the K of the 1/K

@@ -1,4 +1,4 @@
-"""Reference placements that know everything the agent does not (SPEC §3).
+"""Reference placements that know everything the agent does not (spec §3).
 
 * heuristic: hover over the cluster centre at the lowest height that puts every user in
   the main lobe, `clip(max_k r_k·tan(π/2 − w/2), H_min, H_max)` — the paper's baseline.

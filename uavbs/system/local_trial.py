@@ -32,7 +32,7 @@ def iteration_row(
     env_steps: int,
     times: dict[str, float],
 ) -> dict[str, Any]:
-    """One metrics row: batch means (SPEC §4), `trpo_*` stats and `time_*` seconds."""
+    """One metrics row: batch means (spec §4), `trpo_*` stats and `time_*` seconds."""
     row: dict[str, Any] = {"iteration": iteration, "env_steps": env_steps}
     row.update(means)
     row.update({f"trpo_{k}": v for k, v in stats.items()})

@@ -1,4 +1,4 @@
-"""One trial on Ray (SPEC §6): rollout-worker actors, a learner actor, one weight object per
+"""One trial on Ray (spec §6): rollout-worker actors, a learner actor, one weight object per
 iteration, and a driver loop that survives dead or hung workers.
 
 Data path: each worker returns one Arrow record batch; the driver passes the batches'

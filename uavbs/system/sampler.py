@@ -260,7 +260,7 @@ class Sampler:
 
     def evaluate(self, episodes: int, seed: int) -> pa.RecordBatch:
         """`episodes` deterministic (mean-action) episodes in fresh envs seeded `seed …`,
-        one row per step with the SPEC §4 scalars (the trajectories for plotting)."""
+        one row per step with the spec §4 scalars (the trajectories for plotting)."""
         env = make_vector_env(self.env_id, self.env_cfg, episodes)
         return run_episodes(env, seed, lambda obs: self.act(obs, deterministic=True)[0])
 
@@ -269,7 +269,7 @@ def run_episodes(
     env: gym.vector.VectorEnv, seed: int, act: Callable[[np.ndarray], np.ndarray]
 ) -> pa.RecordBatch:
     """One episode in each of `env`'s envs, seeded `seed …`, actions from `act(obs)`: one row
-    per step with the SPEC §4 scalars and the env's own (unshaped) reward. The env's draws do not
+    per step with the spec §4 scalars and the env's own (unshaped) reward. The env's draws do not
     depend on the actions, so any two policies run from the same seed meet the same users,
     shadowing and fading."""
     episodes = env.num_envs

@@ -15,7 +15,7 @@ import torch
 from uavbs.learn.batch import Batch
 from uavbs.sim.env import TELEMETRY_SCALARS
 
-# SPEC §4 per-step scalars beside the reward column (present for uavbs envs, null otherwise).
+# spec §4 per-step scalars beside the reward column (present for uavbs envs, null otherwise).
 TELEMETRY = tuple(name for name in TELEMETRY_SCALARS if name != "reward")
 
 OBS, ACTION, NEXT_OBS = "obs", "action", "next_obs"
@@ -154,7 +154,7 @@ def _mean(values: np.ndarray) -> float:
 
 
 def batch_means(batches: list[pa.RecordBatch]) -> dict[str, float]:
-    """SPEC §4 means over the batch (of the steps that report each quantity), the reward mean and
+    """spec §4 means over the batch (of the steps that report each quantity), the reward mean and
     the finished episodes' mean return."""
     table = pa.Table.from_batches(batches)
     reward = table.column(REWARD).to_numpy()

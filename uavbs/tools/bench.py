@@ -338,7 +338,7 @@ def learning_curves(
 ) -> list[dict[str, object]]:
     """Mean return of the episodes finished in each iteration, uavbs vs sb3-contrib, equal samples.
 
-    `variants` maps a label to extra `trpo` settings (default: {"uavbs": {}}, the SPEC defaults)."""
+    `variants` maps a label to extra `trpo` settings (default: {"uavbs": {}}, the spec defaults)."""
     import torch
 
     from uavbs.config import TrialConfig

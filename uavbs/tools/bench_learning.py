@@ -22,7 +22,7 @@ TASKS = (
 )
 
 
-# The SPEC defaults; λ-return value targets (sb3's choice) instead of R̂; and also sb3's
+# The spec defaults; λ-return value targets (sb3's choice) instead of R̂; and also sb3's
 # state-independent log σ (and its orthogonal init); and the speed options (`bench.FAST`: the
 # FVP on 10% of the batch, the FVP's and the value fit's big matmuls in bfloat16 where the CPU has
 # it natively) alone and with those.

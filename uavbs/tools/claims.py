@@ -1,4 +1,4 @@
-"""The claim-by-claim check of SPEC §7: Welch's t-tests over seeds, and where each agent stands
+"""The claim-by-claim check of spec §7: Welch's t-tests over seeds, and where each agent stands
 between the reference policies."""
 
 from __future__ import annotations
@@ -87,7 +87,7 @@ Claim = tuple[str, str, str]  # (the paper's statement, our numbers, verdict)
 
 
 def claims(m: pd.DataFrame, s: pd.DataFrame, refs: dict | None = None) -> list[Claim]:
-    """The claims of SPEC §7 that the data covers; with `refs` (reference tables by group), each
+    """The claims of spec §7 that the data covers; with `refs` (reference tables by group), each
     claim about reward, rate, distance or Δr says where the agent stands from hover to fly-to."""
     refs = refs or {}
     exps = list(s.experiment.unique())

@@ -27,7 +27,7 @@ STYLES = {
 
 def group_envs(experiments: list[Path], keys: list[Key]) -> dict[Key, tuple[EnvConfig, int]]:
     """The env config and evaluation seed of each group, from its experiment's trials.parquet
-    (the first trial of the group); SPEC defaults with the group's radio and reward otherwise."""
+    (the first trial of the group); spec defaults with the group's radio and reward otherwise."""
     found: dict[Key, tuple[EnvConfig, int]] = {}
     for exp in experiments:
         path = exp / "trials.parquet"

@@ -254,7 +254,7 @@ def write_report(
         )
     lines += [
         "",
-        "## The paper's claims (SPEC §7)",
+        "## The paper's claims (spec §7)",
         "",
         "| claim | ours | verdict |",
         "|---|---|---|",
