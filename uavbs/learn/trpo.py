@@ -74,13 +74,14 @@ class TRPOLearner:
         seed: int = 0,
         policy_dim: int | None = None,
     ):
-        torch.manual_seed(seed)
         self.cfg = cfg
         self.version = 0
         self.fvp_matmul = resolve_matmul(cfg.fvp_matmul)
         self.value_matmul = resolve_matmul(cfg.value_matmul)
-        self.policy = GaussianPolicy(obs_dim, act_dim, cfg, policy_dim)
-        self.value = ValueNet(obs_dim, cfg)
+        with torch.random.fork_rng(devices=[]):  # the nets' init from `seed`; the process's
+            torch.manual_seed(seed)  # global generator is left as it was
+            self.policy = GaussianPolicy(obs_dim, act_dim, cfg, policy_dim)
+            self.value = ValueNet(obs_dim, cfg)
         self.value_opt = torch.optim.Adam(self.value.parameters(), lr=cfg.value_lr, fused=True)
         self.generator = torch.Generator().manual_seed(
             seed + 1

@@ -129,7 +129,9 @@ def rss_profile(cfg: EnvConfig, max_radius: float) -> RssProfile:
     )
 
 
+# profiles of this process by world, newest last; a few worlds at a time (an evaluation of many)
 _PROFILES: dict[tuple[str, str, int, float], RssProfile] = {}
+PROFILES_KEPT = 8
 
 
 def profile_for(cfg: EnvConfig, max_radius: float) -> RssProfile:
@@ -148,6 +150,8 @@ def profile_for(cfg: EnvConfig, max_radius: float) -> RssProfile:
         for a in profile:
             a.flags.writeable = False  # shared by every filter of the process
         _PROFILES[key] = profile
+        while len(_PROFILES) > PROFILES_KEPT:
+            del _PROFILES[next(iter(_PROFILES))]  # the oldest
     return _PROFILES[key]
 
 

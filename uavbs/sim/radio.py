@@ -138,11 +138,6 @@ def received_power(
     return tx_power * gain * fading / (fspl * 10.0 ** (excess_db / 10.0))
 
 
-def downlink_rate(snr: np.ndarray, num_users: int) -> np.ndarray:
-    """R_k = (1/K)·log2(1 + snr_k) bit/s/Hz; snr already includes the P/K power share."""
-    return np.log2(1.0 + snr) / num_users
-
-
 class ChannelDraws(NamedTuple):
     """The randomness of one slot, per user; leading shape `(..., K)`.
 

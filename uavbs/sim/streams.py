@@ -86,9 +86,8 @@ class EnvStreams:
         self._gens: list[list[np.random.Generator]] = [[] for _ in range(b)]
         self.reset_rngs: list[np.random.Generator] = [np.random.default_rng(0)] * b
         self._cursor = c  # next block row to hand out; c = empty
-        # An env seeded mid-block runs `phase` steps behind the block: its rows p.. hold its
+        # An env seeded mid-block at row p runs p steps behind the block: its rows p.. hold its
         # fresh block's first c − p steps and `_carry` keeps the other p for the next block.
-        self._phase = np.zeros(b, np.int64)
         self._carry: dict[int, np.ndarray] = {}  # env -> [phase, 8, K]
         self.seed(range(b), [None] * b)
 
@@ -106,13 +105,11 @@ class EnvStreams:
         p = self._cursor
         if p >= self.block or len(set(ids)) == self.num_envs:  # everyone restarts: a new block
             self._cursor = self.block
-            self._phase[:] = 0
             self._carry.clear()
             return
         for i in ids:  # splice: rows p.. get the fresh block's first steps, the rest waits
             fresh = self._fill([i])[:, :, 0]  # [c, 8, K]
             self._derived[p:, :, i] = fresh[: self.block - p]
-            self._phase[i] = p
             self._carry[i] = fresh[self.block - p :].copy()
 
     def _fill(self, env_ids: list[int]) -> np.ndarray:
@@ -172,9 +169,6 @@ class EnvStreams:
         self._derived[...] = state["derived"].numpy()
         self._cursor = int(state["cursor"])
         self._carry = {int(i): c.numpy().copy() for i, c in state["carry"].items()}
-        self._phase[:] = 0
-        for i, c in self._carry.items():
-            self._phase[i] = len(c)
 
     def _derive(self, uniform: np.ndarray, out: np.ndarray) -> None:
         """Shape the uniforms of n envs [n, values] into their draws, `out` [c, 8, n, K].

@@ -9,8 +9,6 @@ from __future__ import annotations
 import time
 from typing import Any
 
-import torch
-
 from uavbs.config import TrialConfig
 from uavbs.learn.trpo import TRPOLearner
 from uavbs.system import schema
@@ -71,8 +69,7 @@ class LocalTrainer:
     """One trial in this process: `rollout.num_workers` samplers stepped one after another."""
 
     def __init__(self, cfg: TrialConfig):
-        torch.set_num_threads(1)
-        self.cfg = cfg
+        self.cfg = cfg  # torch's threads are the calling process's (the benchmarks set them)
         n, e = cfg.rollout.num_workers, cfg.rollout.num_envs_per_worker
         self.samplers = [Sampler.for_worker(cfg, w) for w in range(n)]
         s0 = self.samplers[0]

@@ -1,7 +1,7 @@
 """Acting only: a batch of envs, a CPU copy of the policy, one record batch per call.
 
-`Sampler` is what a Ray rollout worker wraps; it is also used in-process (benchmarks,
-tests, `num_workers: 0`). It never computes values or advantages: that is the learner's.
+`Sampler` is what a Ray rollout worker wraps; it is also used in-process (`LocalTrainer`,
+benchmarks, tests). It never computes values or advantages: that is the learner's.
 Episodes carry on across calls; the last row of each env in a batch is marked `cut`.
 """
 
@@ -100,7 +100,6 @@ class Sampler:
         env_offset: int = 0,
         phases: np.ndarray | None = None,
     ):
-        torch.set_num_threads(1)
         self.env = make_vector_env(env_id, env_cfg, num_envs)
         self.obs_dim, self.act_dim, self.policy_dim = env_dims(self.env)
         self.policy = GaussianPolicy(self.obs_dim, self.act_dim, trpo_cfg, self.policy_dim)

@@ -393,6 +393,9 @@ def main(argv: list[str] | None = None) -> int:
     answer of the Ray Jobs API) print one `error:` line, exit 2 (1 for a refused job request);
     `--debug` shows their traceback instead. Anything else is a bug and keeps its traceback."""
     args = build_parser().parse_args(argv)
+    import matplotlib
+
+    matplotlib.use("Agg")  # the command's figures go to files; a library import leaves it alone
     try:
         return args.func(args)
     except (ConfigError, CheckpointError, FileNotFoundError) as err:

@@ -284,9 +284,6 @@ def over_placements(summary: pd.DataFrame) -> pd.DataFrame:
 
 def plot_paths(traj: pd.DataFrame, policies: list[str], env: EnvConfig, path: Path) -> None:
     """Top-down paths of every episode, one panel per policy (in that order), the cluster in green."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     cols = min(4, len(policies))
