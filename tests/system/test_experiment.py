@@ -13,7 +13,8 @@ import pandas as pd
 import pytest
 from helpers import tiny_experiment
 
-from uavbs.system.experiment import CHECKPOINTS_KEPT, prune_checkpoints
+from uavbs.system.checkpoint import CHECKPOINTS_KEPT
+from uavbs.system.experiment import prune_checkpoints
 
 pytestmark = pytest.mark.ray
 GRID = "  env.radio: [high-rise, suburban]\n  seed: [0, 1]\n"

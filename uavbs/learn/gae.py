@@ -43,21 +43,53 @@ def compute_gae(
     nv = next_values[order]
     delta = rewards[order] + gamma * nonterm * nv - values[order]
     tail = gamma * nonterm * nv  # used where the run stops: R̂_t = r_t + γ·n_t·V(s_{t+1})
-    d, c, r, tl = delta.tolist(), cont.tolist(), rewards[order].tolist(), tail.tolist()
+    _, rows_per_env = np.unique(e, return_counts=True)
+    if (rows_per_env == rows_per_env[0]).all():  # every env the same rows: [E, T], a loop over T
+        shape = (len(rows_per_env), int(rows_per_env[0]))
+        adv, ret = _recursion_over_time(
+            *(x.reshape(shape) for x in (delta, cont, rewards[order], tail)), gamma, lam
+        )
+    else:
+        adv, ret = _recursion_over_rows(delta, cont, rewards[order], tail, gamma, lam)
+    out_a, out_r = np.empty(n), np.empty(n)
+    out_a[order], out_r[order] = adv.ravel(), ret.ravel()
+    return out_a, out_r
+
+
+def _recursion_over_time(
+    delta: np.ndarray, cont: np.ndarray, r: np.ndarray, tail: np.ndarray, gamma: float, lam: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Â and R̂ of `compute_gae` for [E, T] arrays (each env's rows in time order), backwards
+    over T for all envs at once; element by element the same arithmetic as over rows."""
+    adv, ret = np.empty_like(delta), np.empty_like(delta)
+    a_next, r_next = np.zeros(delta.shape[0]), np.zeros(delta.shape[0])
+    gl = gamma * lam
+    for t in range(delta.shape[1] - 1, -1, -1):
+        c = cont[:, t]
+        a_next = np.where(c, delta[:, t] + gl * a_next, delta[:, t])
+        r_next = np.where(c, r[:, t] + gamma * r_next, r[:, t] + tail[:, t])
+        adv[:, t], ret[:, t] = a_next, r_next
+    return adv, ret
+
+
+def _recursion_over_rows(
+    delta: np.ndarray, cont: np.ndarray, r: np.ndarray, tail: np.ndarray, gamma: float, lam: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The same recursion over the rows of envs of unequal lengths, one row at a time."""
+    n = len(delta)
+    d, c, rr, tl = delta.tolist(), cont.tolist(), r.tolist(), tail.tolist()
     adv, ret = [0.0] * n, [0.0] * n
     a_next = r_next = 0.0
     gl = gamma * lam
     for i in range(n - 1, -1, -1):
         if c[i]:
             a_next = d[i] + gl * a_next
-            r_next = r[i] + gamma * r_next
+            r_next = rr[i] + gamma * r_next
         else:
             a_next = d[i]
-            r_next = r[i] + tl[i]
+            r_next = rr[i] + tl[i]
         adv[i], ret[i] = a_next, r_next
-    out_a, out_r = np.empty(n), np.empty(n)
-    out_a[order], out_r[order] = adv, ret
-    return out_a, out_r
+    return np.asarray(adv), np.asarray(ret)
 
 
 def next_state_values(value: torch.nn.Module, batch: Batch, values: torch.Tensor) -> torch.Tensor:

@@ -103,3 +103,19 @@ def oracle_hover(
         center, half = best, half / 3
     heur_rate = float(expected_sum_rate(radio, heur[None], users, seed, samples)[0])
     return OracleResult(best, best_rate, heur, heur_rate, best_rate / heur_rate)
+
+
+def oracle_draws(cfg: EnvConfig, draws: int, samples: int = 256) -> list[OracleResult]:
+    """`oracle_hover` for `draws` placements of the users in `cfg`'s fixed cluster, placement d
+    drawn from a generator seeded d (the same placements for every radio)."""
+    from uavbs.sim.env import users_in_disk  # here: the env imports this module
+
+    if cfg.fixed_center is None:
+        raise ValueError("oracle_draws: needs a fixed cluster_center")
+    out = []
+    for d in range(draws):
+        rng = np.random.default_rng(d)
+        u = rng.random(cfg.num_users), rng.random(cfg.num_users)
+        users = users_in_disk(cfg.fixed_center, cfg.cluster_radius, *u)
+        out.append(oracle_hover(cfg, users, samples=samples))
+    return out

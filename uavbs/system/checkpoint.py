@@ -10,14 +10,19 @@ from __future__ import annotations
 
 import os
 import re
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from uavbs.system.results import atomic_path
+
 CHECKPOINT_FILE = re.compile(r"^checkpoint_(\d{6})\.pt$")
-KEEP = 2  # checkpoints kept per trial (the newest ones)
+# Checkpoints a trial keeps, the newest: in a checkpoint folder (`save_checkpoint`) and among
+# its Tune checkpoint folders (`experiment.prune_checkpoints`; Tune's own pruning is off: restored
+# from a throttled, so stale, experiment state it deletes paths already gone and logs an ERROR on
+# every resume)
+CHECKPOINTS_KEPT = 3
 
 
 class CheckpointError(ValueError):
@@ -26,19 +31,12 @@ class CheckpointError(ValueError):
 
 def save_checkpoint(directory: str | os.PathLike, iteration: int, state: dict[str, Any]) -> str:
     d = Path(directory)
-    d.mkdir(parents=True, exist_ok=True)
     final = d / f"checkpoint_{iteration:06d}.pt"
-    fd, tmp = tempfile.mkstemp(prefix=".checkpoint-", suffix=".tmp", dir=d)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(state, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, final)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    for old in list_checkpoints(d)[:-KEEP]:
+    with atomic_path(final) as tmp, open(tmp, "wb") as f:
+        torch.save(state, f)
+        f.flush()
+        os.fsync(f.fileno())
+    for old in list_checkpoints(d)[:-CHECKPOINTS_KEPT]:
         old.unlink(missing_ok=True)
     return str(final)
 
@@ -91,17 +89,9 @@ POLICY_KEYS = ("iteration", "env_steps", "config", "policy")
 def save_policy(path: str | os.PathLike, state: dict[str, Any]) -> None:
     """A trained policy alone (what `uavbs export` keeps): a full checkpoint's iteration, env
     steps, trial config and policy weights, written atomically (~0.5 MB for the paper's nets)."""
-    d = Path(path).parent
-    d.mkdir(parents=True, exist_ok=True)
     policy = {k: state[k] for k in POLICY_KEYS[:-1]} | {"policy": state["learner"]["policy"]}
-    fd, tmp = tempfile.mkstemp(prefix=".policy-", suffix=".tmp", dir=d)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(policy, f)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp:
+        torch.save(policy, tmp)
 
 
 def load_policy(path: str | os.PathLike) -> dict[str, Any]:

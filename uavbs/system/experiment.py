@@ -33,6 +33,7 @@ from ray.tune.schedulers import FIFOScheduler
 
 from uavbs.config import ConfigError, ExperimentConfig, TrialConfig, differences, expand_grid
 from uavbs.learn.precision import auto_note, uses_auto
+from uavbs.system.checkpoint import CHECKPOINTS_KEPT
 from uavbs.system.results import (
     CONFIG,
     TUNE_CHECKPOINT,
@@ -45,11 +46,6 @@ from uavbs.system.results import (
     write_trials,
 )
 
-# Tune checkpoints a trial keeps. uavbs prunes them itself (`prune_checkpoints`): Tune's own
-# pruning, restored from a throttled (so stale) experiment state, deletes paths already gone
-# and logs an ERROR traceback on every resume. One more than the 2 that Tune itself still keeps
-# in experiments started before this, so that the two never delete the same folder.
-CHECKPOINTS_KEPT = 3
 PROGRESS_EVERY_S = 10.0  # a progress line per trial at most this often (and on every finish)
 ETA_WINDOW = 50  # the ETA is the median time of a trial's latest this many iterations
 # Metrics reported to Tune (and shown in the progress log); the full rows go to parquet.
@@ -386,7 +382,7 @@ def run_experiment(
                 verbose=0,
                 callbacks=[log],
                 failure_config=tune.FailureConfig(max_failures=exp.trial_retries),
-                checkpoint_config=tune.CheckpointConfig(num_to_keep=None),  # see CHECKPOINTS_KEPT
+                checkpoint_config=tune.CheckpointConfig(num_to_keep=None),  # uavbs prunes
             ),
         )
     with _quiet_about_pending_trials():

@@ -16,9 +16,12 @@ trial resumed from checkpoint k deletes any later file, so no row is ever duplic
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import uuid
+from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pyarrow as pa
@@ -72,6 +75,21 @@ def write_atomic(fs: pafs.FileSystem, path: str, data: pa.Table | bytes) -> None
             f.write(data)
     if tmp != path:
         fs.move(tmp, path)
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """A hidden temporary path beside local `path` to write to; renamed onto `path` when the block
+    ends, removed if it raises (so `path` is old or whole, never half). The temporary name keeps
+    the suffix, so writers that infer the format from it (matplotlib) still do."""
+    final = Path(path)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final.with_name(f".{final.stem}.{uuid.uuid4().hex[:8]}.tmp{final.suffix}")
+    try:
+        yield tmp
+        os.replace(tmp, final)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def rows_to_table(rows: list[dict[str, Any]]) -> pa.Table:

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import matplotlib.pyplot as plt
 import pandas as pd
 from scipy import stats
 
+from uavbs.system.results import atomic_path
 from uavbs.tools.bench import FAST, SB3_CHOICES, learning_curves
 
 # (env id, iterations, steps per env, envs, γ, λ, env kwargs): Pendulum as the field knows it,
@@ -93,9 +93,8 @@ def run_learning_comparison(out: str, seeds: int = 3, only: str | None = None) -
         old = pd.read_csv(outdir / "learning.csv")
         kept = (old.impl != only) & (old.impl.isin(VARIANTS) | ~old.impl.str.startswith("uavbs"))
         data = pd.concat([old[kept], data], ignore_index=True)  # rows of retired variants go
-    tmp = outdir / ".learning.csv.tmp"
-    data.to_csv(tmp, index=False)
-    os.replace(tmp, outdir / "learning.csv")
+    with atomic_path(outdir / "learning.csv") as tmp:
+        data.to_csv(tmp, index=False)
     fig, axes = plt.subplots(1, len(TASKS), figsize=(6 * len(TASKS), 3.8))
     for ax, (task, g) in zip(axes, data.groupby("task", sort=False), strict=True):
         for impl, h in g.groupby("impl"):
@@ -110,7 +109,8 @@ def run_learning_comparison(out: str, seeds: int = 3, only: str | None = None) -
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(outdir / "learning.png", dpi=100)
+    with atomic_path(outdir / "learning.png") as tmp:
+        fig.savefig(tmp, dpi=100)
     print(summarise(data))
     return outdir / "learning.png"
 

@@ -40,24 +40,13 @@ def _cmd_oracle(args: argparse.Namespace) -> int:
     import numpy as np
 
     from uavbs.config import RADIO_NAMES, EnvConfig
-    from uavbs.sim.env import users_in_disk
-    from uavbs.sim.reference import oracle_hover
+    from uavbs.sim.reference import oracle_draws
 
     print(f"oracle vs heuristic, {args.draws} user draws of K=10 per radio (mean ± std)")
     print("| radio | heuristic sum-rate | oracle sum-rate | oracle / heuristic | oracle h (m) |")
     print("|---|---:|---:|---:|---:|")
     for radio in RADIO_NAMES:
-        cfg = EnvConfig(radio=radio)
-        res = []
-        for d in range(args.draws):
-            rng = np.random.default_rng(d)
-            users = users_in_disk(
-                cfg.cluster_center,
-                cfg.cluster_radius,
-                rng.random(cfg.num_users),
-                rng.random(cfg.num_users),
-            )
-            res.append(oracle_hover(cfg, users, samples=args.samples))
+        res = oracle_draws(EnvConfig(radio=radio), args.draws, args.samples)
         h = np.array([r.heuristic_sum_rate for r in res])
         o = np.array([r.sum_rate for r in res])
         q = np.array([r.ratio for r in res])

@@ -13,7 +13,6 @@ the first slot within it) and `trajectories.png` (the paths, one panel per polic
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +27,7 @@ from uavbs.sim.policies import REFERENCES
 from uavbs.system.checkpoint import CHECKPOINT_FILE, CheckpointError, load_policy
 from uavbs.system.evaluation import NEAR_M, evaluate_reference, summarise
 from uavbs.system.export import POLICIES
-from uavbs.system.results import TUNE_DIR
+from uavbs.system.results import TUNE_DIR, atomic_path
 from uavbs.system.sampler import env_dims, run_episodes
 from uavbs.system.schema import EVAL_EPISODE, STEP
 from uavbs.tools.figures import cluster_centers_of
@@ -209,9 +208,8 @@ def evaluate(
         ("trajectories.parquet", traj, lambda f, p: f.to_parquet(p, index=False)),
         ("summary.csv", summary, lambda f, p: f.to_csv(p, index=False)),
     ):
-        tmp = outdir / f".{name}.tmp"
-        write(frame, tmp)
-        os.replace(tmp, outdir / name)
+        with atomic_path(outdir / name) as tmp:
+            write(frame, tmp)
     policies = list(dict.fromkeys(summary.policy))
     plot_paths(traj, policies, first_env, outdir / "trajectories.png")
     return summary
@@ -310,10 +308,9 @@ def plot_paths(traj: pd.DataFrame, policies: list[str], env: EnvConfig, path: Pa
         fontsize=9,
     )
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=90)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=90)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def summary_table(summary: pd.DataFrame) -> str:

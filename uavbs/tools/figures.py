@@ -7,12 +7,12 @@ are drawn as lines (`uavbs.tools.references`).
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import matplotlib.pyplot as plt
 import pandas as pd
 
+from uavbs.system.results import atomic_path
 from uavbs.tools import references
 from uavbs.tools.references import GROUP
 
@@ -84,7 +84,8 @@ def _figure(
         references.style_legend(axes[-1])
     fig.suptitle(title, fontsize=11)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
 
 
@@ -146,7 +147,8 @@ def _trajectory_figure(
         fontsize=10,
     )
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100)
     plt.close(fig)
 
 
@@ -202,7 +204,6 @@ def summary_bars(summary: pd.DataFrame, path: Path, metric: str = "delta_r") -> 
         ax.tick_params(labelsize=8)
         ax.grid(axis="x", alpha=0.3)
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=90)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=90)
     plt.close(fig)
-    os.replace(tmp, path)

@@ -9,7 +9,6 @@ legend says how many trials and iterations it holds.
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -17,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from uavbs.system.export import trial_key
-from uavbs.system.results import ResultsError, read_trials
+from uavbs.system.results import ResultsError, atomic_path, read_trials
 from uavbs.tools import references
 from uavbs.tools.claims import claims
 from uavbs.tools.figures import experiment_figures
@@ -126,29 +125,16 @@ def last_fraction_stats(m: pd.DataFrame, fraction: float = 0.1) -> pd.DataFrame:
 
 def oracle_table(radios: list[str], draws: int = 3) -> pd.DataFrame:
     from uavbs.config import EnvConfig
-    from uavbs.sim.env import users_in_disk
-    from uavbs.sim.reference import oracle_hover
+    from uavbs.sim.reference import oracle_draws
 
     rows = []
     for radio in radios:
-        cfg = EnvConfig(radio=radio)
-        h, o = [], []
-        for d in range(draws):
-            rng = np.random.default_rng(1000 + d)
-            users = users_in_disk(
-                cfg.cluster_center,
-                cfg.cluster_radius,
-                rng.random(cfg.num_users),
-                rng.random(cfg.num_users),
-            )
-            res = oracle_hover(cfg, users, samples=192)
-            h.append(res.heuristic_sum_rate)
-            o.append(res.sum_rate)
+        res = oracle_draws(EnvConfig(radio=radio), draws, samples=192)
         rows.append(
             {
                 "radio": radio,
-                "heuristic_expected_sum_rate": np.mean(h),
-                "oracle_expected_sum_rate": np.mean(o),
+                "heuristic_expected_sum_rate": np.mean([r.heuristic_sum_rate for r in res]),
+                "oracle_expected_sum_rate": np.mean([r.sum_rate for r in res]),
             }
         )
     return pd.DataFrame(rows)
@@ -185,13 +171,11 @@ def returns_report(m: pd.DataFrame, paths: list[str], outdir: Path, smooth: int)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    tmp = outdir / ".returns.png.tmp.png"
-    fig.savefig(tmp, dpi=100)
+    with atomic_path(outdir / "returns.png") as tmp:
+        fig.savefig(tmp, dpi=100)
     plt.close(fig)
-    os.replace(tmp, outdir / "returns.png")
-    tmp = outdir / ".summary.md.tmp"
-    tmp.write_text("\n".join(lines) + "\n")
-    os.replace(tmp, outdir / "summary.md")
+    with atomic_path(outdir / "summary.md") as tmp:
+        tmp.write_text("\n".join(lines) + "\n")
     return outdir / "summary.md"
 
 
@@ -224,9 +208,8 @@ def write_report(
         )
         for r in s.itertuples()
     ]
-    tmp = outdir / ".summary.csv.tmp"
-    s.to_csv(tmp, index=False)
-    os.replace(tmp, outdir / "summary.csv")
+    with atomic_path(outdir / "summary.csv") as tmp:
+        s.to_csv(tmp, index=False)
     lines = [
         "# uavbs report",
         "",
@@ -259,7 +242,6 @@ def write_report(
     lines += [f"| {a} | {b} | {c} |" for a, b, c in claims(m, s, ref_tables)]
     lines += ["", *references.table_lines(ref_tables, reference_episodes)]
     text = "\n".join(lines) + "\n"
-    tmp = outdir / ".summary.md.tmp"
-    tmp.write_text(text)
-    os.replace(tmp, outdir / "summary.md")
+    with atomic_path(outdir / "summary.md") as tmp:
+        tmp.write_text(text)
     return outdir / "summary.md"
