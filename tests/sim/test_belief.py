@@ -44,7 +44,7 @@ def test_update_is_the_product_of_gaussian_likelihoods_and_the_geofence_masks():
     ys = [-1.2, -1.0, -0.7]
     brute = np.zeros(f.cells.shape[1])
     for uav, y in zip(path, ys, strict=True):
-        f.update(slice(None), uav, np.array([y]))
+        f.update(slice(None), uav, np.array([y]), np.zeros((1, 2), np.int8))
         own = uav[0, :2] - start[0, :2]
         for c in range(f.cells.shape[1]):
             r = np.hypot(*(f.cells[:, c] - own))
@@ -60,7 +60,7 @@ def test_update_is_the_product_of_gaussian_likelihoods_and_the_geofence_masks():
     np.testing.assert_allclose(f.summary(path[-1])[0], want, atol=1e-4)
     # stopped at the +x wall 1000 m east of where it began: the cluster is not farther east,
     # nor more than the square's width (4000 m) west of the wall
-    f.update(slice(None), np.array([[2000.0, 200.0, 150.0]]), np.array([-1.0]))
+    f.update(slice(None), np.array([[2000.0, 200.0, 150.0]]), np.array([-1.0]), np.array([[1, 0]]))
     alive = f.log_post[0] > -1e29
     assert alive.any()
     assert f.cells[0, alive].max() <= 3000.0 and f.cells[0, alive].min() >= 3000.0 - 4000.0
@@ -165,3 +165,23 @@ def test_the_profile_is_computed_once_for_fields_that_do_not_change_the_rss(monk
     assert len(calls) == 1
     belief.profile_for(base.model_copy(update={"radio": "suburban"}), 6000.0)
     assert len(calls) == 2  # the radio does change it
+
+
+def test_the_filter_learns_of_a_wall_only_when_it_stops_a_move():
+    # a start exactly on the boundary ruled out 75% of the cells at t = 0, as if the UAV knew
+    # its position; a start 10 m inside ruled out none
+    def belief_after(start, actions):
+        env = UAVBSVectorEnv(1, observe_belief=True, start=start, user_speed=0.0)
+        obs, _ = env.reset(seed=3)
+        for a in actions:
+            obs, *_ = env.step(np.array([a]))
+        return obs[0, -3:], env
+
+    on_wall, _ = belief_after((-2000.0, -2000.0, 100.0), [])
+    inside, _ = belief_after((-1990.0, -1990.0, 100.0), [])
+    np.testing.assert_allclose(on_wall, inside, atol=0.05)  # the same knowledge at t = 0
+    west = [-1.0 + 2 * 1.0, 2 * 0.5 - 1, 0.0]  # full speed, azimuth π (due west), level
+    _, env = belief_after((-1990.0, 0.0, 100.0), [west])
+    assert env.state.wall[0].tolist() == [-1, 0]  # the move was stopped at the west wall
+    alive = env.belief.log_post[0] > -1e29
+    assert (env.belief.cells[0, alive] >= -10.0 - 1e-3).all()  # no cluster west of the wall

@@ -1,5 +1,8 @@
 """`uavbs evaluate`: a checkpoint's policy and the references on the same draws."""
 
+import math
+import warnings
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -8,7 +11,7 @@ from uavbs.config import ConfigError, TrialConfig
 from uavbs.learn.trpo import TRPOLearner
 from uavbs.sim.policies import REFERENCES
 from uavbs.system.checkpoint import CheckpointError, save_checkpoint
-from uavbs.tools.evaluate import evaluate, find_checkpoints
+from uavbs.tools.evaluate import evaluate, evaluate_checkpoint, find_checkpoints
 
 CFG = TrialConfig.model_validate(
     {"env": {"max_steps": 40}, "trpo": {"hidden_sizes": [16], "batch_size": 800}}
@@ -132,3 +135,28 @@ def test_placements_summarise_each_and_all_with_the_worst_quadrant(tmp_path):
     from uavbs.tools.evaluate import summary_table
 
     assert "worst quadrant" in summary_table(summary)
+
+
+def test_a_policy_evaluated_with_another_belief_profile_than_it_trained_with_is_warned(tmp_path):
+    from uavbs.sim.belief import profile_for
+
+    cfg = TrialConfig.model_validate(
+        {"env": {"max_steps": 20, "observe_belief": True}, "trpo": {"hidden_sizes": [8]}}
+    )
+    learner = TRPOLearner(13, 3, cfg.trpo, seed=0)
+    path = tmp_path / "exp" / "tune" / "t000_seed=0" / "checkpoint_000000"
+    state = {
+        "iteration": 1,
+        "env_steps": 0,
+        "learner": learner.state_dict(),
+        "workers": [],
+        "config": cfg.model_dump_json(),
+    }
+    real = profile_for(cfg.env, math.hypot(8000.0, 8000.0)).digest()
+    save_checkpoint(path, 1, state | {"belief_profile": real})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the same profile: no warning
+        evaluate_checkpoint(path / "checkpoint_000001.pt", 1, 0, None)
+    save_checkpoint(path, 2, state | {"iteration": 2, "belief_profile": "0123456789abcdef"})
+    with pytest.warns(UserWarning, match="trained with belief profile 0123456789abcdef"):
+        evaluate_checkpoint(path / "checkpoint_000002.pt", 1, 0, None)

@@ -13,6 +13,7 @@ cell c (r_c: the UAV's distance to the cell), the slots taken as independent.
 
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -45,6 +46,13 @@ class RssProfile(NamedTuple):
     heights: np.ndarray  # [H] m
     mean: np.ndarray  # [H, R]
     std: np.ndarray  # [H, R]
+
+    def digest(self) -> str:
+        """A short hash of the tabulated numbers: which profile a policy was trained with."""
+        h = hashlib.sha256()
+        for a in self:
+            h.update(np.ascontiguousarray(a, np.float32).tobytes())
+        return h.hexdigest()[:16]
 
     def at_heights(self, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """μ and s rows [B, R] at heights h [B]: linear in h between the tabulated heights."""
@@ -182,10 +190,14 @@ class BeliefFilter:
         self.log_post[ids] = 0.0
         self.start[ids] = uav[:, :2]
 
-    def update(self, ids: np.ndarray | slice, uav: np.ndarray, y: np.ndarray) -> None:
-        """Add one slot: UAV at uav [n, 3], mean normalised RSS y [n]. The absolute position
-        serves only as the geofence's signal: a UAV stopped at a wall knows the cluster is not
-        beyond it, nor farther than the square's width behind it."""
+    def update(
+        self, ids: np.ndarray | slice, uav: np.ndarray, y: np.ndarray, wall: np.ndarray
+    ) -> None:
+        """Add one slot: UAV at uav [n, 3], mean normalised RSS y [n], and `wall` [n, 2]: +1 / −1
+        where the geofence stopped the slot's move at the high / low side of x or y (an event the
+        UAV feels, `EnvState.wall`). Of the position the filter uses the displacement since the
+        start (odometry) and the altitude; a UAV stopped at a wall knows the cluster is not beyond
+        it, nor farther than the square's width behind it."""
         own = (uav[:, :2] - self.start[ids]).astype(np.float32)  # odometry
         n, steps = len(own), own * np.float32(1 / PROFILE_STEP_M)
         dx, dy = self._axis - steps[:, :1], self._axis - steps[:, 1:2]  # [n, G] in radius steps
@@ -198,10 +210,9 @@ class BeliefFilter:
         ir += self._rows[:n]
         lp = self.log_post[ids] + table.ravel().take(ir)
         lp -= lp.max(1, keepdims=True)
-        half = self.cfg.area_half_width
-        high, low = uav[:, :2] >= half, uav[:, :2] <= -half
+        high, low = wall > 0, wall < 0
         if high.any() or low.any():
-            span = 2 * half
+            span = 2 * self.cfg.area_half_width
             beyond = np.zeros(lp.shape, bool)
             for axis in (0, 1):
                 c, o = self.cells[axis], own[:, axis : axis + 1]

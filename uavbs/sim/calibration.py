@@ -26,8 +26,10 @@ def campaign_center(cfg: EnvConfig) -> tuple[float, float]:
 
 
 def measurement_points(cfg: EnvConfig, n: int, rng: np.random.Generator) -> np.ndarray:
-    """[n, 3] points of the search volume, uniform in distance to the cluster centre (so every
-    radius has as many samples as every other), in direction and in height."""
+    """[n, 3] points of the search volume: a distance to the cluster centre uniform in
+    [0, r_max], a direction uniform, kept where it falls inside the square (so radii the square
+    clips, beyond the nearest corner's, have fewer samples than short ones), and a height uniform
+    in the band."""
     center, half = np.asarray(campaign_center(cfg)), cfg.area_half_width
     r_max = float(np.hypot(*(np.abs(center) + half)))
     points = np.empty((0, 2))

@@ -75,6 +75,9 @@ class EnvState:
         np.ndarray
     )  # [B, K] bool: the user is in the cluster disk (then its walk is reflected at the rim)
     center: np.ndarray  # [B, 2] the episode's cluster centre (m)
+    wall: (
+        np.ndarray
+    )  # [B, 2] int8: the last move was stopped by the geofence at x, y's +1 or −1 side
 
 
 class Flight(NamedTuple):
@@ -86,6 +89,7 @@ class Flight(NamedTuple):
     speed_violation: np.ndarray  # |a_0| − 1 where positive
     angle_violation: np.ndarray  # the same, summed over the two angles
     boundary_violation: np.ndarray  # the clip into the area and the band, in units of v_max·Δt
+    wall: np.ndarray  # [2, B] int8: +1 / −1 where the clip stopped x or y at the high / low side
 
 
 class UserOffsets(NamedTuple):
@@ -179,6 +183,7 @@ class UAVBSVectorEnv(VectorEnv):
             np.zeros((num_envs, 3)),
             np.zeros((num_envs, k), bool),
             np.zeros((num_envs, 2)),
+            np.zeros((num_envs, 2), np.int8),
         )
         self._r_both = np.empty((2, num_envs, k), np.float32)  # r of agent and heuristic links
         self._h_both = np.empty((2, num_envs, 1), np.float32)  # their heights
@@ -296,11 +301,12 @@ class UAVBSVectorEnv(VectorEnv):
         channel = ChannelDraws(los_elevation_threshold(self.radio, u[:, 2]), z, *up, *down)
         links = evaluate_links(self.radio, start[:, 2:3], r, channel)
         s.t[ids] = 0
+        s.wall[ids] = 0  # a start touches no wall, wherever it is
         s.rss_hist[ids] = ((links.snr_db - OBS_OFFSET_DB) / OBS_SCALE_DB)[:, None, :]
         s.last_action[ids] = 0.0
         if self.belief is not None:
             self.belief.reset(ids, start)
-            self.belief.update(ids, start, s.rss_hist[ids, -1].mean(1))
+            self.belief.update(ids, start, s.rss_hist[ids, -1].mean(1), s.wall[ids])
 
     def _draw_centers(self, u: np.ndarray) -> np.ndarray:
         """[n, 2] centres from each env's `u` ([n, 2] random, [n, 1] a list, [n, 0] fixed)."""
@@ -333,7 +339,8 @@ class UAVBSVectorEnv(VectorEnv):
         reward = self._reward(flight, links)
         self._record(flight, links)
         if self.belief is not None:
-            self.belief.update(slice(None), self.state.uav, self.state.rss_hist[:, -1].mean(1))
+            s = self.state
+            self.belief.update(slice(None), s.uav, s.rss_hist[:, -1].mean(1), s.wall)
         info = self._telemetry(flight, uav_offset, links, reward)
         info["shaping"] = self._shaping(before, info["distance"]) if shaped else self._no_shaping
         if shaped:
@@ -371,7 +378,10 @@ class UAVBSVectorEnv(VectorEnv):
         boundary_violation = np.add(outside_m[0], outside_m[1])
         boundary_violation += outside_m[2]
         boundary_violation *= 1.0 / (cfg.v_max * cfg.dt)
-        return Flight(uav, executed, speed, speed_violation, angle_violation, boundary_violation)
+        wall = np.sign(target[:2] - uav[:2]).astype(np.int8)  # geofence contact, as an event
+        return Flight(
+            uav, executed, speed, speed_violation, angle_violation, boundary_violation, wall
+        )
 
     def _affine(self, commanded: np.ndarray) -> tuple[np.ndarray, ...]:
         """spec §3: clip into [-1, 1], penalise the overshoot, speed and angles by affine maps.
@@ -508,6 +518,7 @@ class UAVBSVectorEnv(VectorEnv):
         """The state's clock, last action and RSS history."""
         s = self.state
         s.uav = flight.uav.T
+        s.wall = flight.wall.T
         s.t += 1
         s.last_action = flight.executed.T
         if self.cfg.history > 1:

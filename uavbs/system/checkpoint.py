@@ -90,6 +90,7 @@ def save_policy(path: str | os.PathLike, state: dict[str, Any]) -> None:
     """A trained policy alone (what `uavbs export` keeps): a full checkpoint's iteration, env
     steps, trial config and policy weights, written atomically (~0.5 MB for the paper's nets)."""
     policy = {k: state[k] for k in POLICY_KEYS[:-1]} | {"policy": state["learner"]["policy"]}
+    policy["belief_profile"] = state.get("belief_profile", "")
     with atomic_path(path) as tmp:
         torch.save(policy, tmp)
 
@@ -101,4 +102,5 @@ def load_policy(path: str | os.PathLike) -> dict[str, Any]:
     if isinstance(state, dict) and set(POLICY_KEYS) <= set(state):
         return state
     state = _check(p, state)
-    return {k: state[k] for k in POLICY_KEYS[:-1]} | {"policy": state["learner"]["policy"]}
+    policy = {k: state[k] for k in POLICY_KEYS[:-1]} | {"policy": state["learner"]["policy"]}
+    return policy | {"belief_profile": state.get("belief_profile", "")}

@@ -65,6 +65,11 @@ class RolloutWorker:
     def dims(self) -> tuple[int, int, int]:
         return self.sampler.obs_dim, self.sampler.act_dim, self.sampler.policy_dim
 
+    def belief_profile(self) -> str:
+        """The digest of the belief filter's RSS profile this worker's envs use ('' without one)."""
+        belief = getattr(self.sampler.env, "belief", None)
+        return belief.profile.digest() if belief is not None else ""
+
     def pid(self) -> int:
         return os.getpid()
 
@@ -311,8 +316,14 @@ class RayTrial:
             "learner": ray.get(self.learner.state_dict.remote()),
             "workers": ray.get([s.actor.state_dict.remote() for s in self.slots]),
             "config": self.cfg.model_dump_json(),
+            "belief_profile": self._belief_profile(),
         }
         return save_checkpoint(directory, self.iteration, state)
+
+    def _belief_profile(self) -> str:
+        if not hasattr(self, "_profile_digest"):  # asked once: every worker's world is the same
+            self._profile_digest = ray.get(self.slots[0].actor.belief_profile.remote())
+        return self._profile_digest
 
     def _restore(self, path: str) -> None:
         state = load_checkpoint(path, expect_workers=len(self.slots))

@@ -13,6 +13,7 @@ the first slot within it) and `trajectories.png` (the paths, one panel per polic
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -135,6 +136,13 @@ def evaluate_checkpoint(
         else cfg.env
     )
     env = UAVBSVectorEnv(episodes, config=env_cfg)
+    trained_with, now = state.get("belief_profile", ""), env.belief and env.belief.profile.digest()
+    if trained_with and now and trained_with != now:
+        warnings.warn(
+            f"{path}: trained with belief profile {trained_with}, evaluated with {now} (the "
+            "calibration campaign or the radio model changed since, or --set changed the world)",
+            stacklevel=2,
+        )
     obs_dim, act_dim, policy_dim = env_dims(env)
     policy = GaussianPolicy(obs_dim, act_dim, cfg.trpo, policy_dim)
     try:
