@@ -99,6 +99,12 @@ class EnvConfig(_Frozen):
         ge=10_000,
         description="env-steps (slots) the calibration campaign flies (belief_profile: calibrated)",
     )
+    critic_center: bool = Field(
+        False,
+        description="append the episode's cluster centre, normalised, for the value net only (a "
+        "privileged critic for a cluster anywhere: cluster_center random or a list); after "
+        "critic_position's",
+    )
     critic_position: bool = Field(
         False,
         description="append the UAV's normalised (x, y, h) for the value net only (a privileged critic in "
@@ -179,6 +185,7 @@ OBSERVER_FIELDS = (
     "history",
     "observe_position",
     "critic_position",
+    "critic_center",
     "observe_belief",
     "belief_profile",
     "belief_calibration_steps",

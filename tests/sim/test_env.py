@@ -395,3 +395,12 @@ def test_the_rss_rule_reads_the_newest_rss_whatever_else_the_observation_holds()
     for extra in ({"history": 4}, {"observe_position": True}, {"critic_position": True}):
         got = summarise(evaluate_reference(name, EnvConfig(**extra), 4, 3).to_pandas())
         assert got["final_distance"] == pytest.approx(base["final_distance"]), extra
+
+
+def test_a_critic_that_sees_the_cluster_centre_gets_it_last_and_the_policy_does_not():
+    from uavbs.sim.env import policy_observation_size
+
+    env = UAVBSVectorEnv(3, cluster_center="random", critic_position=True, critic_center=True)
+    obs, _ = env.reset(seed=2)
+    assert obs.shape == (3, 10 + 3 + 2) and policy_observation_size(env.cfg) == 10
+    np.testing.assert_allclose(obs[:, -2:], env.state.center / 2000.0, rtol=1e-6)

@@ -128,8 +128,9 @@ def policy_observation_size(cfg: EnvConfig) -> int:
 
 
 def observation_size(cfg: EnvConfig) -> int:
-    """The policy's part and, with `critic_position`, the position for the critic only (last)."""
-    return policy_observation_size(cfg) + (3 if cfg.critic_position else 0)
+    """The policy's part, then for the critic only the position (`critic_position`) and the
+    cluster centre (`critic_center`)."""
+    return policy_observation_size(cfg) + 3 * cfg.critic_position + 2 * cfg.critic_center
 
 
 class UAVBSVectorEnv(VectorEnv):
@@ -585,6 +586,8 @@ class UAVBSVectorEnv(VectorEnv):
             parts.append(self.belief.summary(s.uav))
         if cfg.observe_position or cfg.critic_position:
             parts.append(2.0 * (s.uav - self._lo) / (self._hi - self._lo) - 1.0)
+        if cfg.critic_center:
+            parts.append(s.center / cfg.area_half_width)
         if len(parts) == 1:
             return parts[0].copy()
         return np.concatenate(parts, axis=1).astype(np.float32)
