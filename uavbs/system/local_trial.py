@@ -76,6 +76,7 @@ class LocalTrainer:
         self.learner = TRPOLearner(s0.obs_dim, s0.act_dim, cfg.trpo, cfg.seed, s0.policy_dim)
         self.steps = split_batch(cfg.trpo.batch_size, n, e)
         self.iteration = 0
+        self.env_steps = 0
         self.guard = NonFiniteGuard(cfg.trpo.max_nonfinite_updates)
         for s in self.samplers:
             s.set_weights(self.learner.policy_state(), self.learner.version)
@@ -92,7 +93,8 @@ class LocalTrainer:
                 s.set_weights(state, self.learner.version)
         t3 = time.perf_counter()
         self.iteration += 1
-        env_steps = sum(s.env_steps for s in self.samplers)
+        self.env_steps += sum(self.steps) * self.cfg.rollout.num_envs_per_worker  # as RayTrial
+        env_steps = self.env_steps
         times = {"sample": t1 - t0, "update": t2 - t1, "broadcast": t3 - t2, "iteration": t3 - t0}
         row = iteration_row(self.iteration, schema.batch_means(batches), stats, env_steps, times)
         self.guard.observe(row)

@@ -281,8 +281,7 @@ def run_episodes(
     while alive.any():
         obs, reward, term, trunc, info = env.step(act(obs))
         obs = np.asarray(obs, np.float32).reshape(episodes, -1)
-        if "shaping" in info:  # the env's own reward, not the shaped one the agent learns from
-            reward = np.asarray(reward) - info["shaping"]
+        reward = schema.env_reward(np.asarray(reward), info.get("shaping"))  # not the shaped one
         returns += reward * alive
         idx = np.flatnonzero(alive)
         rows[schema.EVAL_EPISODE].append(idx)

@@ -153,14 +153,22 @@ def _mean(values: np.ndarray) -> float:
     return float(np.mean(present)) if present.size else float("nan")
 
 
+def env_reward(reward: np.ndarray, shaping: np.ndarray | None) -> np.ndarray:
+    """The env's own reward (r1 / r2): the reward learned from, less the shaping term where the
+    env reports one (a finite `shaping`; a generic env's is missing or NaN)."""
+    if shaping is None:
+        return reward
+    shaping = np.asarray(shaping)
+    return reward - np.where(np.isfinite(shaping), shaping, 0.0).astype(shaping.dtype)
+
+
 def batch_means(batches: list[pa.RecordBatch]) -> dict[str, float]:
     """spec §4 means over the batch (of the steps that report each quantity), the reward mean and
     the finished episodes' mean return."""
     table = pa.Table.from_batches(batches)
-    reward = table.column(REWARD).to_numpy()
-    shaping = table.column("shaping").to_numpy(zero_copy_only=False)
-    if np.isfinite(shaping).all() and shaping.any():  # the env's own reward, without the shaping
-        reward = reward - shaping
+    reward = env_reward(
+        table.column(REWARD).to_numpy(), table.column("shaping").to_numpy(zero_copy_only=False)
+    )
     out: dict[str, float] = {"reward": float(np.mean(reward))}
     for name in TELEMETRY:
         values = table.column(name).to_numpy(zero_copy_only=False)
