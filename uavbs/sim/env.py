@@ -23,6 +23,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from uavbs.config import EnvConfig, env_config
+from uavbs.sim.actions import MAPS
 from uavbs.sim.belief import BeliefFilter
 from uavbs.sim.fading import fading_db
 from uavbs.sim.radio import (
@@ -157,15 +158,8 @@ class UAVBSVectorEnv(VectorEnv):
         self._lo = np.array([-cfg.area_half_width, -cfg.area_half_width, cfg.h_min])
         self._hi = np.array([cfg.area_half_width, cfg.area_half_width, cfg.h_max])
         self._lo_col, self._hi_col = self._lo[:, None], self._hi[:, None]  # for [3, B] arrays
-        self._map_action = {
-            "affine": self._affine,
-            "cartesian": self._cartesian,
-            "altitude": self._altitude,
-        }[cfg.action_map]  # the action map, chosen once
+        self._map_action = MAPS[cfg.action_map]  # the action map, chosen once
         self._centers = np.array(cfg.cluster_centers(), dtype=float).reshape(-1, 2)
-        self._angle_scale = np.array(
-            [[math.pi], [math.pi / 2]]
-        )  # action → (azimuth, polar) − offset
         self.policy_observation_size = policy_observation_size(cfg)
         self.single_observation_space = gym.spaces.Box(
             -np.inf, np.inf, (observation_size(cfg),), np.float32
@@ -372,7 +366,9 @@ class UAVBSVectorEnv(VectorEnv):
         commanded = np.ascontiguousarray(action.T)
         if cfg.squash == "tanh":
             commanded = np.tanh(commanded)
-        executed, speed, speed_violation, angle_violation, target = self._map_action(commanded)
+        executed, speed, speed_violation, angle_violation, target = self._map_action(
+            commanded, cfg, self.state.uav[:, 2]
+        )
         target += self.state.uav.T  # the next position before the clip into the area
         uav = np.minimum(np.maximum(target, self._lo_col), self._hi_col)
         outside_m = np.abs(target - uav)
@@ -383,53 +379,6 @@ class UAVBSVectorEnv(VectorEnv):
         return Flight(
             uav, executed, speed, speed_violation, angle_violation, boundary_violation, wall
         )
-
-    def _affine(self, commanded: np.ndarray) -> tuple[np.ndarray, ...]:
-        """spec §3: clip into [-1, 1], penalise the overshoot, speed and angles by affine maps.
-        Returns (executed action, speed, speed and angle violations, displacement), [3, B] or [B]."""
-        cfg = self.cfg
-        executed = np.minimum(np.maximum(commanded, -1.0), 1.0)
-        overshoot = np.abs(commanded - executed)
-        speed = executed[0] * (0.5 * (cfg.v_max - cfg.v_min)) + (
-            cfg.v_min + 0.5 * (cfg.v_max - cfg.v_min)
-        )
-        angles = (
-            executed[1:] * self._angle_scale + self._angle_scale
-        )  # azimuth [0, 2π], polar [0, π]
-        sin, cos = np.sin(angles), np.cos(angles)
-        displacement = np.empty((3, self.num_envs))
-        np.multiply(sin[1], cos[0], out=displacement[0])
-        np.multiply(sin[1], sin[0], out=displacement[1])
-        displacement[2] = cos[1]
-        displacement *= speed * cfg.dt
-        return executed, speed, overshoot[0], overshoot[1] + overshoot[2], displacement
-
-    def _cartesian(self, commanded: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Velocity v_max·a in the unit ball (0 hovers); |a| > 1 flies at v_max along a and is
-        penalised by |a| − 1 (the speed violation; there are no angles to violate)."""
-        cfg = self.cfg
-        norm = np.sqrt(np.einsum("ij,ij->j", commanded, commanded))
-        executed = commanded / np.maximum(norm, 1.0)
-        speed = np.minimum(norm, 1.0) * cfg.v_max
-        displacement = executed * (cfg.v_max * cfg.dt)
-        return executed, speed, np.maximum(norm - 1.0, 0.0), np.zeros_like(norm), displacement
-
-    def _altitude(self, commanded: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Horizontal velocity v_max·(a_x, a_y) in the unit disk (outside: v_max along it, penalised
-        by |a_xy| − 1); a_z, clipped into [-1, 1] (overshoot penalised as the angles' would be),
-        is the target altitude in [h_min, h_max], approached as far as the speed v_max allows."""
-        cfg = self.cfg
-        norm = np.hypot(commanded[0], commanded[1])
-        z = np.minimum(np.maximum(commanded[2], -1.0), 1.0)
-        executed = np.vstack([commanded[:2] / np.maximum(norm, 1.0), z[None]])
-        step = cfg.v_max * cfg.dt
-        displacement = executed * step
-        room = np.sqrt(np.maximum(step * step - displacement[0] ** 2 - displacement[1] ** 2, 0.0))
-        target = cfg.h_min + (z + 1.0) * (0.5 * (cfg.h_max - cfg.h_min))
-        displacement[2] = np.clip(target - self.state.uav[:, 2], -room, room)
-        speed = np.sqrt(np.einsum("ij,ij->j", displacement, displacement)) / cfg.dt
-        overshoot = np.abs(commanded[2] - z)
-        return executed, speed, np.maximum(norm - 1.0, 0.0), overshoot, displacement
 
     def _move_users(self, draws: StepDraws) -> UserOffsets:
         """Each user takes its random step; one that leaves the disk is mirrored at the rim, r → 2R − r."""

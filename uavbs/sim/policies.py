@@ -13,12 +13,12 @@ needs it (`reset(num_envs)` at the start of the episodes):
 
 from __future__ import annotations
 
-import math
 from typing import Protocol
 
 import numpy as np
 
 from uavbs.config import EnvConfig
+from uavbs.sim.actions import velocity_to_action
 from uavbs.sim.belief import BeliefFilter
 from uavbs.sim.env import UAVBSVectorEnv
 from uavbs.sim.reference import heuristic_height
@@ -37,45 +37,6 @@ def mean_newest_rss(obs: np.ndarray, cfg: EnvConfig) -> np.ndarray:
     history (before any extras)."""
     k = cfg.num_users
     return obs[:, (cfg.history - 1) * k : cfg.history * k].mean(axis=1)
-
-
-def velocity_to_action(
-    velocity: np.ndarray, cfg: EnvConfig, h: np.ndarray | None = None
-) -> np.ndarray:
-    """The action that executes `velocity` [B, 3] (m/s), its speed clipped into [v_min, v_max],
-    in the env's parameterisation: `action_map` affine (spec §3: speed, azimuth φ = atan2(v_y, v_x),
-    polar θ = acos(v_z / |v|)), cartesian (v / v_max) or altitude (v_xy / v_max and the altitude
-    h + v_z·Δt in the band, which needs the UAV's altitudes `h` [B]), then atanh of it under
-    `squash: tanh`."""
-    if cfg.action_map == "affine":
-        action = _affine_action(velocity, cfg)
-    else:
-        speed = np.linalg.norm(velocity, axis=1, keepdims=True)
-        action = velocity * (np.minimum(speed, cfg.v_max) / np.maximum(speed, 1e-12) / cfg.v_max)
-    if cfg.action_map == "altitude":
-        if h is None:
-            raise ValueError("velocity_to_action: action_map 'altitude' needs the altitudes h")
-        step = action[:, 2] * cfg.v_max * cfg.dt  # the vertical move within the speed limit
-        target = np.clip(h + step, cfg.h_min, cfg.h_max)
-        action[:, 2] = 2 * (target - cfg.h_min) / (cfg.h_max - cfg.h_min) - 1
-    if cfg.squash == "tanh":
-        action = np.arctanh(np.clip(action, -1 + 1e-7, 1 - 1e-7))
-    return action
-
-
-def _affine_action(velocity: np.ndarray, cfg: EnvConfig) -> np.ndarray:
-    speed = np.linalg.norm(velocity, axis=1)
-    clipped = np.clip(speed, cfg.v_min, cfg.v_max)
-    azimuth = np.mod(np.arctan2(velocity[:, 1], velocity[:, 0]), 2 * math.pi)
-    polar = np.arccos(np.clip(velocity[:, 2] / np.maximum(speed, 1e-12), -1.0, 1.0))
-    return np.stack(
-        [
-            2 * (clipped - cfg.v_min) / (cfg.v_max - cfg.v_min) - 1,
-            azimuth / math.pi - 1,
-            2 * polar / math.pi - 1,
-        ],
-        axis=1,
-    )
 
 
 class HoverPolicy:

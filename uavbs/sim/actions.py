@@ -1,0 +1,110 @@
+"""Action parameterisations (spec §3): each map from the policy's action to the UAV's move, and
+`velocity_to_action`, their inverse (what the reference policies fly with).
+
+A map takes the commanded actions [3, B] (after `squash`), the env config and the UAV's
+altitudes h [B], and returns `Move`: (executed action, speed, speed violation, angle violation,
+displacement), [3, B] or [B]; numpy broadcasts faster over rows than over the columns of [B, 3].
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from uavbs.config import EnvConfig
+
+Move = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+ANGLE_SCALE = np.array([[math.pi], [math.pi / 2]])  # action → (azimuth, polar) − offset
+
+
+def affine(commanded: np.ndarray, cfg: EnvConfig, h: np.ndarray) -> Move:
+    """spec §3: clip into [-1, 1], penalise the overshoot, speed and angles by affine maps.
+    Returns (executed action, speed, speed and angle violations, displacement), [3, B] or [B]."""
+    executed = np.minimum(np.maximum(commanded, -1.0), 1.0)
+    overshoot = np.abs(commanded - executed)
+    speed = executed[0] * (0.5 * (cfg.v_max - cfg.v_min)) + (
+        cfg.v_min + 0.5 * (cfg.v_max - cfg.v_min)
+    )
+    angles = executed[1:] * ANGLE_SCALE + ANGLE_SCALE  # azimuth [0, 2π], polar [0, π]
+    sin, cos = np.sin(angles), np.cos(angles)
+    displacement = np.empty((3, commanded.shape[1]))
+    np.multiply(sin[1], cos[0], out=displacement[0])
+    np.multiply(sin[1], sin[0], out=displacement[1])
+    displacement[2] = cos[1]
+    displacement *= speed * cfg.dt
+    return executed, speed, overshoot[0], overshoot[1] + overshoot[2], displacement
+
+
+def cartesian(commanded: np.ndarray, cfg: EnvConfig, h: np.ndarray) -> Move:
+    """Velocity v_max·a in the unit ball (0 hovers); |a| > 1 flies at v_max along a and is
+    penalised by |a| − 1 (the speed violation; there are no angles to violate)."""
+    norm = np.sqrt(np.einsum("ij,ij->j", commanded, commanded))
+    executed = commanded / np.maximum(norm, 1.0)
+    speed = np.minimum(norm, 1.0) * cfg.v_max
+    displacement = executed * (cfg.v_max * cfg.dt)
+    return executed, speed, np.maximum(norm - 1.0, 0.0), np.zeros_like(norm), displacement
+
+
+def altitude(commanded: np.ndarray, cfg: EnvConfig, h: np.ndarray) -> Move:
+    """Horizontal velocity v_max·(a_x, a_y) in the unit disk (outside: v_max along it, penalised
+    by |a_xy| − 1); a_z, clipped into [-1, 1] (overshoot penalised as the angles' would be),
+    is the target altitude in [h_min, h_max], approached as far as the speed v_max allows."""
+    norm = np.hypot(commanded[0], commanded[1])
+    z = np.minimum(np.maximum(commanded[2], -1.0), 1.0)
+    executed = np.vstack([commanded[:2] / np.maximum(norm, 1.0), z[None]])
+    step = cfg.v_max * cfg.dt
+    displacement = executed * step
+    room = np.sqrt(np.maximum(step * step - displacement[0] ** 2 - displacement[1] ** 2, 0.0))
+    target = cfg.h_min + (z + 1.0) * (0.5 * (cfg.h_max - cfg.h_min))
+    displacement[2] = np.clip(target - h, -room, room)
+    speed = np.sqrt(np.einsum("ij,ij->j", displacement, displacement)) / cfg.dt
+    overshoot = np.abs(commanded[2] - z)
+    return executed, speed, np.maximum(norm - 1.0, 0.0), overshoot, displacement
+
+
+MAPS: dict[str, Callable[[np.ndarray, EnvConfig, np.ndarray], Move]] = {
+    "affine": affine,
+    "cartesian": cartesian,
+    "altitude": altitude,
+}
+
+
+def velocity_to_action(
+    velocity: np.ndarray, cfg: EnvConfig, h: np.ndarray | None = None
+) -> np.ndarray:
+    """The action that executes `velocity` [B, 3] (m/s), its speed clipped into [v_min, v_max],
+    in the env's parameterisation: `action_map` affine (spec §3: speed, azimuth φ = atan2(v_y, v_x),
+    polar θ = acos(v_z / |v|)), cartesian (v / v_max) or altitude (v_xy / v_max and the altitude
+    h + v_z·Δt in the band, which needs the UAV's altitudes `h` [B]), then atanh of it under
+    `squash: tanh`."""
+    if cfg.action_map == "affine":
+        action = _affine_action(velocity, cfg)
+    else:
+        speed = np.linalg.norm(velocity, axis=1, keepdims=True)
+        action = velocity * (np.minimum(speed, cfg.v_max) / np.maximum(speed, 1e-12) / cfg.v_max)
+    if cfg.action_map == "altitude":
+        if h is None:
+            raise ValueError("velocity_to_action: action_map 'altitude' needs the altitudes h")
+        step = action[:, 2] * cfg.v_max * cfg.dt  # the vertical move within the speed limit
+        target = np.clip(h + step, cfg.h_min, cfg.h_max)
+        action[:, 2] = 2 * (target - cfg.h_min) / (cfg.h_max - cfg.h_min) - 1
+    if cfg.squash == "tanh":
+        action = np.arctanh(np.clip(action, -1 + 1e-7, 1 - 1e-7))
+    return action
+
+
+def _affine_action(velocity: np.ndarray, cfg: EnvConfig) -> np.ndarray:
+    speed = np.linalg.norm(velocity, axis=1)
+    clipped = np.clip(speed, cfg.v_min, cfg.v_max)
+    azimuth = np.mod(np.arctan2(velocity[:, 1], velocity[:, 0]), 2 * math.pi)
+    polar = np.arccos(np.clip(velocity[:, 2] / np.maximum(speed, 1e-12), -1.0, 1.0))
+    return np.stack(
+        [
+            2 * (clipped - cfg.v_min) / (cfg.v_max - cfg.v_min) - 1,
+            azimuth / math.pi - 1,
+            2 * polar / math.pi - 1,
+        ],
+        axis=1,
+    )
