@@ -198,6 +198,7 @@ OBSERVER_FIELDS = (
 # World fields that do not change the RSS a UAV hovering at a point measures: a belief filter's
 # profile (and its calibration campaign) is the same whatever their values
 PROFILE_FREE_FIELDS = (
+    "cluster_center",  # a profile is RSS against the distance to the cluster, wherever it is
     "start",
     "max_steps",
     "v_min",

@@ -21,8 +21,10 @@ HOVER = 10  # slots at each measurement point
 
 
 def campaign_center(cfg: EnvConfig) -> tuple[float, float]:
-    """Where the campaign's cluster is: the world's own if fixed, else the square's middle."""
-    return cfg.fixed_center or (0.0, 0.0)
+    """Where the campaign's cluster is, whatever the world's: the default centre, so that one
+    profile serves every placement (it measures RSS against the distance to the cluster; from
+    there the square holds distances up to ~5 km)."""
+    return EnvConfig.model_fields["cluster_center"].default
 
 
 def measurement_points(cfg: EnvConfig, n: int, rng: np.random.Generator) -> np.ndarray:
