@@ -160,6 +160,8 @@ def test_the_profile_is_computed_once_for_fields_that_do_not_change_the_rss(monk
         {"max_steps": 100},
         {"reward": "r2"},
         {"belief_cell": 50.0},
+        {"cluster_center": "random"},  # one profile for every placement
+        {"cluster_center": (-900.0, 300.0)},
     ):
         belief.profile_for(base.model_copy(update=change), 6000.0)
     assert len(calls) == 1
