@@ -47,25 +47,15 @@ from uavbs.system.results import (
     write_atomic,
     write_trials,
 )
+from uavbs.system.schema import TELEMETRY
 
 POLICIES = "policies"
-# The float metric columns kept: what the report, its claims and figures, and a reader of the
-# learning diagnostics use. The non-float columns (ids, grid keys, counts, flags) are all kept.
+# The float metric columns kept: every batch mean of the env's telemetry but the cluster centre (the
+# report, its claims and figures read them) and the learning diagnostics a reader looks at first.
+# The non-float columns (ids, grid keys, counts, flags) are all kept.
 KEPT_FLOATS = (
     "reward",
-    "shaping",
-    "x",
-    "y",
-    "h",
-    "speed",
-    "distance",
-    "sum_rate",
-    "heuristic_sum_rate",
-    "delta_r",
-    "log_sum_snr",
-    "speed_violation",
-    "angle_violation",
-    "boundary_violation",
+    *(name for name in TELEMETRY if name not in ("cluster_x", "cluster_y")),
     "episode_return",
     "episodes",
     "trpo_kl",
