@@ -21,7 +21,12 @@ GRID = "  env.radio: [high-rise, suburban]\n  seed: [0, 1]\n"
 
 
 def _train(
-    cfg: Path, storage: Path, *extra: str, timeout: float = 600, env: dict | None = None
+    cfg: Path,
+    storage: Path | str,
+    *extra: str,
+    timeout: float = 600,
+    env: dict | None = None,
+    cwd: Path | None = None,
 ) -> subprocess.CompletedProcess:
     env = {**os.environ, "RAY_ADDRESS": "", "PYTHONUNBUFFERED": "1", **(env or {})}
     return subprocess.run(
@@ -39,13 +44,14 @@ def _train(
         text=True,
         timeout=timeout,
         env=env,
+        cwd=cwd,
     )
 
 
 def test_grid_writes_tidy_parquet_and_refuses_to_clobber(tmp_path):
     cfg = tmp_path / "tiny.yaml"
     cfg.write_text(tiny_experiment("tiny", 3, grid=GRID))
-    proc = _train(cfg, tmp_path / "res")
+    proc = _train(cfg, "res", cwd=tmp_path)  # a relative --storage, as the README's main job has
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "4/4 trials finished" in proc.stdout
     assert proc.stdout.startswith(

@@ -337,6 +337,7 @@ def run_experiment(
     exp: ExperimentConfig, source: str, storage: str, resume: bool = False
 ) -> dict[str, dict]:
     """Run (or `resume`) every trial of `exp`; results under `<storage>/<exp.name>/`."""
+    storage = resolve_storage(storage)  # as the trials see it: Tune runs them in other folders
     points = expand_grid(exp, source)
     if any(uses_auto(cfg.trpo) for _, cfg in points):
         print(f"uavbs: {auto_note()}", flush=True)
