@@ -132,6 +132,13 @@ def test_export_refuses_another_config_and_a_missing_checkpoint_before_writing(t
     _make(tmp_path / "b", seeds=(1,), max_kl=0.05)
     runs = str(tmp_path / "runs")
     export_experiment(str(tmp_path / "a"), "exp", runs)
+    # an export made by an older uavbs lacks fields added since (at their defaults): the same config
+    old = tmp_path / "runs" / "exp" / "config.yaml"
+    text = yaml.safe_load(old.read_text())
+    del text["trpo"]["max_nonfinite_updates"]
+    old.write_text(yaml.safe_dump(text))
+    _make(tmp_path / "a2", seeds=(5,))
+    export_experiment(str(tmp_path / "a2"), "exp", runs)
     before = sorted(p.relative_to(tmp_path) for p in (tmp_path / "runs").rglob("*"))
     with pytest.raises(
         ResultsError, match=r"config.yaml: the trials there ran another config .* trpo\.max_kl"

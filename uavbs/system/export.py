@@ -31,7 +31,7 @@ import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 import yaml
 
-from uavbs.config import differences
+from uavbs.config import ExperimentConfig, differences
 from uavbs.system.checkpoint import CHECKPOINT_FILE, load_checkpoint, save_policy
 from uavbs.system.results import (
     CONFIG,
@@ -133,7 +133,12 @@ def _check_same_experiment(path: Path, config_text: str) -> None:
     if not path.is_file():
         return
     loose = ("grid", "max_concurrent_trials", "trial_retries")
-    ours, theirs = yaml.safe_load(config_text), yaml.safe_load(path.read_text())
+    # compared as validated configs, as `--resume` does: a field a newer uavbs added, at its
+    # default, is the same experiment
+    ours, theirs = (
+        json.loads(ExperimentConfig.model_validate(yaml.safe_load(text)).model_dump_json())
+        for text in (config_text, path.read_text())
+    )
     changed = differences(
         {k: v for k, v in theirs.items() if k not in loose},
         {k: v for k, v in ours.items() if k not in loose},
