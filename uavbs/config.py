@@ -77,6 +77,12 @@ class EnvConfig(_Frozen):
         1, ge=1, description="RSS vectors stacked; n > 1 also adds the last action"
     )
     observe_position: bool = Field(False, description="append the UAV's normalised (x, y, h)")
+    observe_odometry: bool = Field(
+        False,
+        description="append what the UAV measures of itself: its displacement since the start "
+        "(x, y, over area_half_width), its normalised altitude, and the geofence contact of its "
+        "last move (+1 / −1 / 0 per axis); never its position",
+    )
     observe_belief: bool = Field(
         False,
         description="append an RSS Bayes filter's estimate of the cluster centre relative to the UAV "
@@ -184,6 +190,7 @@ class EnvConfig(_Frozen):
 OBSERVER_FIELDS = (
     "history",
     "observe_position",
+    "observe_odometry",
     "critic_position",
     "critic_center",
     "observe_belief",
@@ -259,6 +266,19 @@ class TRPOConfig(_Frozen):
         "auto: bfloat16 where the CPU has AMX or AVX-512 BF16, else float32 (emulated bfloat16 is "
         "slower than float32)",
     )
+    policy: Literal["mlp", "gru"] = Field(
+        "mlp",
+        description="mlp: π(a|s) of the current observation; gru: a GRU reads the observations of the "
+        "episode and the trunk reads its state (a memory of its own; needs fvp: double_backprop)",
+    )
+    recurrent_size: int = Field(64, ge=1, description="the GRU's state size (policy: gru)")
+    bptt_length: int = Field(
+        50,
+        ge=0,
+        description="policy gru: the learner replays each env's rows in chunks of this many slots, each "
+        "from the state the sampler stored at its start (truncated backpropagation through time); "
+        "0 = each env's whole rows of the batch",
+    )
     hidden_sizes: tuple[int, ...] = Field((400, 300), min_length=1, description="trunk widths")
     activation: Literal["tanh", "relu"] = Field("tanh", description="hidden activation")
     log_std: Literal["state", "parameter"] = Field(
@@ -308,6 +328,10 @@ class TRPOConfig(_Frozen):
     def _consistent(self) -> TRPOConfig:
         if self.log_std_min >= self.log_std_max:
             raise ValueError("log_std_min must be below log_std_max")
+        if self.policy == "gru" and self.fvp != "double_backprop":
+            raise ValueError(
+                "policy gru: the analytic FVP is for feed-forward trunks; set fvp: double_backprop"
+            )
         return self
 
 

@@ -404,3 +404,25 @@ def test_a_critic_that_sees_the_cluster_centre_gets_it_last_and_the_policy_does_
     obs, _ = env.reset(seed=2)
     assert obs.shape == (3, 10 + 3 + 2) and policy_observation_size(env.cfg) == 10
     np.testing.assert_allclose(obs[:, -2:], env.state.center / 2000.0, rtol=1e-6)
+
+
+def test_odometry_is_the_displacement_since_the_start_the_altitude_and_the_wall_event():
+    env = UAVBSVectorEnv(2, observe_odometry=True, action_map="cartesian", critic_position=True)
+    assert env.policy_observation_size == 10 + 5 and env.single_observation_space.shape == (18,)
+    start = np.array([[1950.0, -300.0, 95.0], [0.0, 0.0, 40.0]])
+    obs, _ = env.reset(seed=0, options={"uav_position": start})
+    np.testing.assert_allclose(obs[:, 10:15], [[0, 0, 0, 0, 0], [0, 0, -1, 0, 0]], atol=1e-6)
+    # +x at full speed: env 0 is stopped by the wall at x = 2000 (50 m in), env 1 flies 100 m
+    obs, *_ = env.step(np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]]))
+    np.testing.assert_allclose(obs[:, 10:15], [[0.025, 0, 0, 1, 0], [0.05, 0, -1, 0, 0]], atol=1e-6)
+    obs, *_ = env.step(np.array([[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]))  # off the wall; −y
+    np.testing.assert_allclose(
+        obs[:, 10:15], [[-0.025, 0, 0, 0, 0], [0.05, -0.05, -1, 0, 0]], atol=1e-6
+    )
+    # the same flight from elsewhere (off the walls) measures the same odometry
+    env.reset(seed=0, options={"uav_position": start - [[1000, 0, 0], [-500, 0, 0]]})
+    for action in ([[1.0, 0.0, 0.0]] * 2, [[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]):
+        moved, *_ = env.step(np.array(action))
+    np.testing.assert_allclose(
+        moved[:, 10:15], [[0, 0, 0, 0, 0], [0.05, -0.05, -1, 0, 0]], atol=1e-6
+    )

@@ -113,6 +113,34 @@ def test_same_seed_same_metrics_and_checkpoint_resume_is_exact(tmp_path):
     assert _strip(resumed) == _strip(runs[0][2:])
 
 
+def test_a_recurrent_trial_resumes_exactly_with_its_workers_policy_states(tmp_path):
+    base = _cfg(workers=2, iterations=3)
+    trpo = {"policy": "gru", "fvp": "double_backprop", "recurrent_size": 8, "bptt_length": 10}
+    env = {"observe_odometry": True, "max_steps": 30}
+    cfg = TrialConfig.model_validate(
+        base.model_dump()
+        | {"trpo": base.trpo.model_dump() | trpo, "env": base.env.model_dump() | env}
+    )
+    trial = RayTrial(cfg, checkpoint_dir=str(tmp_path / "run"))
+    try:
+        rows = trial.run()
+    finally:
+        trial.shutdown()
+    state = torch.load(tmp_path / "run" / "checkpoint_000002.pt", weights_only=True)
+    assert all(w["policy_state"].shape == (8, 8) for w in state["workers"])
+    assert any(w["policy_state"].abs().sum() > 0 for w in state["workers"])  # mid-episode
+    trial = RayTrial(
+        cfg,
+        checkpoint_dir=str(tmp_path / "resumed"),
+        resume_from=str(tmp_path / "run" / "checkpoint_000002.pt"),
+    )
+    try:
+        resumed = trial.run()
+    finally:
+        trial.shutdown()
+    assert _strip(resumed) == _strip(rows[2:])
+
+
 def test_checkpoint_of_another_stream_format_is_one_clear_error(tmp_path):
     cfg = _cfg(workers=1, iterations=2)
     trial = RayTrial(cfg, checkpoint_dir=str(tmp_path / "run"))

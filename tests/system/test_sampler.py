@@ -8,7 +8,7 @@ import torch
 from uavbs.config import EnvConfig, TRPOConfig
 from uavbs.sim.env import UAVBSEnv
 from uavbs.system import schema
-from uavbs.system.sampler import Sampler, telemetry_values
+from uavbs.system.sampler import Sampler, mean_actions, telemetry_values
 
 TRPO = TRPOConfig(hidden_sizes=(8,))
 
@@ -182,7 +182,8 @@ def test_a_privileged_critic_sees_the_position_and_the_policy_does_not():
     obs = s.obs.copy()
     moved = obs.copy()
     moved[:, -3:] += 0.5  # another position: the policy's action does not change
-    np.testing.assert_array_equal(s.act(obs, True)[0], s.act(moved, True)[0])
+    act = mean_actions(s.policy, len(obs))
+    np.testing.assert_array_equal(act(obs), act(moved))
     row = trainer.iterate()
     assert row["iteration"] == 1 and np.isfinite(row["trpo_value_loss_after"])
     with pytest.raises(ValueError, match="already sees the position"):

@@ -18,8 +18,8 @@ CFG = TrialConfig.model_validate(
 )
 
 
-def _experiment(root, iterations=(2, 4), name="exp", cfg=CFG, trial="t000_seed=0"):
-    learner = TRPOLearner(10, 3, cfg.trpo, seed=0)
+def _experiment(root, iterations=(2, 4), name="exp", cfg=CFG, trial="t000_seed=0", obs_dim=10):
+    learner = TRPOLearner(obs_dim, 3, cfg.trpo, seed=0)
     for k, it in enumerate(iterations):
         d = root / name / "tune" / trial / f"checkpoint_{k:06d}"
         state = {
@@ -160,3 +160,31 @@ def test_a_policy_evaluated_with_another_belief_profile_than_it_trained_with_is_
     save_checkpoint(path, 2, state | {"iteration": 2, "belief_profile": "0123456789abcdef"})
     with pytest.warns(UserWarning, match="trained with belief profile 0123456789abcdef"):
         evaluate_checkpoint(path / "checkpoint_000002.pt", 1, 0, None)
+
+
+def test_a_recurrent_policy_is_evaluated_with_its_state_carried_from_the_reset(tmp_path):
+    from uavbs.system.sampler import Sampler
+
+    cfg = TrialConfig.model_validate(
+        {
+            "env": {"max_steps": 30, "observe_odometry": True},
+            "rollout": {"num_envs_per_worker": 2},
+            "trpo": {
+                "policy": "gru",
+                "fvp": "double_backprop",
+                "recurrent_size": 8,
+                "hidden_sizes": [16],
+                "batch_size": 60,
+            },
+        }
+    )
+    learner = TRPOLearner(15, 3, cfg.trpo, seed=0)
+    exp = _experiment(tmp_path, iterations=(2,), cfg=cfg, obs_dim=15)
+    sampler = Sampler.for_worker(cfg, 0)  # the trial's own evaluation path, same weights
+    sampler.set_weights(learner.policy_state(), 0)
+    want = sampler.evaluate(3, seed=5).to_pandas()
+    _, got = evaluate_checkpoint(
+        exp / "tune" / "t000_seed=0" / "checkpoint_000000" / "checkpoint_000002.pt", 3, 5, None
+    )
+    pd.testing.assert_series_equal(got.x, want.x)
+    assert got.groupby("episode").step.max().eq(29).all()

@@ -19,3 +19,5 @@ class Batch(NamedTuple):
     cut: torch.Tensor  # [N] bool: last row of its env in this batch, bootstrapped from next_obs
     next_obs: torch.Tensor  # [N, obs_dim] the real s_{t+1} (the final obs where truncated)
     env_ids: torch.Tensor  # [N] int, globally unique per env stream
+    # [N, H] a recurrent policy's state entering each row (0 at an episode start); None without
+    policy_state: torch.Tensor | None = None

@@ -74,6 +74,10 @@ class PolicyJacobian:
     """
 
     def __init__(self, policy: GaussianPolicy, obs: torch.Tensor, low: torch.dtype | None = None):
+        if policy.state_size:
+            raise NotImplementedError(
+                "the analytic Jacobian products are for feed-forward policies"
+            )
         dt, lo = obs.dtype, low or obs.dtype
         self.policy, self.dtype, self.low = policy, dt, lo
         self.linears = [m for m in policy.trunk if isinstance(m, torch.nn.Linear)]
@@ -193,10 +197,16 @@ def fisher_vector_product_analytic(
     return fvp
 
 
-def fisher_vector_product_double_backprop(policy: GaussianPolicy, obs: torch.Tensor) -> FVP:
-    """v ↦ ∇_θ((∇_θ KL̄)·v), KL̄ = mean_s KL(π_old ‖ π_θ) at θ = θ_old (as sb3-contrib does)."""
+def fisher_vector_product_double_backprop(
+    policy: GaussianPolicy,
+    obs: torch.Tensor | None,
+    outputs: Callable[[], tuple[torch.Tensor, torch.Tensor]] | None = None,
+) -> FVP:
+    """v ↦ ∇_θ((∇_θ KL̄)·v), KL̄ = mean_s KL(π_old ‖ π_θ) at θ = θ_old (as sb3-contrib does).
+    `outputs()`: (μ, log σ) of the states with the autograd graph, instead of `policy(obs)` (a
+    recurrent policy replayed over its sequences)."""
     params = list(policy.parameters())
-    mean, log_std = policy(obs)
+    mean, log_std = outputs() if outputs is not None else policy(obs)
     kl = gaussian_kl(mean.detach(), log_std.detach(), mean, log_std).mean()
     grads = torch.cat([g.reshape(-1) for g in torch.autograd.grad(kl, params, create_graph=True)])
 

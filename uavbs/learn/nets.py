@@ -58,10 +58,19 @@ class GaussianPolicy(nn.Module):
     `input_dim` < `obs_dim`: the policy sees only the observation's first `input_dim` values
     (the rest is for a privileged critic, `env.critic_position`)."""
 
-    def __init__(self, obs_dim: int, act_dim: int, cfg: TRPOConfig, input_dim: int | None = None):
+    state_size = 0  # no memory: `step` passes its (empty) state through
+
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        cfg: TRPOConfig,
+        input_dim: int | None = None,
+        trunk_input: int | None = None,
+    ):
         super().__init__()
         self.input_dim = input_dim or obs_dim
-        self.trunk = mlp([self.input_dim, *cfg.hidden_sizes], cfg.activation)
+        self.trunk = mlp([trunk_input or self.input_dim, *cfg.hidden_sizes], cfg.activation)
         self.mean = nn.Linear(cfg.hidden_sizes[-1], act_dim)
         self.log_std: nn.Module = (
             nn.Linear(cfg.hidden_sizes[-1], act_dim)
@@ -80,9 +89,59 @@ class GaussianPolicy(nn.Module):
     def policy_input(self, obs: torch.Tensor) -> torch.Tensor:
         return obs if obs.shape[-1] == self.input_dim else obs[..., : self.input_dim]
 
-    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        z = self.trunk(self.policy_input(obs))
+    def heads(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(μ, clamped log σ) of the trunk's input `features`."""
+        z = self.trunk(features)
         return self.mean(z), self.log_std(z).clamp(self.log_std_min, self.log_std_max)
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.heads(self.policy_input(obs))
+
+    def initial_state(self, n: int) -> torch.Tensor:
+        """The state of `n` envs at an episode start: [n, state_size] zeros."""
+        return torch.zeros(n, self.state_size)
+
+    def step(
+        self, obs: torch.Tensor, state: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(μ, log σ, the next state) of one slot of a batch of envs."""
+        return *self(obs), state
+
+
+class GRUGaussianPolicy(GaussianPolicy):
+    """π(a | o_1..t): h_t = GRU(o_t, h_{t−1}), h_0 = 0 at an episode start, then the trunk and heads
+    of `GaussianPolicy` on h_t. The GRU keeps PyTorch's initialisation."""
+
+    def __init__(self, obs_dim: int, act_dim: int, cfg: TRPOConfig, input_dim: int | None = None):
+        super().__init__(obs_dim, act_dim, cfg, input_dim, trunk_input=cfg.recurrent_size)
+        self.state_size = cfg.recurrent_size
+        self.cell = nn.GRUCell(self.input_dim, cfg.recurrent_size)
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        raise TypeError("a recurrent policy acts on a state: call step(obs, state)")
+
+    def step(
+        self, obs: torch.Tensor, state: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        h = self.cell(self.policy_input(obs), state)
+        return *self.heads(h), h
+
+    def replay(self, obs: torch.Tensor, state: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
+        """The states h_t of C sequences of L slots, [L, C, H]: h_t = GRU(o_t, keep_t·h_{t−1}) from
+        `state` [C, H], where `keep` [L, C] is 0 at an episode's first slot (its state restarts at 0)."""
+        h, out = state, []
+        for t in range(obs.shape[0]):
+            h = self.cell(self.policy_input(obs[t]), h * keep[t].unsqueeze(-1))
+            out.append(h)
+        return torch.stack(out)
+
+
+def make_policy(
+    obs_dim: int, act_dim: int, cfg: TRPOConfig, input_dim: int | None = None
+) -> GaussianPolicy:
+    """The policy `cfg.policy` names."""
+    cls = GRUGaussianPolicy if cfg.policy == "gru" else GaussianPolicy
+    return cls(obs_dim, act_dim, cfg, input_dim)
 
 
 class ValueNet(nn.Module):

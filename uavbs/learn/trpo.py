@@ -14,6 +14,7 @@ import torch
 from uavbs.config import TRPOConfig
 from uavbs.learn.batch import Batch
 from uavbs.learn.fisher import (
+    FVP,
     PolicyJacobian,
     fisher_vector_product_analytic,
     fisher_vector_product_double_backprop,
@@ -21,14 +22,15 @@ from uavbs.learn.fisher import (
 )
 from uavbs.learn.gae import compute_gae, next_state_values
 from uavbs.learn.nets import (
-    GaussianPolicy,
     ValueNet,
     gaussian_entropy,
     gaussian_kl,
     gaussian_log_prob,
+    make_policy,
     surrogate_output_gradient,
 )
 from uavbs.learn.precision import low_dtype, resolve_matmul
+from uavbs.learn.sequences import Sequences, make_sequences, replay_outputs
 from uavbs.learn.trust_region import conjugate_gradient, line_search, trust_region_step
 from uavbs.learn.value_fit import fit_value
 
@@ -80,7 +82,7 @@ class TRPOLearner:
         self.value_matmul = resolve_matmul(cfg.value_matmul)
         with torch.random.fork_rng(devices=[]):  # the nets' init from `seed`; the process's
             torch.manual_seed(seed)  # global generator is left as it was
-            self.policy = GaussianPolicy(obs_dim, act_dim, cfg, policy_dim)
+            self.policy = make_policy(obs_dim, act_dim, cfg, policy_dim)
             self.value = ValueNet(obs_dim, cfg)
         self.value_opt = torch.optim.Adam(self.value.parameters(), lr=cfg.value_lr, fused=True)
         self.generator = torch.Generator().manual_seed(
@@ -102,6 +104,9 @@ class TRPOLearner:
             "next observations": batch.next_obs,
         }
         bad = next((name for name, x in floats.items() if not torch.isfinite(x).all()), None)
+        seq = make_sequences(batch, cfg.bptt_length) if self.policy.state_size else None
+        if seq is not None and not torch.isfinite(seq.state).all():
+            bad = "policy states"
         if bad:
             stats.rejected_reason, stats.nonfinite = f"non-finite {bad} in the batch", True
             return stats
@@ -162,13 +167,13 @@ class TRPOLearner:
             try:
                 with ThreadPoolExecutor(1, thread_name_prefix="uavbs-value-fit") as pool:
                     fit = pool.submit(value_fit)
-                    self._policy_step(batch, adv, stats)
+                    self._policy_step(batch, adv, stats, seq)
                     stats.time_policy = time.perf_counter() - t1
                     before, after, stats.time_value = fit.result()
             finally:
                 torch.set_num_threads(threads)
         else:
-            self._policy_step(batch, adv, stats)
+            self._policy_step(batch, adv, stats, seq)
             stats.time_policy = time.perf_counter() - t1
             before, after, stats.time_value = value_fit()
         stats.value_loss_before, stats.value_loss_after = before, after
@@ -178,8 +183,15 @@ class TRPOLearner:
             self.version += 1
         return stats
 
-    def _policy_step(self, batch: Batch, adv: torch.Tensor, stats: UpdateStats) -> None:
+    def _policy_step(
+        self, batch: Batch, adv: torch.Tensor, stats: UpdateStats, seq: Sequences | None
+    ) -> None:
+        """The TRPO step on the policy; `seq`: a recurrent policy's sequences of `batch`."""
         cfg, policy = self.cfg, self.policy
+
+        def outputs() -> tuple[torch.Tensor, torch.Tensor]:  # (μ, log σ) of the batch's rows
+            return replay_outputs(policy, seq) if seq is not None else policy(batch.obs)
+
         old = flat_params(policy)
         low = low_dtype(self.fvp_matmul)
         jac = None
@@ -192,7 +204,7 @@ class TRPOLearner:
             g = jac.vjp(g_mu, g_ls * jac.free)  # the clamp passes the gradient only inside
         else:  # autograd, as sb3-contrib does
             params = list(policy.parameters())
-            mu, ls = policy(batch.obs)
+            mu, ls = outputs()
             mu_old, ls_old = mu.detach(), ls.detach()
             surrogate = (
                 torch.exp(gaussian_log_prob(mu, ls, batch.actions) - batch.log_probs) * adv
@@ -203,7 +215,7 @@ class TRPOLearner:
 
         def surrogate_and_kl() -> tuple[float, float]:
             with torch.no_grad():
-                mu, ls = policy(batch.obs)
+                mu, ls = outputs()
                 ratio = torch.exp(gaussian_log_prob(mu, ls, batch.actions) - batch.log_probs)
                 return float((ratio * adv).mean()), float(
                     gaussian_kl(mu_old, ls_old, mu, ls).mean()
@@ -213,18 +225,7 @@ class TRPOLearner:
         if not torch.isfinite(g).all():
             stats.rejected_reason, stats.nonfinite = "non-finite policy gradient", True
             return
-        fvp_obs = batch.obs
-        if cfg.fvp_fraction < 1.0:
-            n = batch.obs.shape[0]
-            k = min(n, max(cfg.fvp_min_states, int(cfg.fvp_fraction * n)))
-            fvp_obs = (
-                batch.obs[torch.randperm(n, generator=self.generator)[:k]] if k < n else batch.obs
-            )
-        if cfg.fvp == "analytic":
-            shared = jac if fvp_obs is batch.obs else None
-            fvp = fisher_vector_product_analytic(policy, fvp_obs, low, shared)
-        else:
-            fvp = fisher_vector_product_double_backprop(policy, fvp_obs)
+        fvp = self._fvp(batch, seq, jac, low)
         x = conjugate_gradient(fvp, g, cfg.cg_iters, cfg.cg_damping, cfg.cg_residual_tol)
         # the step length uses the damped curvature xᵀ(F + damping·I)x, as CG does
         fx = fvp(x) + cfg.cg_damping * x
@@ -259,6 +260,32 @@ class TRPOLearner:
             stats.kl, stats.actual_improvement = result.kl, result.surrogate_gain
         else:
             stats.rejected_reason = "line search found no step"
+
+    def _fvp(
+        self,
+        batch: Batch,
+        seq: Sequences | None,
+        jac: PolicyJacobian | None,
+        low: torch.dtype | None,
+    ) -> FVP:
+        """The Fisher-vector product on the batch's states, or on a random `fvp_fraction` of them
+        (at least `fvp_min_states`); a recurrent policy's subsample is of whole chunks."""
+        cfg, policy, n = self.cfg, self.policy, batch.obs.shape[0]
+        k = min(n, max(cfg.fvp_min_states, int(cfg.fvp_fraction * n)))
+        if seq is not None:
+            c = seq.index.shape[1]
+            chunks = min(c, -(-k * c // n))
+            if chunks < c:
+                seq = seq.take(torch.randperm(c, generator=self.generator)[:chunks])
+            return fisher_vector_product_double_backprop(
+                policy, None, lambda: replay_outputs(policy, seq)
+            )
+        obs = batch.obs[torch.randperm(n, generator=self.generator)[:k]] if k < n else batch.obs
+        if cfg.fvp == "analytic":
+            return fisher_vector_product_analytic(
+                policy, obs, low, jac if obs is batch.obs else None
+            )
+        return fisher_vector_product_double_backprop(policy, obs)
 
     def policy_state(self) -> dict[str, torch.Tensor]:
         """A copy of the policy's weights, for the samplers."""

@@ -79,6 +79,7 @@ class EnvState:
     wall: (
         np.ndarray
     )  # [B, 2] int8: the last move was stopped by the geofence at x, y's +1 or −1 side
+    origin: np.ndarray  # [B, 2] where the episode started (m): odometry is relative to it
 
 
 class Flight(NamedTuple):
@@ -123,9 +124,11 @@ def users_in_disk(
 
 def policy_observation_size(cfg: EnvConfig) -> int:
     """What the policy sees: the RSS history, the last action (n > 1), the belief filter's
-    summary and the position (each if observed)."""
+    summary, the odometry (5) and the position (each if observed)."""
     n, k = cfg.history, cfg.num_users
-    return n * k + 3 * ((n > 1) + cfg.observe_belief + cfg.observe_position)
+    return (
+        n * k + 3 * ((n > 1) + cfg.observe_belief + cfg.observe_position) + 5 * cfg.observe_odometry
+    )
 
 
 def observation_size(cfg: EnvConfig) -> int:
@@ -179,6 +182,7 @@ class UAVBSVectorEnv(VectorEnv):
             np.zeros((num_envs, k), bool),
             np.zeros((num_envs, 2)),
             np.zeros((num_envs, 2), np.int8),
+            np.zeros((num_envs, 2)),
         )
         self._r_both = np.empty((2, num_envs, k), np.float32)  # r of agent and heuristic links
         self._h_both = np.empty((2, num_envs, 1), np.float32)  # their heights
@@ -297,6 +301,7 @@ class UAVBSVectorEnv(VectorEnv):
         links = evaluate_links(self.radio, start[:, 2:3], r, channel)
         s.t[ids] = 0
         s.wall[ids] = 0  # a start touches no wall, wherever it is
+        s.origin[ids] = start[:, :2]
         s.rss_hist[ids] = ((links.snr_db - OBS_OFFSET_DB) / OBS_SCALE_DB)[:, None, :]
         s.last_action[ids] = 0.0
         if self.belief is not None:
@@ -533,6 +538,8 @@ class UAVBSVectorEnv(VectorEnv):
             parts.append(s.last_action)
         if self.belief is not None:
             parts.append(self.belief.summary(s.uav))
+        if cfg.observe_odometry:
+            parts.append(self._odometry())
         if cfg.observe_position or cfg.critic_position:
             parts.append(2.0 * (s.uav - self._lo) / (self._hi - self._lo) - 1.0)
         if cfg.critic_center:
@@ -540,6 +547,13 @@ class UAVBSVectorEnv(VectorEnv):
         if len(parts) == 1:
             return parts[0].copy()
         return np.concatenate(parts, axis=1).astype(np.float32)
+
+    def _odometry(self) -> np.ndarray:
+        """[B, 5]: (x − x₀, y − y₀) / L, 2(h − h_min)/(h_max − h_min) − 1 and the wall event."""
+        cfg, s = self.cfg, self.state
+        moved = (s.uav[:, :2] - s.origin) / cfg.area_half_width
+        h = 2.0 * (s.uav[:, 2:3] - cfg.h_min) / (cfg.h_max - cfg.h_min) - 1.0
+        return np.concatenate([moved, h, s.wall], axis=1)
 
 
 class UAVBSEnv(gym.Env):

@@ -17,7 +17,7 @@ import torch
 
 from uavbs import ENV_ID
 from uavbs.config import EnvConfig, TrialConfig, TRPOConfig
-from uavbs.learn.nets import GaussianPolicy, gaussian_log_prob
+from uavbs.learn.nets import GaussianPolicy, gaussian_log_prob, make_policy
 from uavbs.system import schema
 
 
@@ -102,8 +102,9 @@ class Sampler:
     ):
         self.env = make_vector_env(env_id, env_cfg, num_envs)
         self.obs_dim, self.act_dim, self.policy_dim = env_dims(self.env)
-        self.policy = GaussianPolicy(self.obs_dim, self.act_dim, trpo_cfg, self.policy_dim)
+        self.policy = make_policy(self.obs_dim, self.act_dim, trpo_cfg, self.policy_dim)
         self.policy.requires_grad_(False)
+        self.policy_state = self.policy.initial_state(num_envs)  # carried across steps and calls
         self.version = -1
         self.env_id, self.env_cfg = env_id, env_cfg
         self.num_envs, self.env_offset = num_envs, env_offset
@@ -145,12 +146,12 @@ class Sampler:
             self.policy.load_state_dict(state)
             self.version = version
 
-    def act(self, obs: np.ndarray, deterministic: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    def act(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(sampled actions, their log-probabilities); moves the policy's state on one slot."""
         with torch.no_grad():
-            o = torch.from_numpy(obs)
-            mean, log_std = self.policy(o)
-            if deterministic:
-                return mean.numpy(), np.zeros(len(obs), np.float32)
+            mean, log_std, self.policy_state = self.policy.step(
+                torch.from_numpy(obs), self.policy_state
+            )
             a = mean + torch.exp(log_std) * torch.randn(mean.shape, generator=self.generator)
             return a.numpy(), gaussian_log_prob(mean, log_std, a).numpy()
 
@@ -169,8 +170,11 @@ class Sampler:
             schema.STEP: np.empty((T, b), np.int32),
             schema.EPISODE_RETURN: np.full((T, b), np.nan, np.float32),
         }
+        h = self.policy.state_size
+        states = np.empty((T, b, h), np.float32)
         tele: dict[str, np.ndarray] = {}
         for t in range(T):
+            states[t] = self.policy_state.numpy()
             action, logp = self.act(self.obs)
             obs, reward, term, trunc, info = self.env.step(action)
             obs = np.asarray(obs, np.float32).reshape(b, -1)
@@ -206,6 +210,7 @@ class Sampler:
             self.steps += 1
             ended = term | trunc
             if ended.any():
+                self.policy_state[torch.from_numpy(ended)] = 0.0  # a new episode, a fresh memory
                 full = ended & ~self.partial  # a first episode started part-way has no return
                 cols[schema.EPISODE_RETURN][t, full] = self.returns[full]
                 self.partial[ended] = False
@@ -217,11 +222,13 @@ class Sampler:
         self.env_steps += T * b
         cut = np.zeros((T, b), bool)
         cut[-1] = True
+        if h:
+            cols[schema.POLICY_STATE] = states
         flat = {k: v.reshape(T * b, *v.shape[2:]) for k, v in {**cols, **tele}.items()}
         flat[schema.CUT] = cut.reshape(-1)
         flat[schema.ENV_INDEX] = np.tile(np.arange(b, dtype=np.int32) + self.env_offset, T)
         flat[schema.VERSION] = np.full(T * b, self.version, np.int32)
-        return schema.to_record_batch(flat, self.obs_dim, self.act_dim)
+        return schema.to_record_batch(flat, self.obs_dim, self.act_dim, h)
 
     def state_dict(self) -> dict[str, Any]:
         """Everything to continue these streams exactly (uavbs envs); tensors and plain values."""
@@ -234,6 +241,7 @@ class Sampler:
             "returns": t(self.returns.copy()),
             "partial": t(self.partial.copy()),
             "generator": self.generator.get_state(),
+            "policy_state": self.policy_state.clone(),
             "env_steps": self.env_steps,  # no weights version: a restored worker reloads the current weights
         }
         if hasattr(self.env, "state_dict"):
@@ -252,6 +260,8 @@ class Sampler:
             sd["partial"].numpy().copy() if "partial" in sd else np.zeros(self.num_envs, bool)
         )
         self.generator.set_state(sd["generator"])
+        if "policy_state" in sd:
+            self.policy_state = sd["policy_state"].clone()
         if "env" in sd and hasattr(self.env, "load_state_dict"):
             self.env.load_state_dict(sd["env"])
         elif "env" not in sd:
@@ -261,7 +271,21 @@ class Sampler:
         """`episodes` deterministic (mean-action) episodes in fresh envs seeded `seed …`,
         one row per step with the spec §4 scalars (the trajectories for plotting)."""
         env = make_vector_env(self.env_id, self.env_cfg, episodes)
-        return run_episodes(env, seed, lambda obs: self.act(obs, deterministic=True)[0])
+        return run_episodes(env, seed, mean_actions(self.policy, episodes))
+
+
+def mean_actions(policy: GaussianPolicy, num_envs: int) -> Callable[[np.ndarray], np.ndarray]:
+    """The policy's deterministic (mean) actions for `run_episodes`' one episode per env, carrying
+    a recurrent policy's state from slot to slot (from 0 at the reset)."""
+    state = policy.initial_state(num_envs)
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        nonlocal state
+        with torch.no_grad():
+            mean, _, state = policy.step(torch.from_numpy(obs), state)
+        return mean.numpy()
+
+    return act
 
 
 def run_episodes(

@@ -25,6 +25,7 @@ ENV_INDEX, EPISODE_ID, STEP, VERSION = "env_index", "episode_id", "step", "weigh
 EPISODE_RETURN = (
     "episode_return"  # the finished episode's undiscounted return on its last row, else NaN
 )
+POLICY_STATE = "policy_state"  # a recurrent policy's state entering the row (only with one)
 
 
 EVAL_EPISODE, EVAL_RETURN = "episode", "episode_return"
@@ -51,8 +52,9 @@ def eval_record_batch(columns: dict[str, np.ndarray]) -> pa.RecordBatch:
     )
 
 
-def trajectory_schema(obs_dim: int, act_dim: int) -> pa.Schema:
+def trajectory_schema(obs_dim: int, act_dim: int, state_dim: int = 0) -> pa.Schema:
     f4 = pa.float32()
+    state = [pa.field(POLICY_STATE, pa.list_(f4, state_dim), nullable=False)] if state_dim else []
     return pa.schema(
         [
             pa.field(OBS, pa.list_(f4, obs_dim), nullable=False),
@@ -69,6 +71,7 @@ def trajectory_schema(obs_dim: int, act_dim: int) -> pa.Schema:
             pa.field(VERSION, pa.int32(), nullable=False),
             pa.field(EPISODE_RETURN, f4, nullable=False),
             *(pa.field(name, f4) for name in TELEMETRY),
+            *state,
         ]
     )
 
@@ -78,13 +81,15 @@ def _fixed_list(values: np.ndarray) -> pa.FixedSizeListArray:
     return pa.FixedSizeListArray.from_arrays(pa.array(values.reshape(-1)), values.shape[1])
 
 
-def to_record_batch(columns: dict[str, np.ndarray], obs_dim: int, act_dim: int) -> pa.RecordBatch:
+def to_record_batch(
+    columns: dict[str, np.ndarray], obs_dim: int, act_dim: int, state_dim: int = 0
+) -> pa.RecordBatch:
     """Build the record batch from numpy columns keyed by the names above (telemetry optional)."""
-    schema = trajectory_schema(obs_dim, act_dim)
+    schema = trajectory_schema(obs_dim, act_dim, state_dim)
     n = len(columns[REWARD])
     arrays = []
     for field in schema:
-        if field.name in (OBS, ACTION, NEXT_OBS):
+        if field.name in (OBS, ACTION, NEXT_OBS, POLICY_STATE):
             arrays.append(_fixed_list(columns[field.name]))
         elif field.name in columns:
             arrays.append(pa.array(np.asarray(columns[field.name]), type=field.type))
@@ -128,6 +133,7 @@ def to_batch(batches: list[pa.RecordBatch]) -> Batch:
         cut=_t(_np(col[CUT])),
         next_obs=_t(_np(col[NEXT_OBS])),
         env_ids=_t(_np(col[ENV_INDEX]).astype(np.int64)),
+        policy_state=_t(_np(col[POLICY_STATE])) if POLICY_STATE in col else None,
     )
 
 

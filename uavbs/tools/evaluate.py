@@ -19,17 +19,16 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-import torch
 
 from uavbs.config import ConfigError, EnvConfig, TrialConfig, build, parse_override, world_of
-from uavbs.learn.nets import GaussianPolicy
+from uavbs.learn.nets import make_policy
 from uavbs.sim.env import UAVBSVectorEnv
 from uavbs.sim.policies import REFERENCES
 from uavbs.system.checkpoint import CHECKPOINT_FILE, CheckpointError, load_policy
 from uavbs.system.evaluation import NEAR_M, evaluate_reference, summarise
 from uavbs.system.export import POLICIES
 from uavbs.system.results import TUNE_DIR, atomic_path
-from uavbs.system.sampler import env_dims, run_episodes
+from uavbs.system.sampler import env_dims, mean_actions, run_episodes
 from uavbs.system.schema import EVAL_EPISODE, STEP
 from uavbs.tools.figures import cluster_centers_of
 
@@ -144,17 +143,13 @@ def evaluate_checkpoint(
             stacklevel=2,
         )
     obs_dim, act_dim, policy_dim = env_dims(env)
-    policy = GaussianPolicy(obs_dim, act_dim, cfg.trpo, policy_dim)
+    policy = make_policy(obs_dim, act_dim, cfg.trpo, policy_dim)
     try:
         policy.load_state_dict(state["policy"])
     except (KeyError, RuntimeError) as err:
         raise CheckpointError(f"{path}: its policy does not fit its own config ({err})") from None
     policy.requires_grad_(False)
-
-    def act(obs: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            return policy(torch.from_numpy(obs))[0].numpy()
-
+    act = mean_actions(policy, episodes)
     return cfg.model_copy(update={"env": env_cfg}), run_episodes(env, seed, act).to_pandas()
 
 
