@@ -84,3 +84,10 @@ def test_learning_summary_pairs_bf16_with_its_float32_twin():
     assert line.startswith("| T | uavbs (bf16) − uavbs | 3 |")
     # the same shift in every seed: a zero-width interval, at the end and over all iterations
     assert line.count("-2.0 [-2.0, -2.0]") == 2
+
+
+def test_every_trpo_bench_row_is_a_valid_trial_config():
+    for _, extra in bench._trpo_variants():
+        rest = {k: v for k, v in extra.items() if k != "env"}
+        cfg = bench._paper_trial(extra.get("env"), **rest)
+        assert cfg.trpo.batch_size == 10_000

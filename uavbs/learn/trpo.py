@@ -55,6 +55,9 @@ class UpdateStats:
     time_gae: float = 0.0
     time_policy: float = 0.0
     time_value: float = 0.0
+    time_gradient: float = 0.0  # of time_policy: π_old and the surrogate's gradient
+    time_cg: float = 0.0  # conjugate gradient and the step's curvature (the FVPs)
+    time_line_search: float = 0.0
     fvp_matmul: str = ""  # the precisions that ran ("auto" resolved on this machine)
     value_matmul: str = ""
 
@@ -192,6 +195,7 @@ class TRPOLearner:
         def outputs() -> tuple[torch.Tensor, torch.Tensor]:  # (μ, log σ) of the batch's rows
             return replay_outputs(policy, seq) if seq is not None else policy(batch.obs)
 
+        t0 = time.perf_counter()
         old = flat_params(policy)
         low = low_dtype(self.fvp_matmul)
         jac = None
@@ -222,6 +226,8 @@ class TRPOLearner:
                 )
 
         stats.grad_norm = float(g.norm())
+        t1 = time.perf_counter()
+        stats.time_gradient = t1 - t0
         if not torch.isfinite(g).all():
             stats.rejected_reason, stats.nonfinite = "non-finite policy gradient", True
             return
@@ -229,6 +235,8 @@ class TRPOLearner:
         x = conjugate_gradient(fvp, g, cfg.cg_iters, cfg.cg_damping, cfg.cg_residual_tol)
         # the step length uses the damped curvature xᵀ(F + damping·I)x, as CG does
         fx = fvp(x) + cfg.cg_damping * x
+        t2 = time.perf_counter()
+        stats.time_cg = t2 - t1
         if not (torch.isfinite(x).all() and torch.isfinite(fx).all()):
             stats.rejected_reason, stats.nonfinite = (
                 "non-finite curvature (CG solution or FVP)",
@@ -250,6 +258,7 @@ class TRPOLearner:
             cfg.backtrack_coef,
             cfg.backtrack_iters,
         )
+        stats.time_line_search = time.perf_counter() - t2
         stats.accepted, stats.line_search_steps, stats.step_frac = (
             result.accepted,
             result.steps,

@@ -137,16 +137,59 @@ SB3_CHOICES: dict[str, object] = {
 }
 
 
-def _paper_trial(**trpo: object) -> object:
+# The recurrent navigator's policy: a GRU on the RSS and the odometry, a 64-64 tanh trunk
+RECURRENT: dict[str, object] = {
+    "policy": "gru",
+    "fvp": "double_backprop",
+    "recurrent_size": 64,
+    "hidden_sizes": (64, 64),
+}
+
+
+def _paper_trial(env: dict[str, object] | None = None, **trpo: object) -> object:
     from uavbs.config import TrialConfig
 
     return TrialConfig.model_validate(
         {
             "seed": 0,
+            "env": env or {},
             "rollout": {"num_workers": 1, "num_envs_per_worker": 20},  # 20 whole episodes
             "trpo": {"batch_size": 10000, **trpo},
         }
     )
+
+
+def _trpo_variants() -> list[tuple[str, dict[str, object]]]:
+    """(label, trpo settings) of `bench trpo`'s uavbs rows; an `env` entry sets the env."""
+    odometry = {"env": {"observe_odometry": True, "cluster_center": "random"}}
+    return [
+        ("uavbs (FVP on the full batch)", {}),
+        (
+            "uavbs (FVP on the full batch, bfloat16 FVP and value fit: the paper configs with "
+            "AMX / AVX-512 BF16)",
+            {"fvp_matmul": "bfloat16", "value_matmul": "bfloat16"},
+        ),
+        ("uavbs (FVP on 20% of the batch)", {"fvp_fraction": 0.2}),
+        ("uavbs (FVP on 10% of the batch)", {"fvp_fraction": 0.1}),
+        (
+            "uavbs (FVP on 10%, bfloat16 value fit)",
+            {"fvp_fraction": 0.1, "value_matmul": "bfloat16"},
+        ),
+        ("uavbs (FAST: FVP on 10%, auto-precision FVP and value fit, concurrent)", FAST),
+        (
+            "uavbs (FAST, sb3's choices: λ-returns, free σ, orthogonal init)",
+            {**FAST, **SB3_CHOICES},
+        ),
+        (
+            "uavbs GRU 64 + 64-64 (whole 500-slot rows through time)",
+            {**RECURRENT, "bptt_length": 0, **odometry},
+        ),
+        ("uavbs GRU 64 + 64-64 (chunks of 50 slots)", {**RECURRENT, "bptt_length": 50, **odometry}),
+        (
+            "uavbs GRU 64 + 64-64 (chunks of 50, FVP on 20% of them)",
+            {**RECURRENT, "bptt_length": 50, "fvp_fraction": 0.2, **odometry},
+        ),
+    ]
 
 
 class _PassThroughActions:
@@ -247,47 +290,38 @@ def _time_sb3_iterations(model: object, iterations: int) -> list[dict[str, float
     return [t for t in times if "update" in t]
 
 
-def bench_trpo(iterations: int = 5, threads: int = 1) -> list[dict[str, object]]:
-    """Seconds per iteration (N = 10 000, paper nets) of uavbs and sb3-contrib, same process."""
+def bench_trpo(
+    iterations: int = 5, threads: int = 1, only: str | None = None
+) -> list[dict[str, object]]:
+    """Seconds per iteration (N = 10 000, paper nets) of uavbs and sb3-contrib, same process;
+    `only`: just the uavbs rows whose label contains it (and sb3-contrib, the ratios' base)."""
     import torch
 
     from uavbs.system.local_trial import LocalTrainer
 
     torch.set_num_threads(threads)
     rows: list[dict[str, object]] = []
-    for label, extra in (
-        ("uavbs (FVP on the full batch)", {}),
-        (
-            "uavbs (FVP on the full batch, bfloat16 FVP and value fit: the paper configs with "
-            "AMX / AVX-512 BF16)",
-            {"fvp_matmul": "bfloat16", "value_matmul": "bfloat16"},
-        ),
-        ("uavbs (FVP on 20% of the batch)", {"fvp_fraction": 0.2}),
-        ("uavbs (FVP on 10% of the batch)", {"fvp_fraction": 0.1}),
-        (
-            "uavbs (FVP on 10%, bfloat16 value fit)",
-            {"fvp_fraction": 0.1, "value_matmul": "bfloat16"},
-        ),
-        ("uavbs (FAST: FVP on 10%, auto-precision FVP and value fit, concurrent)", FAST),
-        (
-            "uavbs (FAST, sb3's choices: λ-returns, free σ, orthogonal init)",
-            {**FAST, **SB3_CHOICES},
-        ),
-    ):
-        tr = LocalTrainer(_paper_trial(**extra))
+    for label, extra in _trpo_variants():
+        if only and only not in label:
+            continue
+        env = extra.get("env")
+        tr = LocalTrainer(_paper_trial(env, **{k: v for k, v in extra.items() if k != "env"}))
         torch.set_num_threads(threads)
         tr.iterate()  # warm-up
         its = [tr.iterate() for _ in range(iterations)]
-        rows.append(
-            {
-                "impl": label,
-                "collect": statistics.median(r["time_sample"] for r in its),
-                "update": statistics.median(r["time_update"] for r in its),
-                "policy": statistics.median(r["trpo_time_policy"] for r in its),
-                "value": statistics.median(r["trpo_time_value"] for r in its),
-                "iteration": statistics.median(r["time_iteration"] for r in its),
-            }
-        )
+        row: dict[str, object] = {"impl": label}
+        for key, col in (
+            ("collect", "time_sample"),
+            ("update", "time_update"),
+            ("policy", "trpo_time_policy"),
+            ("gradient", "trpo_time_gradient"),
+            ("cg", "trpo_time_cg"),
+            ("line_search", "trpo_time_line_search"),
+            ("value", "trpo_time_value"),
+            ("iteration", "time_iteration"),
+        ):
+            row[key] = statistics.median(r[col] for r in its)
+        rows.append(row)
     model = make_sb3("uavbs/UAVBS-v0", n_envs=20, n_steps=500, seed=0)
     torch.set_num_threads(threads)
     _time_sb3_iterations(model, 1)  # warm-up
@@ -312,15 +346,18 @@ def print_trpo_table(rows: list[dict[str, object]], threads: int) -> None:
     )
     print(auto_note())
     print(
-        "| implementation | collect (s) | update (s) | of which policy step / value fit (s) | iteration (s) "
-        "| sb3 / this |"
+        "| implementation | collect (s) | update (s) | of which policy step / value fit (s) "
+        "| policy step: π_old and gradient / CG / line search (s) | iteration (s) | sb3 / this |"
     )
-    print("|---|---:|---:|---:|---:|---:|")
+    print("|---|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         parts = f"{r['policy']:.2f} / {r['value']:.2f}" if "policy" in r else "—"
+        policy = (
+            f"{r['gradient']:.2f} / {r['cg']:.2f} / {r['line_search']:.2f}" if "cg" in r else "—"
+        )
         print(
-            f"| {r['impl']} | {r['collect']:.2f} | {r['update']:.2f} | {parts} | {r['iteration']:.2f} | "
-            f"{sb3 / r['iteration']:.1f}× |"
+            f"| {r['impl']} | {r['collect']:.2f} | {r['update']:.2f} | {parts} | {policy} "
+            f"| {r['iteration']:.2f} | {sb3 / r['iteration']:.1f}× |"
         )
 
 

@@ -20,7 +20,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "env":
         bench.print_env_table(bench.bench_env(repeats=args.repeats))
     elif args.what == "trpo":
-        bench.print_trpo_table(bench.bench_trpo(args.iterations or 5, args.threads), args.threads)
+        rows = bench.bench_trpo(args.iterations or 5, args.threads, args.only)
+        bench.print_trpo_table(rows, args.threads)
     elif args.what == "trial":
         bench.print_trial_table(bench.bench_trial(args.iterations or 3))
     elif args.what == "grid":
@@ -367,7 +368,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--out", default="docs", help="learning: where the CSV and PNG go")
     b.add_argument(
         "--only",
-        help="learning: run just this uavbs variant (or sb3-contrib), merged into learning.csv",
+        help="learning: run just this uavbs variant (or sb3-contrib), merged into learning.csv; "
+        "trpo: just the uavbs rows whose label contains it (e.g. GRU), beside sb3-contrib",
     )
     b.set_defaults(func=_cmd_bench)
     o = sub.add_parser("oracle", help="oracle vs heuristic hover for the four radios")
