@@ -198,6 +198,64 @@ def test_interrupted_experiment_resumes_without_lost_or_duplicated_rows(tmp_path
     assert (trials.train_time_s > 0).all() and (trials.status == "TERMINATED").all()
 
 
+def _descendants(pid: int) -> list[int]:
+    """Every live process below `pid` (read from /proc): this test's own Ray, nobody else's."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    out, todo = [], [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            out.append(child)
+            todo.append(child)
+    return out
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+def test_a_killed_learner_is_retried_by_tune_from_its_checkpoint_without_lost_rows(tmp_path):
+    cfg = tmp_path / "crash.yaml"
+    cfg.write_text(tiny_experiment("crash", 10, grid="  seed: [0]\n"))
+    storage = tmp_path / "res"
+    env = {**os.environ, "RAY_ADDRESS": "", "PYTHONUNBUFFERED": "1"}
+    cmd = [sys.executable, "-m", "uavbs.tools.cli", "train", str(cfg), "--storage", str(storage)]
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, start_new_session=True
+    )
+    try:
+        trial_dir = storage / "crash" / "tune"
+        deadline, learner = time.time() + 300, None
+        while time.time() < deadline and learner is None:  # a checkpoint, then kill the learner
+            if list(trial_dir.glob("t0*/checkpoint_*")):
+                learner = next(
+                    (p for p in _descendants(proc.pid) if "ray::LearnerActor" in _cmdline(p)), None
+                )
+            time.sleep(0.1)
+        assert learner is not None, "no learner actor with a checkpoint behind it within 300 s"
+        assert proc.poll() is None, "the trial finished before its learner could be killed"
+        os.kill(learner, signal.SIGKILL)
+        out = proc.communicate(timeout=300)[0].decode()
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 0, out[-3000:]
+    assert "1/1 trials finished" in out and "retry 1 of 2, from its last checkpoint" in out, out
+    m = pd.read_parquet(storage / "crash" / "metrics")
+    assert sorted(m.iteration) == list(range(1, 11))  # none lost, none twice
+    trials = pd.read_parquet(storage / "crash" / "trials.parquet").iloc[0]
+    assert trials.status == "TERMINATED" and trials.retries == 1
+    assert "ActorDiedError" in trials.last_failure or "died" in trials.last_failure, trials
+
+
 def test_ctrl_c_stops_cleanly_and_says_how_to_resume(tmp_path):
     cfg = tmp_path / "stop.yaml"
     cfg.write_text(tiny_experiment("stop", 400, grid="  seed: [0, 1, 2]\n"))

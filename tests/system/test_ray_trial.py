@@ -10,7 +10,12 @@ import torch
 
 from uavbs.config import TrialConfig
 from uavbs.system.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
-from uavbs.system.faults import CrashingWorker, HangingWorker, NaNRewardWorker
+from uavbs.system.faults import (
+    CrashingWorker,
+    EvalCrashingWorker,
+    HangingWorker,
+    NaNRewardWorker,
+)
 from uavbs.system.local_trial import NonFiniteUpdateError
 from uavbs.system.ray_trial import RayTrial, TrialCallbacks
 
@@ -172,6 +177,21 @@ def test_killed_worker_is_restarted_and_no_row_is_lost(tmp_path):
     assert "worker 0 died" in rows[0]["events"] and rows[0]["worker_restarts"] == 1
     assert rows[-1]["env_steps"] == 3 * 160
     assert all(r["reward"] == r["reward"] for r in rows)
+
+
+def test_a_worker_that_dies_during_evaluation_is_restarted_and_evaluated_again():
+    cfg = _cfg(workers=2, iterations=3)
+    evals = []
+    trial = RayTrial(cfg, worker_cls=EvalCrashingWorker)
+    try:
+        rows = trial.run(TrialCallbacks(on_eval=lambda it, b: evals.append((it, b.num_rows))))
+    finally:
+        trial.shutdown()
+    assert [r["iteration"] for r in rows] == [1, 2, 3]
+    assert [it for it, _ in evals] == [2, 3] and all(n == 2 * 30 for _, n in evals)
+    # recorded on the next iteration's row: the evaluation ran after iteration 2's row
+    assert "worker 0 died" in rows[2]["events"] and "during evaluation" in rows[2]["events"]
+    assert rows[2]["worker_restarts"] == 1 and rows[2]["reward"] == rows[2]["reward"]
 
 
 def test_worker_killed_between_iterations_is_detected_recorded_and_reseeded():

@@ -47,3 +47,11 @@ def test_writer_flush_truncate_and_fetch(tmp_path, uri):
 def test_fetch_of_a_missing_experiment_is_a_clear_error(tmp_path):
     with pytest.raises(FileNotFoundError, match="no experiment 'nope'"):
         fetch_experiment(str(tmp_path), "nope", str(tmp_path / "out"))
+
+
+def test_a_table_of_rows_keeps_every_key_of_every_row():
+    from uavbs.system.results import rows_to_table
+
+    table = rows_to_table([{"a": 1}, {"a": 2, "retries": 1}, {"b": "x"}])
+    assert table.column_names == ["a", "retries", "b"]
+    assert table.to_pylist()[1] == {"a": 2, "retries": 1, "b": None}

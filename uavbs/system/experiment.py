@@ -118,6 +118,8 @@ def trial_records(
         trials[tid] = {
             **{k: v for k, v in cols.items() if k != "trial_id"},
             "status": "PENDING",
+            "retries": 0,  # failures Tune retried from the trial's last checkpoint
+            "last_failure": "",
             "config": cfg.model_dump_json(),
         }
         trials[tid].update({k: v for k, v in previous.get(tid, {}).items() if k != "trial_id"})
@@ -268,9 +270,37 @@ class ProgressLog(tune.Callback):
     def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
         self._finish(trial, "TERMINATED")
 
+    def on_trial_recover(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        """A failure Tune retries (`trial_retries`): counted and named in the trials table."""
+        tid = self._tid(trial)
+        rec = self.trials[tid]
+        cause = _last_error(trial)
+        rec["retries"] = int(rec.get("retries") or 0) + 1
+        rec["last_failure"] = cause[-500:]
+        rec["status"] = "RETRYING"
+        write_trials(self.storage, self.exp.name, self.trials)
+        print(
+            f"[{time.strftime('%H:%M:%S')}] {tid}: failed ({cause[:200]}); retry "
+            f"{rec['retries']} of {self.exp.trial_retries}, from its last checkpoint",
+            flush=True,
+        )
+
     def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
-        err = getattr(trial, "error_message", None) or "error"
-        self._finish(trial, "ERROR", str(err)[-2000:])
+        self._finish(trial, "ERROR", _last_error(trial))
+
+
+def _last_error(trial: Any) -> str:
+    """The last line of the trial's latest error, as Tune stored it (e.g. `ray.exceptions.
+    ActorDiedError: The actor died …`), or "error" where Tune has none."""
+    try:  # Tune appends each failure to the trial's local error file before the callbacks
+        with open(trial.error_file) as f:
+            err = f.read()
+    except (OSError, TypeError, AttributeError):  # none written: say only that it failed
+        err = ""
+    lines = [line.strip() for line in err.splitlines() if line.strip()]
+    return next(
+        (line for line in reversed(lines) if "Error" in line), lines[-1] if lines else "error"
+    )[-2000:]
 
 
 def progress_numbers(result: dict[str, Any]) -> str:

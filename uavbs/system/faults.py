@@ -33,6 +33,15 @@ class CrashingWorker(RolloutWorker):
         return super().sample(weights, version, num_steps)
 
 
+class EvalCrashingWorker(RolloutWorker):
+    """Worker 0 kills its own process in the middle of its first evaluation."""
+
+    def evaluate(self, weights: dict[str, Any], version: int, episodes: int, seed: int) -> Any:
+        if self.index == 0 and _first_time("eval-crash", self.index):
+            os._exit(1)
+        return super().evaluate(weights, version, episodes, seed)
+
+
 class HangingWorker(RolloutWorker):
     """The last worker sleeps through its first sample, far past any sane timeout."""
 

@@ -297,15 +297,13 @@ class RayTrial:
         ev = self.cfg.evaluation
         version, (weights_ref,) = ray.get(self.learner.weights.remote())
         slot = self.slots[0]
-        for attempt in range(self.cfg.rollout.max_worker_restarts + 1):
+        while True:  # a worker that dies is restarted and asked again (`_restarted` bounds it)
             try:
                 return ray.get(
                     slot.actor.evaluate.remote(weights_ref, version, ev.episodes, ev.seed)
                 )
-            except RayActorError:
-                if attempt == self.cfg.rollout.max_worker_restarts:
-                    raise
-        raise AssertionError("unreachable")
+            except RayActorError as err:
+                self._restarted(0, f"died ({type(err).__name__})", "evaluation")
 
     # ------------------------------------------------------------------ checkpoints
 

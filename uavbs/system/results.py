@@ -93,7 +93,10 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
 
 
 def rows_to_table(rows: list[dict[str, Any]]) -> pa.Table:
-    return pa.Table.from_pylist(rows)
+    """Rows as a table with every key any row has (null where a row lacks it); pyarrow alone
+    takes the first row's keys and drops the others'."""
+    keys = list(dict.fromkeys(k for row in rows for k in row))
+    return pa.Table.from_pylist([{k: row.get(k) for k in keys} for row in rows])
 
 
 class TrialWriter:
