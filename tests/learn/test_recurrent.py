@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -221,3 +222,54 @@ def test_a_recurrent_policy_needs_the_double_backprop_fvp():
         TRPOConfig(policy="gru")
     with pytest.raises(TypeError, match="step"):
         _tiny_gru()(torch.zeros(1, 3, dtype=torch.float64))
+
+
+class _CueEnv:
+    """A memory task: slot 0 shows a cue c = ±1, later slots show 0; every later slot pays
+    −(a₀ − c)². Without memory the best is a₀ = 0 (−1 per slot); with it, 0."""
+
+    def __new__(cls, steps: int = 4):
+        import gymnasium as gym
+
+        class Cue(gym.Env):
+            observation_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+            action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+            def reset(self, *, seed=None, options=None):
+                super().reset(seed=seed)
+                self.t, self.cue = 0, float(self.np_random.choice([-1.0, 1.0]))
+                return np.array([self.cue], np.float32), {}
+
+            def step(self, action):
+                self.t += 1
+                reward = -((float(action[0]) - self.cue) ** 2) if self.t > 1 else 0.0
+                return np.zeros(1, np.float32), reward, False, self.t >= steps, {}
+
+        return Cue()
+
+
+def test_a_gru_policy_learns_a_memory_task_that_a_feed_forward_one_cannot():
+    import gymnasium as gym
+
+    gym.register("uavbs-test/Cue-v0", entry_point=_CueEnv)
+    torch.set_num_threads(1)
+    returns = {}
+    for policy, extra in (("mlp", {}), ("gru", {**GRU, "recurrent_size": 8, "bptt_length": 0})):
+        cfg = TrialConfig.model_validate(
+            {
+                "seed": 0,
+                "rollout": {"env_id": "uavbs-test/Cue-v0", "num_envs_per_worker": 50},
+                "trpo": {
+                    "hidden_sizes": [16],
+                    "batch_size": 1000,
+                    "value_minibatch": 100,
+                    "max_kl": 0.05,
+                    **extra,
+                },
+            }
+        )
+        trainer = LocalTrainer(cfg)
+        rows = [trainer.iterate() for _ in range(25)]
+        returns[policy] = float(np.mean([r["episode_return"] for r in rows[-3:]]))
+    assert returns["mlp"] < -2.5  # ≈ −3: three slots at −1 (the cue is a coin flip to it)
+    assert returns["gru"] > -1.0, returns  # it remembers the cue
