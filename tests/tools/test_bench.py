@@ -1,6 +1,6 @@
 """The benchmarks run and report consistent numbers (their speed targets are not tested here)."""
 
-from uavbs.tools import bench
+from uavbs.tools import bench, bench_trpo
 
 
 def test_bench_env_rows_are_consistent(capsys):
@@ -87,7 +87,7 @@ def test_learning_summary_pairs_bf16_with_its_float32_twin():
 
 
 def test_every_trpo_bench_row_is_a_valid_trial_config():
-    for _, extra in bench._trpo_variants():
+    for _, extra in bench_trpo.trpo_variants():
         rest = {k: v for k, v in extra.items() if k != "env"}
-        cfg = bench._paper_trial(extra.get("env"), **rest)
+        cfg = bench_trpo.paper_trial(extra.get("env"), **rest)
         assert cfg.trpo.batch_size == 10_000

@@ -9,7 +9,7 @@ import pandas as pd
 from scipy import stats
 
 from uavbs.system.results import atomic_path
-from uavbs.tools.bench import FAST, SB3_CHOICES, learning_curves
+from uavbs.tools.bench_trpo import FAST, SB3_CHOICES, learning_curves
 
 # (env id, iterations, steps per env, envs, γ, λ, env kwargs): Pendulum as the field knows it,
 # and the paper's high-rise task at the paper's batch of 10 000.

@@ -15,17 +15,17 @@ from uavbs.tools.jobs_client import DEFAULT_JOBS_ADDRESS, JobsClientError, jobs_
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from uavbs.tools import bench
+    from uavbs.tools import bench, bench_trial, bench_trpo
 
     if args.what == "env":
         bench.print_env_table(bench.bench_env(repeats=args.repeats))
     elif args.what == "trpo":
-        rows = bench.bench_trpo(args.iterations or 5, args.threads, args.only)
-        bench.print_trpo_table(rows, args.threads)
+        rows = bench_trpo.bench_trpo(args.iterations or 5, args.threads, args.only)
+        bench_trpo.print_trpo_table(rows, args.threads)
     elif args.what == "trial":
-        bench.print_trial_table(bench.bench_trial(args.iterations or 3))
+        bench_trial.print_trial_table(bench_trial.bench_trial(args.iterations or 3))
     elif args.what == "grid":
-        r = bench.bench_grid()
+        r = bench_trial.bench_grid()
         print(
             f"2 trials on 2 cores: parallel {r['parallel']:.1f} s, one after the other {r['sequential']:.1f} s, "
             f"ratio {r['ratio']:.2f} (target ≤ 0.6)"
