@@ -14,7 +14,7 @@ import pytest
 from helpers import tiny_experiment
 
 from uavbs.system.checkpoint import CHECKPOINTS_KEPT
-from uavbs.system.experiment import prune_checkpoints
+from uavbs.system.trainable import prune_checkpoints
 
 pytestmark = pytest.mark.ray
 GRID = "  env.radio: [high-rise, suburban]\n  seed: [0, 1]\n"
@@ -142,7 +142,7 @@ def test_a_trial_the_cluster_cannot_place_is_refused_before_anything_starts(monk
 
 
 def test_scratch_dirs_of_dead_trial_processes_are_removed(monkeypatch, tmp_path):
-    from uavbs.system import experiment
+    from uavbs.system import trainable
 
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     dead = subprocess.run(
@@ -153,7 +153,7 @@ def test_scratch_dirs_of_dead_trial_processes_are_removed(monkeypatch, tmp_path)
     other = tmp_path / "uavbs-trial-notes"
     for d in (stale, live, other):
         (d / "checkpoints").mkdir(parents=True)
-    mine = Path(experiment.scratch_dir())
+    mine = Path(trainable.scratch_dir())
     assert mine.parent == tmp_path and mine.name.startswith(f"uavbs-trial-{os.getpid()}-")
     assert not stale.exists() and live.exists() and other.exists()
 
@@ -330,8 +330,8 @@ def test_grid_values_of_mixed_types_run_and_read_back(tmp_path):
     # one key holding a string and a list (a literal-or-tuple field), a tuple field, mixed
     # int/float scalars: trials.parquet and metrics/ hold them in one column type each
     from uavbs.config import expand_grid, load_experiment
-    from uavbs.system.experiment import trial_records, write_trials
-    from uavbs.system.results import TrialWriter
+    from uavbs.system.experiment import trial_records
+    from uavbs.system.results import TrialWriter, write_trials
 
     cfg = tmp_path / "mixed.yaml"
     grid = (
@@ -401,11 +401,11 @@ def test_prune_checkpoints_keeps_the_newest_and_nothing_else(tmp_path):
 def test_progress_eta_is_the_median_of_recent_iterations_not_the_last(capsys, monkeypatch):
     from types import SimpleNamespace
 
-    import uavbs.system.experiment as experiment
+    import uavbs.system.progress as progress
     from uavbs.config import ExperimentConfig
 
-    monkeypatch.setattr(experiment, "PROGRESS_EVERY_S", 0.0)
-    log = experiment.ProgressLog(ExperimentConfig(name="x"), "unused", {"t0": {}})
+    monkeypatch.setattr(progress, "PROGRESS_EVERY_S", 0.0)
+    log = progress.ProgressLog(ExperimentConfig(name="x"), "unused", {"t0": {}})
     trial = SimpleNamespace(config={"trial": {"trial_id": "t0"}})
     seconds = [1.0] * 10 + [600.0]  # ten ordinary iterations, then one after a pause
     for it, s in enumerate(seconds, 1):
@@ -416,7 +416,7 @@ def test_progress_eta_is_the_median_of_recent_iterations_not_the_last(capsys, mo
 
 
 def test_progress_shows_the_episode_return_for_an_env_without_delta_r():
-    from uavbs.system.experiment import progress_numbers
+    from uavbs.system.progress import progress_numbers
 
     assert progress_numbers({"delta_r": 0.4567, "reward": 12.0}) == "delta_r=0.457 reward=12.000"
     hopper = {"delta_r": float("nan"), "reward": 3.0, "episode_return": 812.34}
@@ -450,7 +450,7 @@ def test_grid_order_runs_the_lowest_waiting_grid_index_first():
 
     from ray.tune.experiment import Trial
 
-    from uavbs.system.experiment import GridOrder
+    from uavbs.system.progress import GridOrder
 
     def trial(index: int, status: str) -> SimpleNamespace:
         return SimpleNamespace(status=status, config={"trial": {"trial_id": f"t{index:03d}_x=1"}})

@@ -19,7 +19,7 @@ from uavbs.system.results import atomic_path
 
 CHECKPOINT_FILE = re.compile(r"^checkpoint_(\d{6})\.pt$")
 # Checkpoints a trial keeps, the newest: in a checkpoint folder (`save_checkpoint`) and among
-# its Tune checkpoint folders (`experiment.prune_checkpoints`; Tune's own pruning is off: restored
+# its Tune checkpoint folders (`trainable.prune_checkpoints`; Tune's own pruning is off: restored
 # from a throttled, so stale, experiment state it deletes paths already gone and logs an ERROR on
 # every resume)
 CHECKPOINTS_KEPT = 3

@@ -3,23 +3,18 @@
 Tune provides what a scheduler must not get wrong: a placement group per trial (so the
 trial's learner and workers are reserved together), retries that resume from the trial's
 last checkpoint (`FailureConfig`), and experiment restore (`--resume`: finished trials
-are not rerun, unfinished ones continue from their checkpoints). Hand-written here: the
-parquet results (`uavbs.system.results`), the one-line-per-trial progress log, and the
-`trials` table.
+are not rerun, unfinished ones continue from their checkpoints). Hand-written: the grid's
+trial records and resources (here), the trainable (`trainable.py`), the progress log and the
+`trials` table (`progress.py`) and the parquet results (`results.py`).
 """
 
 from __future__ import annotations
 
-import collections
 import contextlib
 import json
 import logging
 import os
 import re
-import shutil
-import statistics
-import tempfile
-import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -28,37 +23,20 @@ import ray
 import yaml
 from pydantic import ValidationError
 from ray import tune
-from ray.tune.experiment import Trial
-from ray.tune.schedulers import FIFOScheduler
 
 from uavbs.config import ConfigError, ExperimentConfig, TrialConfig, differences, expand_grid
 from uavbs.learn.precision import auto_note, uses_auto
-from uavbs.system.checkpoint import CHECKPOINTS_KEPT
+from uavbs.system.progress import GridOrder, ProgressLog
 from uavbs.system.results import (
     CONFIG,
-    TUNE_CHECKPOINT,
     TUNE_DIR,
-    TrialWriter,
     filesystem,
     read_trials,
     resolve_storage,
     write_atomic,
     write_trials,
 )
-
-PROGRESS_EVERY_S = 10.0  # a progress line per trial at most this often (and on every finish)
-ETA_WINDOW = 50  # the ETA is the median time of a trial's latest this many iterations
-# Metrics reported to Tune (and shown in the progress log); the full rows go to parquet.
-REPORTED = (
-    "iteration",
-    "env_steps",
-    "reward",
-    "delta_r",
-    "distance",
-    "h",
-    "episode_return",
-    "time_iteration",
-)
+from uavbs.system.trainable import REPORTED, run_trial
 
 
 def trial_id(index: int, point: dict[str, Any]) -> str:
@@ -133,218 +111,6 @@ def trial_records(
             }
         )
     return trials, configs
-
-
-def run_trial(config: dict[str, Any]) -> None:
-    """The Tune function trainable: one RayTrial, its parquet writer and Tune reports."""
-    import torch
-    from ray.tune import Checkpoint
-
-    from uavbs.system.checkpoint import latest_checkpoint, load_checkpoint
-    from uavbs.system.ray_trial import RayTrial, TrialCallbacks
-
-    torch.set_num_threads(1)
-    config = config["trial"]  # the grid point Tune chose (see `run_experiment`)
-    cfg = TrialConfig.model_validate_json(config["trial_json"])
-    writer = TrialWriter(
-        config["storage"], config["experiment"], config["trial_id"], config["columns"]
-    )
-    work = scratch_dir()  # this trial's local files; Tune copies each checkpoint to storage
-    resume_from = None
-    ckpt = tune.get_checkpoint()
-    if ckpt is not None:
-        resume_from = latest_checkpoint(ckpt.to_directory(os.path.join(work, "restored")))
-    if resume_from:
-        writer.truncate_after(int(load_checkpoint(resume_from)["iteration"]))
-    else:
-        writer.clear()  # a trial that restarts from scratch leaves no stale rows behind
-    trial = RayTrial(cfg, checkpoint_dir=os.path.join(work, "checkpoints"), resume_from=resume_from)
-    pending: dict[str, str] = {}
-
-    def on_checkpoint(it: int, path: str) -> None:
-        writer.flush()  # rows first, then the checkpoint that vouches for them
-        out = os.path.join(work, f"report-{it:06d}")
-        os.makedirs(out)
-        os.replace(path, os.path.join(out, os.path.basename(path)))
-        pending["checkpoint"] = out
-
-    callbacks = TrialCallbacks(
-        on_row=writer.add_row, on_eval=writer.add_eval, on_checkpoint=on_checkpoint
-    )
-    try:
-        while trial.iteration < cfg.trpo.iterations:
-            row = trial.step(callbacks)
-            metrics = {k: row[k] for k in REPORTED if k in row}
-            metrics["iterations_total"] = cfg.trpo.iterations
-            out = pending.pop("checkpoint", None)
-            checkpoint = Checkpoint.from_directory(out) if out else None
-            tune.report(metrics, checkpoint=checkpoint)  # persists the checkpoint before it returns
-            if out:
-                shutil.rmtree(out)  # Tune holds its copy in storage now
-                prune_checkpoints(
-                    config["storage"], config["experiment"], config["trial_id"], CHECKPOINTS_KEPT
-                )
-    finally:
-        trial.shutdown()
-        shutil.rmtree(work, ignore_errors=True)
-
-
-SCRATCH_PREFIX = "uavbs-trial-"
-
-
-def scratch_dir() -> str:
-    """A new local folder for one trial process (`uavbs-trial-<pid>-…` in the temp dir), after
-    removing those of processes that no longer run (a trial killed by Ctrl+C, a crash or Tune's
-    stop never reaches its own clean-up)."""
-    root = tempfile.gettempdir()
-    for name in os.listdir(root):
-        m = re.fullmatch(re.escape(SCRATCH_PREFIX) + r"(\d+)-\w+", name)
-        if m and not _alive(int(m[1])):
-            shutil.rmtree(os.path.join(root, name), ignore_errors=True)
-    return tempfile.mkdtemp(prefix=f"{SCRATCH_PREFIX}{os.getpid()}-")
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True  # another user's process
-    return True
-
-
-class ProgressLog(tune.Callback):
-    """One line per trial: iteration / total, latest delta_r and reward, ETA; and the trials table."""
-
-    def __init__(self, exp: ExperimentConfig, storage: str, trials: dict[str, dict[str, Any]]):
-        self.exp, self.storage, self.trials = exp, storage, trials
-        self.last_print: dict[str, float] = {}
-        self.started: dict[str, float] = {}
-        self.recent: dict[str, collections.deque[float]] = {}  # the latest iterations' seconds
-
-    def _tid(self, trial: Any) -> str:
-        return trial.config["trial"]["trial_id"]
-
-    def on_trial_start(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
-        self.started.setdefault(self._tid(trial), time.time())
-
-    def on_trial_result(
-        self, iteration: int, trials: list, trial: Any, result: dict, **info: Any
-    ) -> None:
-        tid = self._tid(trial)
-        rec = self.trials[tid]
-        rec.update({k: result.get(k) for k in REPORTED if k in result})
-        rec["status"] = "RUNNING"
-        # Tune's running time of the trial, summed over every session that resumed it
-        rec["train_time_s"] = result.get("time_total_s")
-        now = time.time()
-        total = result.get("iterations_total", 0)
-        recent = self.recent.setdefault(tid, collections.deque(maxlen=ETA_WINDOW))
-        recent.append(float(result.get("time_iteration") or 0.0))
-        if (
-            now - self.last_print.get(tid, 0.0) >= PROGRESS_EVERY_S
-            or result.get("iteration") == total
-        ):
-            self.last_print[tid] = now
-            it = result.get("iteration", 0)
-            eta = (total - it) * statistics.median(recent)  # not thrown by one slow iteration
-            print(
-                f"[{time.strftime('%H:%M:%S')}] {tid}: iteration {it}/{total} {progress_numbers(result)} "
-                f"ETA {eta / 60:.1f} min",
-                flush=True,
-            )
-
-    def _finish(self, trial: Any, status: str, error: str = "") -> None:
-        tid = self._tid(trial)
-        rec = self.trials[tid]
-        rec["status"], rec["error"] = status, error
-        rec["wall_time_s"] = time.time() - self.started.get(tid, time.time())  # this session's
-        write_trials(self.storage, self.exp.name, self.trials)
-        print(
-            f"[{time.strftime('%H:%M:%S')}] {tid}: {status}"
-            + (f" ({error.splitlines()[0]})" if error else ""),
-            flush=True,
-        )
-
-    def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
-        self._finish(trial, "TERMINATED")
-
-    def on_trial_recover(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
-        """A failure Tune retries (`trial_retries`): counted and named in the trials table."""
-        tid = self._tid(trial)
-        rec = self.trials[tid]
-        cause = _last_error(trial)
-        rec["retries"] = int(rec.get("retries") or 0) + 1
-        rec["last_failure"] = cause[-500:]
-        rec["status"] = "RETRYING"
-        write_trials(self.storage, self.exp.name, self.trials)
-        print(
-            f"[{time.strftime('%H:%M:%S')}] {tid}: failed ({cause[:200]}); retry "
-            f"{rec['retries']} of {self.exp.trial_retries}, from its last checkpoint",
-            flush=True,
-        )
-
-    def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
-        self._finish(trial, "ERROR", _last_error(trial))
-
-
-def _last_error(trial: Any) -> str:
-    """The last line of the trial's latest error, as Tune stored it (e.g. `ray.exceptions.
-    ActorDiedError: The actor died …`), or "error" where Tune has none."""
-    try:  # Tune appends each failure to the trial's local error file before the callbacks
-        with open(trial.error_file) as f:
-            err = f.read()
-    except (OSError, TypeError, AttributeError):  # none written: say only that it failed
-        err = ""
-    lines = [line.strip() for line in err.splitlines() if line.strip()]
-    return next(
-        (line for line in reversed(lines) if "Error" in line), lines[-1] if lines else "error"
-    )[-2000:]
-
-
-def progress_numbers(result: dict[str, Any]) -> str:
-    """Δr and reward per slot for a uavbs env; the episode return for any other env (no Δr)."""
-    nan = float("nan")
-    delta_r = result.get("delta_r")
-    if delta_r is not None and delta_r == delta_r:
-        return f"delta_r={delta_r:.3f} reward={result.get('reward', nan):.3f}"
-    return f"episode_return={result.get('episode_return', nan):.1f}"
-
-
-class GridOrder(FIFOScheduler):
-    """FIFO in grid order: the waiting trial with the lowest grid index runs next, also after a
-    restore, where Tune re-queues the restored trials newest result first (so a resumed grid ran
-    seed 2 before seed 1). Pending before paused, as Tune's FIFO."""
-
-    def choose_trial_to_run(self, tune_controller: Any) -> Trial | None:
-        waiting = [
-            t for t in tune_controller.get_trials() if t.status in (Trial.PENDING, Trial.PAUSED)
-        ]
-        if not waiting:
-            return None
-        return min(waiting, key=lambda t: (t.status != Trial.PENDING, grid_index(t)))
-
-
-def grid_index(trial: Any) -> int:
-    """The grid index in a Tune trial's uavbs id (`t003_…` → 3)."""
-    return int(re.match(r"t(\d+)", trial.config["trial"]["trial_id"]).group(1))
-
-
-def prune_checkpoints(storage: str, experiment: str, trial_id: str, keep: int) -> list[str]:
-    """Delete all but the newest `keep` of a trial's Tune checkpoint folders; their names."""
-    fs, root = filesystem(storage)
-    trial_dir = f"{root}/{experiment}/{TUNE_DIR}/{trial_id}"
-    found = sorted(
-        (
-            info.base_name
-            for info in fs.get_file_info(pa.fs.FileSelector(trial_dir, allow_not_found=True))
-            if info.type == pa.fs.FileType.Directory and TUNE_CHECKPOINT.fullmatch(info.base_name)
-        ),
-    )
-    for name in found[:-keep]:
-        fs.delete_dir(f"{trial_dir}/{name}")
-    return found[:-keep]
 
 
 def _dirname(trial: Any) -> str:
