@@ -39,7 +39,9 @@ from uavbs.sim.radio import (
     uplink_snr_db,
 )
 from uavbs.sim.reference import height_for_radius
-from uavbs.sim.streams import EnvStreams, StepDraws
+from uavbs.sim.reward import distance_shaping, slot_reward
+from uavbs.sim.streams import EnvStreams
+from uavbs.sim.users import UserOffsets, move_users, users_in_disk
 
 # Telemetry keys of `info` (spec §4); per-user ones carry a trailing K axis.
 TELEMETRY_SCALARS = (
@@ -94,14 +96,6 @@ class Flight(NamedTuple):
     wall: np.ndarray  # [2, B] int8: +1 / −1 where the clip stopped x or y at the high / low side
 
 
-class UserOffsets(NamedTuple):
-    """The users after their move, relative to the cluster centre, [B, K]."""
-
-    rel_x: np.ndarray  # m
-    rel_y: np.ndarray
-    r_center: np.ndarray  # distance to the centre (m)
-
-
 class Slot(NamedTuple):
     """One slot's links of the agent, and the heuristic's sum-rate under the same draws."""
 
@@ -112,14 +106,6 @@ class Slot(NamedTuple):
     heuristic_sum_rate: np.ndarray
     snr_db_sum: np.ndarray  # Σ_k snr_db
     snr_sum: np.ndarray  # Σ_k rss/σ², linear
-
-
-def users_in_disk(
-    center: np.ndarray, radius: float, u_radius: np.ndarray, u_angle: np.ndarray
-) -> np.ndarray:
-    """Users uniform in the disk from two U[0, 1) draws per user: radius R·√u₁, angle 2π·u₂; [..., K, 2]."""
-    rad, ang = radius * np.sqrt(u_radius), 2 * math.pi * u_angle
-    return np.asarray(center) + np.stack([rad * np.cos(ang), rad * np.sin(ang)], -1)
 
 
 def policy_observation_size(cfg: EnvConfig) -> int:
@@ -333,16 +319,20 @@ class UAVBSVectorEnv(VectorEnv):
         before = self.state.uav[:, :2] - center if shaped else None  # for the potential
         flight = self._fly(self._checked(actions))
         draws = self.streams.step_draws()
-        users = self._move_users(draws)
+        users = move_users(
+            self.state.users, self.state.inside, self.state.center, self.cfg.cluster_radius, draws
+        )
         uav_offset = flight.uav[:2] - center.T  # the UAV relative to the cluster centre
         links = self._links(flight.uav[2], uav_offset, users, draws.channel)
-        reward = self._reward(flight, links)
+        reward = slot_reward(self.cfg, flight, links)
         self._record(flight, links)
         if self.belief is not None:
             s = self.state
             self.belief.update(slice(None), s.uav, s.rss_hist[:, -1].mean(1), s.wall)
         info = self._telemetry(flight, uav_offset, links, reward)
-        info["shaping"] = self._shaping(before, info["distance"]) if shaped else self._no_shaping
+        info["shaping"] = (
+            distance_shaping(self.cfg, before, info["distance"]) if shaped else self._no_shaping
+        )
         if shaped:
             reward = reward + info["shaping"]  # what the agent learns from; info["reward"] is r1/r2
         obs = self._observe()
@@ -385,35 +375,6 @@ class UAVBSVectorEnv(VectorEnv):
             uav, executed, speed, speed_violation, angle_violation, boundary_violation, wall
         )
 
-    def _move_users(self, draws: StepDraws) -> UserOffsets:
-        """Each user takes its random step; one that leaves the disk is mirrored at the rim, r → 2R − r."""
-        s, radius = self.state, self.cfg.cluster_radius
-        cx, cy = s.center[:, 0:1], s.center[:, 1:2]
-        rel_x = s.users[..., 0] - cx
-        rel_y = s.users[..., 1] - cy
-        rel_x += draws.user_dx
-        rel_y += draws.user_dy
-        r_sq = rel_x * rel_x
-        r_sq += rel_y * rel_y
-        r_center = np.sqrt(r_sq)
-        crossed = r_center > radius
-        crossed &= s.inside
-        # the mirror as a scale of every position, (2R − r)/r where crossed and 1 elsewhere:
-        # cheaper than indexing the few that crossed
-        scale = 2 * radius - r_center
-        np.maximum(scale, 0.0, out=scale)
-        scale /= np.maximum(r_center, 1e-300)
-        scale -= 1.0
-        scale *= crossed
-        scale += 1.0
-        rel_x *= scale
-        rel_y *= scale
-        r_center *= scale
-        s.inside |= r_center <= radius
-        np.add(rel_x, cx, out=s.users[..., 0])
-        np.add(rel_y, cy, out=s.users[..., 1])
-        return UserOffsets(rel_x, rel_y, r_center)
-
     def _links(
         self, uav_h: np.ndarray, uav_offset: np.ndarray, users: UserOffsets, channel: ChannelDraws
     ) -> Slot:
@@ -448,26 +409,6 @@ class UAVBSVectorEnv(VectorEnv):
         # einsum sums each row the same way whatever B is (a matmul would not)
         sums = np.einsum("ijk->ij", per_user).astype(np.float64)  # [4, B]
         return Slot(rates[0].copy(), snr_db, agent.los, sums[0], sums[1], sums[2], sums[3])
-
-    def _reward(self, flight: Flight, links: Slot) -> np.ndarray:
-        """r1 or r2 of spec §3 from S = Σ_k (R_k + w·snr_k) and Δ_a."""
-        cfg = self.cfg
-        total = cfg.snr_weight * (links.snr_db_sum if cfg.rss_term == "db" else links.snr_sum)
-        total += links.sum_rate
-        delta_a = flight.speed_violation + flight.angle_violation
-        delta_a += flight.boundary_violation
-        if cfg.reward == "r1":
-            return np.where(
-                delta_a > 0, cfg.r1_violation_scale * total - cfg.penalty_coef * delta_a, total
-            )
-        return total - cfg.penalty_coef * delta_a
-
-    def _shaping(self, before: np.ndarray, distance: np.ndarray) -> np.ndarray:
-        """Potential-based shaping γ·Φ(s′) − Φ(s), Φ = −w·distance / (v_max·Δt) (Ng et al. 1999:
-        the optimal policy is kept when γ is the learner's)."""
-        cfg = self.cfg
-        scale = cfg.shaping_weight / (cfg.v_max * cfg.dt)
-        return scale * (np.hypot(before[:, 0], before[:, 1]) - cfg.shaping_gamma * distance)
 
     def _record(self, flight: Flight, links: Slot) -> None:
         """The state's clock, last action and RSS history."""

@@ -16,6 +16,7 @@ import numpy as np
 
 from uavbs.config import EnvConfig
 from uavbs.sim.radio import RadioParams, draw_channel, evaluate_links
+from uavbs.sim.users import users_in_disk
 
 
 def heuristic_height(
@@ -108,7 +109,6 @@ def oracle_hover(
 def oracle_draws(cfg: EnvConfig, draws: int, samples: int = 256) -> list[OracleResult]:
     """`oracle_hover` for `draws` placements of the users in `cfg`'s fixed cluster, placement d
     drawn from a generator seeded d (the same placements for every radio)."""
-    from uavbs.sim.env import users_in_disk  # here: the env imports this module
 
     if cfg.fixed_center is None:
         raise ValueError("oracle_draws: needs a fixed cluster_center")
