@@ -333,8 +333,8 @@ def evaluate_links(
 
 
 def draw_channel(rng: np.random.Generator, shape: tuple[int, ...], p: RadioParams) -> ChannelDraws:
-    """Independent float64 draws for `shape` links from one generator (the oracle's Monte Carlo and
-    the reference heuristic). The env shapes its own per-env uniforms instead, so that a vector
+    """Independent float64 draws for `shape` links from one generator (the oracle's Monte Carlo of
+    the expected sum-rate). The env shapes its own per-env uniforms instead, so that a vector
     env equals single envs bit for bit: `_reset_envs` in float64 (one Box–Muller half), and
     `EnvStreams._derive` in float32 blocks (both halves): three samplers of one distribution."""
     tiny = np.finfo(np.float64).tiny  # an Exp(1) draw of exactly 0 would be a −inf dB fade
