@@ -12,7 +12,7 @@ environment plus the antenna, frequency, power and fading constants.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -67,6 +67,14 @@ class RadioParams:
     uav_power: float
     user_power: float
     nakagami_m: float
+    # the link arithmetic's scalars in float32 and float64, made once with the object
+    link_constants: dict[str, _LinkConstants] = field(
+        init=False, repr=False, compare=False, default_factory=dict
+    )
+
+    def __post_init__(self) -> None:
+        for dtype in (np.dtype(np.float32), np.dtype(np.float64)):
+            self.link_constants[dtype.char] = _make_constants(self, dtype)
 
     @property
     def main_gain(self) -> float:
@@ -194,11 +202,9 @@ class _LinkConstants(NamedTuple):
 
 
 def _constants(p: RadioParams, dtype: np.dtype) -> _LinkConstants:
-    """The constants of `p` in `dtype`, cached on `p` itself (an lru_cache would hash the dataclass per call)."""
-    cache = p.__dict__.setdefault("_link_constants", {})  # not a field: eq, hash and repr ignore it
-    if dtype.char not in cache:
-        cache[dtype.char] = _make_constants(p, dtype)
-    return cache[dtype.char]
+    """The constants of `p` in `dtype`: those `p` made (float32, float64), else made now."""
+    made = p.link_constants.get(dtype.char)
+    return made if made is not None else _make_constants(p, dtype)
 
 
 def _make_constants(p: RadioParams, dtype: np.dtype) -> _LinkConstants:
