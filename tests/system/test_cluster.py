@@ -288,6 +288,10 @@ def test_two_node_cluster_trial_uses_both_nodes():
             trial.shutdown()
         assert len(set(nodes)) == 2
         assert [r["iteration"] for r in rows] == [1, 2]
+        # every row says where its actors ran; one worker's batches crossed to the learner's node
+        assert all(r["worker_nodes"] == ",".join(nodes) for r in rows)
+        assert rows[0]["learner_node"] in nodes and len(set(nodes) - {rows[0]["learner_node"]}) == 1
+        assert all(r["trpo_accepted"] for r in rows)
     finally:
         ray.shutdown()
         cluster.shutdown()

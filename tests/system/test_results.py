@@ -55,3 +55,20 @@ def test_a_table_of_rows_keeps_every_key_of_every_row():
     table = rows_to_table([{"a": 1}, {"a": 2, "retries": 1}, {"b": "x"}])
     assert table.column_names == ["a", "retries", "b"]
     assert table.to_pylist()[1] == {"a": 2, "retries": 1, "b": None}
+
+
+def test_a_table_of_files_with_different_columns_has_all_of_them(tmp_path):
+    import pyarrow.parquet as pq
+
+    from uavbs.system.results import read_table
+
+    (tmp_path / "e" / "metrics").mkdir(parents=True)
+    pq.write_table(pa.table({"iteration": [1], "a": [0.5]}), tmp_path / "e/metrics/0.parquet")
+    pq.write_table(
+        pa.table({"iteration": [2], "a": [None], "node": ["n1"]}),
+        tmp_path / "e/metrics/1.parquet",
+    )
+    got = read_table(str(tmp_path), "e", "metrics").to_pandas().sort_values("iteration")
+    assert list(got.columns) == ["iteration", "a", "node"]
+    assert got.node.isna().tolist() == [True, False] and got.node.iloc[1] == "n1"
+    assert got.a.iloc[0] == 0.5

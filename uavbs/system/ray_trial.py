@@ -107,6 +107,9 @@ class LearnerActor:
         self.learner = TRPOLearner(obs_dim, act_dim, cfg.trpo, cfg.seed, policy_dim)
         self._weights_ref: list[ray.ObjectRef] = [ray.put(self.learner.policy_state())]
 
+    def node_id(self) -> str:
+        return ray.get_runtime_context().get_node_id()
+
     def weights(self) -> tuple[int, list[ray.ObjectRef]]:
         """(version, [the one object every worker reads]); the ref is nested so it is not resolved."""
         return self.learner.version, self._weights_ref
@@ -141,6 +144,7 @@ class TrialCallbacks:
 class _Slot:
     actor: Any
     boot_id: str = ""  # of the worker process the driver last saw
+    node_id: str = ""  # the Ray node it runs on
     restarts: int = 0
     events: list[str] = field(default_factory=list)
 
@@ -168,14 +172,18 @@ class RayTrial:
             max_task_retries=0,
         )(worker_cls)
         self.slots = [_Slot(remote_worker.remote(cfg_json, w)) for w in range(n)]
-        for slot, boot in zip(
-            self.slots, ray.get([s.actor.boot.remote() for s in self.slots]), strict=True
+        for slot, boot, node in zip(
+            self.slots,
+            ray.get([s.actor.boot.remote() for s in self.slots]),
+            ray.get([s.actor.node_id.remote() for s in self.slots]),
+            strict=True,
         ):
-            slot.boot_id = boot
+            slot.boot_id, slot.node_id = boot, node
         dims = ray.get(self.slots[0].actor.dims.remote())  # observation, action, policy input
         self.learner = ray.remote(num_cpus=learner_actor_cpus(cfg))(LearnerActor).remote(
             cfg_json, *dims
         )
+        self.learner_node = ray.get(self.learner.node_id.remote())
         self.steps = split_batch(cfg.trpo.batch_size, n, cfg.rollout.num_envs_per_worker)
         self.iteration = 0
         self.env_steps = 0
@@ -235,6 +243,7 @@ class RayTrial:
             raise RuntimeError(f"worker {i} failed {slot.restarts} times during {what}: {reason}")
         self._await_restart(i, max(self.cfg.rollout.sample_timeout_s, RESTART_TIMEOUT_S))
         slot.boot_id = ray.get(slot.actor.reseed.remote(slot.restarts))
+        slot.node_id = ray.get(slot.actor.node_id.remote())  # Ray may have moved it
         slot.events.append(
             f"iteration {self.iteration + 1}: worker {i} {reason} during {what}; restarted "
             f"(incarnation {slot.restarts}, new streams)"
@@ -275,6 +284,8 @@ class RayTrial:
         row = iteration_row(self.iteration, means, stats, self.env_steps, times)
         row["events"] = "; ".join(events)
         row["worker_restarts"] = sum(s.restarts for s in self.slots)
+        row["learner_node"] = self.learner_node  # Ray node ids (`ray.nodes()`), as they ran
+        row["worker_nodes"] = ",".join(s.node_id for s in self.slots)
         cb.on_row(row)
         self.guard.observe(row)
         ev = self.cfg.evaluation

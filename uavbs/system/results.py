@@ -179,7 +179,13 @@ def read_table(storage: str, experiment: str, what: str) -> pa.Table:
     path = f"{root}/{experiment}/{what}"
     if fs.get_file_info(path).type == pafs.FileType.NotFound:
         return pa.table({})
-    return ds.dataset(path, filesystem=fs, format="parquet").to_table()
+    files = ds.dataset(path, filesystem=fs, format="parquet")
+    # every file's columns (a dataset takes the first file's schema and drops what others add:
+    # rows written by a newer uavbs beside older ones, e.g. pooled exports)
+    schema = pa.unify_schemas(
+        [f.physical_schema for f in files.get_fragments()], promote_options="permissive"
+    )
+    return ds.dataset(path, schema=schema, filesystem=fs, format="parquet").to_table()
 
 
 def fetch_experiment(storage: str, experiment: str, to: str) -> int:
