@@ -139,8 +139,9 @@ def run_experiment(
         print(f"uavbs: {auto_note()}", flush=True)
     fs, root = filesystem(storage)
     exp_dir = f"{root}/{exp.name}"
-    tune_path = f"{exp_dir}/{TUNE_DIR}"
-    exists = fs.get_file_info(tune_path).type != pa.fs.FileType.NotFound
+    exists = fs.get_file_info(f"{exp_dir}/{TUNE_DIR}").type != pa.fs.FileType.NotFound
+    experiment_uri = f"{storage.rstrip('/')}/{exp.name}"  # for Tune: a URI keeps its scheme
+    tune_uri = f"{experiment_uri}/{TUNE_DIR}"
     resolved, previous = _check_resume(exp, source, storage, exists, resume)
     trials, configs = trial_records(exp, points, storage, previous)
     _check_resources([cfg for _, cfg in points], source)
@@ -151,10 +152,10 @@ def run_experiment(
     trainable = tune.with_resources(run_trial, trial_resources)  # each trial its own
     log = ProgressLog(exp, storage, trials)
     param_space = {"trial": tune.grid_search(configs)}
-    if exists and resume and tune.Tuner.can_restore(tune_path):
+    if exists and resume and tune.Tuner.can_restore(tune_uri):
         with _quiet_about_pending_trials():
             tuner = tune.Tuner.restore(
-                tune_path,
+                tune_uri,
                 trainable=trainable,
                 resume_unfinished=True,
                 resume_errored=True,
@@ -175,7 +176,7 @@ def run_experiment(
             ),
             run_config=tune.RunConfig(
                 name=TUNE_DIR,
-                storage_path=f"{resolve_storage(storage).rstrip('/')}/{exp.name}",
+                storage_path=experiment_uri,
                 verbose=0,
                 callbacks=[log],
                 failure_config=tune.FailureConfig(max_failures=exp.trial_retries),

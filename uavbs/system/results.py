@@ -64,17 +64,27 @@ def _is_local(fs: pafs.FileSystem) -> bool:
 
 
 def write_atomic(fs: pafs.FileSystem, path: str, data: pa.Table | bytes) -> None:
-    """Write `data` (a table as parquet, or raw bytes) to `path` via a hidden temp name."""
+    """Write `data` (a table as parquet, or raw bytes) to `path`, so that a reader sees the old
+    file or the whole new one. Locally via a hidden temporary name and a rename; on an object
+    store (no rename) the file is made in memory first and then uploaded in one request, and an
+    object appears only when its upload completes."""
     parent, name = path.rsplit("/", 1)
     fs.create_dir(parent, recursive=True)
-    tmp = f"{parent}/.{name}.{uuid.uuid4().hex[:8]}.tmp" if _is_local(fs) else path
-    if isinstance(data, pa.Table):
-        pq.write_table(data, tmp, filesystem=fs)
-    else:
-        with fs.open_output_stream(tmp) as f:
-            f.write(data)
-    if tmp != path:
+    if _is_local(fs):
+        tmp = f"{parent}/.{name}.{uuid.uuid4().hex[:8]}.tmp"
+        if isinstance(data, pa.Table):
+            pq.write_table(data, tmp, filesystem=fs)
+        else:
+            with fs.open_output_stream(tmp) as f:
+                f.write(data)
         fs.move(tmp, path)
+        return
+    if isinstance(data, pa.Table):
+        sink = pa.BufferOutputStream()
+        pq.write_table(data, sink)
+        data = sink.getvalue().to_pybytes()
+    with fs.open_output_stream(path) as f:
+        f.write(data)
 
 
 @contextlib.contextmanager
