@@ -295,3 +295,60 @@ def test_two_node_cluster_trial_uses_both_nodes():
     finally:
         ray.shutdown()
         cluster.shutdown()
+
+
+def test_a_node_lost_mid_grid_its_trials_resume_on_the_other_from_shared_storage(tmp_path, capsys):
+    import threading
+
+    import ray
+    import yaml
+    from ray.cluster_utils import Cluster
+
+    from uavbs.config import ExperimentConfig
+    from uavbs.system.experiment import run_experiment
+
+    # a trial takes 1 CPU (learner 0.5 + worker 0.5): the 1-CPU head holds one, the other runs on
+    # the second node, which is killed once every trial has a checkpoint in the shared storage
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
+    doomed = cluster.add_node(num_cpus=1)
+    cluster.wait_for_nodes()
+    ray.init(address=cluster.address)
+    exp = ExperimentConfig.model_validate(
+        yaml.safe_load(tiny_experiment("lost", 24, eval_every=0, grid="  seed: [0, 1]\n"))
+    )
+    storage, done = tmp_path / "res", {}
+
+    def grid() -> None:
+        try:
+            done["trials"] = run_experiment(exp, "lost.yaml", str(storage))
+        except BaseException as err:  # surfaced by the assertion below
+            done["error"] = err
+
+    runner = threading.Thread(target=grid, daemon=True)
+    try:
+        runner.start()
+        tune_dir = storage / "lost" / "tune"
+        deadline = time.time() + 300
+        while time.time() < deadline and len(list(tune_dir.glob("t0*/checkpoint_*"))) < 2:
+            time.sleep(0.2)
+        assert len(list(tune_dir.glob("t0*/checkpoint_*"))) >= 2, "no checkpoints within 300 s"
+        assert runner.is_alive(), "the grid finished before the node could be lost"
+        lost_node = doomed.node_id
+        cluster.remove_node(doomed, allow_graceful=False)
+        runner.join(timeout=600)
+        assert not runner.is_alive(), "the grid did not finish on the remaining node"
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
+    assert "error" not in done, done.get("error")
+    out = capsys.readouterr().out
+    m = pd.read_parquet(storage / "lost" / "metrics")
+    counts = m.groupby(["seed", "iteration"]).size()
+    assert (counts == 1).all() and len(counts) == 2 * 24  # every row once
+    trials = pd.read_parquet(storage / "lost" / "trials.parquet").set_index("seed")
+    assert (trials.status == "TERMINATED").all()
+    moved = m[m.learner_node == lost_node].seed.unique()  # the trial that ran on the lost node
+    assert len(moved) == 1 and trials.loc[moved[0], "retries"] >= 1, trials
+    after = m[(m.seed == moved[0]) & (m.learner_node != lost_node)]
+    assert len(after) and after.iteration.min() > 1  # resumed from a checkpoint, not from 1
+    assert "from its last checkpoint" in out
