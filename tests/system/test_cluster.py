@@ -329,9 +329,13 @@ def test_a_node_lost_mid_grid_its_trials_resume_on_the_other_from_shared_storage
         runner.start()
         tune_dir = storage / "lost" / "tune"
         deadline = time.time() + 300
-        while time.time() < deadline and len(list(tune_dir.glob("t0*/checkpoint_*"))) < 2:
+
+        def checkpointed() -> int:  # trials with a checkpoint: both run, one on each node
+            return len({p.parent for p in tune_dir.glob("t0*/checkpoint_*")})
+
+        while time.time() < deadline and checkpointed() < 2:
             time.sleep(0.2)
-        assert len(list(tune_dir.glob("t0*/checkpoint_*"))) >= 2, "no checkpoints within 300 s"
+        assert checkpointed() == 2, "not every trial had a checkpoint within 300 s"
         assert runner.is_alive(), "the grid finished before the node could be lost"
         lost_node = doomed.node_id
         cluster.remove_node(doomed, allow_graceful=False)
@@ -347,8 +351,18 @@ def test_a_node_lost_mid_grid_its_trials_resume_on_the_other_from_shared_storage
     assert (counts == 1).all() and len(counts) == 2 * 24  # every row once
     trials = pd.read_parquet(storage / "lost" / "trials.parquet").set_index("seed")
     assert (trials.status == "TERMINATED").all()
-    moved = m[m.learner_node == lost_node].seed.unique()  # the trial that ran on the lost node
-    assert len(moved) == 1 and trials.loc[moved[0], "retries"] >= 1, trials
-    after = m[(m.seed == moved[0]) & (m.learner_node != lost_node)]
-    assert len(after) and after.iteration.min() > 1  # resumed from a checkpoint, not from 1
-    assert "from its last checkpoint" in out
+    # the trials with an actor on the lost node: Tune retried them from their checkpoint (a lost
+    # learner) or Ray restarted their workers elsewhere (a lost worker); either way they finished
+    # on the head, and the rows say so
+    there = (m.learner_node == lost_node) | m.worker_nodes.str.contains(lost_node)
+    affected = m[there].seed.unique()
+    assert len(affected) >= 1, m[["seed", "iteration", "learner_node", "worker_nodes"]]
+    for seed in affected:
+        rows = m[m.seed == seed].sort_values("iteration")
+        last_there = rows[there[rows.index]].iteration.max()
+        assert last_there < 24 and not there[rows[rows.iteration > last_there].index].any()
+        retried = trials.loc[seed, "retries"] >= 1
+        restarted = rows.events.str.contains("restarted").any()
+        assert retried or restarted, (trials.loc[seed], rows.events.tolist())
+        if retried:
+            assert "from its last checkpoint" in out
