@@ -303,8 +303,9 @@ class TRPOConfig(_Frozen):
     )
     concurrent_value_fit: bool = Field(
         False,
-        description="with ≥ 2 torch threads, fit V in a second thread during the policy step, each on one "
-        "thread (same numbers; faster when the two take similar time, e.g. fvp_fraction 0.1)",
+        description="fit V in a second Python thread during the policy step (same numbers); it pays with "
+        "a second core for the learner (rollout.learner_cpus ≥ 1 and one torch thread per process, "
+        "as Ray trials run) when the two take similar time, e.g. fvp_fraction 0.1",
     )
     value_target: Literal["returns", "lambda_returns"] = Field(
         "returns",

@@ -14,18 +14,18 @@ from uavbs.learn.trpo import TRPOLearner
 
 
 def test_concurrent_value_fit_gives_the_same_numbers_as_sequential():
-    """With 2 torch threads the value fit runs in a second thread; every number must be as
-    with 1 thread in turn (disjoint state, own generators), and the thread count restored."""
+    """The value fit in a second thread: every number as in turn at the same torch threads
+    (disjoint state, own generators), at one and two, and torch's thread count left as it was."""
     threads = torch.get_num_threads()
     out = {}
     try:
-        for mode, n in (("sequential", 1), ("concurrent", 2)):
+        for mode, n in (("seq-1", 1), ("con-1", 1), ("seq-2", 2), ("con-2", 2)):
             torch.set_num_threads(n)
             cfg = TRPOConfig(
                 hidden_sizes=(32, 32),
                 fvp_fraction=0.5,
                 fvp_min_states=10,
-                concurrent_value_fit=True,
+                concurrent_value_fit=mode.startswith("con"),
             )
             learner = TRPOLearner(3, 2, cfg, seed=4)
             stats = [
@@ -35,13 +35,14 @@ def test_concurrent_value_fit_gives_the_same_numbers_as_sequential():
             out[mode] = (stats, flat_params(learner.policy), flat_params(learner.value))
     finally:
         torch.set_num_threads(threads)
-    (s_seq, p_seq, v_seq), (s_con, p_con, v_con) = out["sequential"], out["concurrent"]
-    assert all(a["accepted"] for a in s_seq)
-    for a, b in zip(s_seq, s_con, strict=True):
-        assert {k: v for k, v in a.items() if not k.startswith("time")} == {
-            k: v for k, v in b.items() if not k.startswith("time")
-        }
-    assert torch.equal(p_seq, p_con) and torch.equal(v_seq, v_con)
+    for n in (1, 2):
+        (s_seq, p_seq, v_seq), (s_con, p_con, v_con) = out[f"seq-{n}"], out[f"con-{n}"]
+        assert all(a["accepted"] for a in s_seq)
+        for a, b in zip(s_seq, s_con, strict=True):
+            assert {k: v for k, v in a.items() if not k.startswith("time")} == {
+                k: v for k, v in b.items() if not k.startswith("time")
+            }
+        assert torch.equal(p_seq, p_con) and torch.equal(v_seq, v_con), n
 
 
 def test_accepted_step_respects_kl_and_nan_batch_changes_nothing():

@@ -142,8 +142,8 @@ class TRPOLearner:
         stats.time_gae = time.perf_counter() - t0
 
         # Given Â and R̂, the policy step and the value fit touch disjoint state (policy vs value
-        # net, optimiser, generator), so with two or more torch threads they can run at once,
-        # one thread each (docs/performance.md).
+        # net, optimiser, generator), so they can run at once in two Python threads; torch's
+        # threads stay as the process set them (docs/performance.md).
         self.value.update_stats(returns)
         low = low_dtype(self.value_matmul)
 
@@ -163,18 +163,13 @@ class TRPOLearner:
             )
             return before, after, time.perf_counter() - t
 
-        threads = torch.get_num_threads()
         t1 = time.perf_counter()
-        if cfg.concurrent_value_fit and threads >= 2:
-            torch.set_num_threads(1)  # process-wide: both threads' ops run single-threaded
-            try:
-                with ThreadPoolExecutor(1, thread_name_prefix="uavbs-value-fit") as pool:
-                    fit = pool.submit(value_fit)
-                    self._policy_step(batch, adv, stats, seq)
-                    stats.time_policy = time.perf_counter() - t1
-                    before, after, stats.time_value = fit.result()
-            finally:
-                torch.set_num_threads(threads)
+        if cfg.concurrent_value_fit:
+            with ThreadPoolExecutor(1, thread_name_prefix="uavbs-value-fit") as pool:
+                fit = pool.submit(value_fit)
+                self._policy_step(batch, adv, stats, seq)
+                stats.time_policy = time.perf_counter() - t1
+                before, after, stats.time_value = fit.result()
         else:
             self._policy_step(batch, adv, stats, seq)
             stats.time_policy = time.perf_counter() - t1
