@@ -4,18 +4,14 @@ import os
 import signal
 import time
 
+import faults
 import pytest
 import ray
 import torch
+from faults import CrashingWorker, EvalCrashingWorker, HangingWorker, NaNRewardWorker
 
 from uavbs.config import TrialConfig
 from uavbs.system.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
-from uavbs.system.faults import (
-    CrashingWorker,
-    EvalCrashingWorker,
-    HangingWorker,
-    NaNRewardWorker,
-)
 from uavbs.system.local_trial import NonFiniteUpdateError
 from uavbs.system.ray_trial import RayTrial, TrialCallbacks
 
@@ -26,6 +22,7 @@ pytestmark = pytest.mark.ray
 def local_ray(tmp_path_factory):
     fault_dir = tmp_path_factory.mktemp("faults")
     os.environ["UAVBS_FAULT_DIR"] = str(fault_dir)
+    ray.cloudpickle.register_pickle_by_value(faults)  # Ray's workers cannot import tests/
     ray.init(
         num_cpus=2,
         include_dashboard=False,

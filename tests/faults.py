@@ -1,4 +1,7 @@
-"""Fault injection for the trial's fault handling (used by the tests; handy for chaos drills).
+"""Fault injection for the trial's fault handling: rollout workers that die or hang.
+
+Ray workers cannot import this test module, so the tests register it with Ray's cloudpickle to be
+sent by value (`register_pickle_by_value`).
 
 Each worker misbehaves once per (marker folder, worker index): the first `sample` call
 leaves a marker file and then dies or hangs; the restarted process finds the marker and
