@@ -48,6 +48,13 @@ def _train(
     )
 
 
+def _start_train(cfg: Path, storage: Path, **popen: object) -> subprocess.Popen:
+    """`uavbs train cfg --storage storage` in the background, on its own embedded Ray."""
+    env = {**os.environ, "RAY_ADDRESS": "", "PYTHONUNBUFFERED": "1"}
+    cmd = [sys.executable, "-m", "uavbs.tools.cli", "train", str(cfg), "--storage", str(storage)]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, **popen)
+
+
 def test_grid_writes_tidy_parquet_and_refuses_to_clobber(tmp_path):
     cfg = tmp_path / "tiny.yaml"
     cfg.write_text(tiny_experiment("tiny", 3, grid=GRID))
@@ -162,11 +169,7 @@ def test_interrupted_experiment_resumes_without_lost_or_duplicated_rows(tmp_path
     cfg = tmp_path / "long.yaml"
     cfg.write_text(tiny_experiment("long", 12, grid=GRID))
     storage = tmp_path / "res"
-    env = {**os.environ, "RAY_ADDRESS": "", "PYTHONUNBUFFERED": "1"}
-    cmd = [sys.executable, "-m", "uavbs.tools.cli", "train", str(cfg), "--storage", str(storage)]
-    proc = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, start_new_session=True
-    )
+    proc = _start_train(cfg, storage, start_new_session=True)
     metrics, tune_dir = storage / "long" / "metrics", storage / "long" / "tune"
 
     def two_checkpoints() -> list[Path]:
@@ -226,11 +229,7 @@ def test_a_killed_learner_is_retried_by_tune_from_its_checkpoint_without_lost_ro
     cfg = tmp_path / "crash.yaml"
     cfg.write_text(tiny_experiment("crash", 10, grid="  seed: [0]\n"))
     storage = tmp_path / "res"
-    env = {**os.environ, "RAY_ADDRESS": "", "PYTHONUNBUFFERED": "1"}
-    cmd = [sys.executable, "-m", "uavbs.tools.cli", "train", str(cfg), "--storage", str(storage)]
-    proc = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, start_new_session=True
-    )
+    proc = _start_train(cfg, storage, start_new_session=True)
     try:
         trial_dir = storage / "crash" / "tune"
         deadline, learner = time.time() + 300, None
@@ -260,11 +259,7 @@ def test_ctrl_c_stops_cleanly_and_says_how_to_resume(tmp_path):
     cfg = tmp_path / "stop.yaml"
     cfg.write_text(tiny_experiment("stop", 400, grid="  seed: [0, 1, 2]\n"))
     storage = tmp_path / "res"
-    env = {**os.environ, "RAY_ADDRESS": "", "PYTHONUNBUFFERED": "1"}
-    cmd = [sys.executable, "-m", "uavbs.tools.cli", "train", str(cfg), "--storage", str(storage)]
-    proc = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True
-    )
+    proc = _start_train(cfg, storage, text=True)
     lines = []
     for line in proc.stdout:  # the first progress line: some trial is running (pytest-timeout
         lines.append(line)  # ends a run that never prints one)
