@@ -273,3 +273,27 @@ def test_a_gru_policy_learns_a_memory_task_that_a_feed_forward_one_cannot():
         returns[policy] = float(np.mean([r["episode_return"] for r in rows[-3:]]))
     assert returns["mlp"] < -2.5  # ≈ −3: three slots at −1 (the cue is a coin flip to it)
     assert returns["gru"] > -1.0, returns  # it remembers the cue
+
+
+def test_the_line_search_kl_of_a_recurrent_update_is_the_kl_of_the_policies_stepped_through():
+    import copy
+
+    cfg = TrialConfig.model_validate(
+        {
+            "env": {"max_steps": 9, "observe_odometry": True},
+            "rollout": {"num_envs_per_worker": 4},
+            "trpo": {**GRU, "batch_size": 60, "value_minibatch": 20, "bptt_length": 0},
+        }
+    )
+    trainer = LocalTrainer(cfg)
+    sampler, learner = trainer.samplers[0], trainer.learner
+    batch = schema.to_batch([sampler.sample(15)])  # from the reset: zero states at the first rows
+    old = copy.deepcopy(learner.policy)
+    stats = learner.update(batch)
+    assert stats.accepted
+    with torch.no_grad():
+        mu0, ls0 = _step_by_step(old, batch)
+        mu1, ls1 = _step_by_step(learner.policy, batch)
+    torch.testing.assert_close(
+        float(gaussian_kl(mu0, ls0, mu1, ls1).mean()), stats.kl, rtol=1e-4, atol=1e-7
+    )
