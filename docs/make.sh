@@ -4,6 +4,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 uavbs report runs/reward --finished-only --out docs/paper
+# the README's headline figure: the paper's agents and a belief navigator (seed 0 of each) beside
+# the references, 20 held-out episodes in high-rise
+uavbs evaluate runs/reward runs/navigator-calibrated --trial seed=0_ --episodes 20 \
+  --out docs/navigator/seed0-high-rise
 python - <<'PY'
 from pathlib import Path
 
