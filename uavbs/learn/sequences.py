@@ -18,9 +18,7 @@ class Sequences(NamedTuple):
     state: torch.Tensor  # [C, H] the policy's state entering each chunk, as the sampler had it
     keep: torch.Tensor  # [L, C] 0 at an episode's first slot (the state restarts), else 1
     index: torch.Tensor  # [L, C] long: the batch row of each slot, −1 in the padding
-    rows: (
-        torch.Tensor
-    )  # [M] long: the slots (flat over [L·C]) of the batch rows, in the batch's order
+    rows: torch.Tensor  # [M] long: each batch row's slot (flat over [L·C]), in the batch's order
 
     def take(self, chunks: torch.Tensor) -> Sequences:
         """The chunks `chunks` only; `rows` then lists their slots in slot order, not the batch's."""

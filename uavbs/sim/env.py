@@ -482,19 +482,22 @@ class UAVBSVectorEnv(VectorEnv):
         if cfg.observe_odometry:
             parts.append(self._odometry())
         if cfg.observe_position or cfg.critic_position:
-            parts.append(2.0 * (s.uav - self._lo) / (self._hi - self._lo) - 1.0)
+            parts.append(self._normalised_position())
         if cfg.critic_center:
             parts.append(s.center / cfg.area_half_width)
         if len(parts) == 1:
             return parts[0].copy()
         return np.concatenate(parts, axis=1).astype(np.float32)
 
+    def _normalised_position(self) -> np.ndarray:
+        """[B, 3]: 2(p − lo)/(hi − lo) − 1 of (x, y, h), each in [−1, 1]."""
+        return 2.0 * (self.state.uav - self._lo) / (self._hi - self._lo) - 1.0
+
     def _odometry(self) -> np.ndarray:
-        """[B, 5]: (x − x₀, y − y₀) / L, 2(h − h_min)/(h_max − h_min) − 1 and the wall event."""
-        cfg, s = self.cfg, self.state
-        moved = (s.uav[:, :2] - s.origin) / cfg.area_half_width
-        h = 2.0 * (s.uav[:, 2:3] - cfg.h_min) / (cfg.h_max - cfg.h_min) - 1.0
-        return np.concatenate([moved, h, s.wall], axis=1)
+        """[B, 5]: (x − x₀, y − y₀) / L, the normalised altitude and the wall event."""
+        s = self.state
+        moved = (s.uav[:, :2] - s.origin) / self.cfg.area_half_width
+        return np.concatenate([moved, self._normalised_position()[:, 2:], s.wall], axis=1)
 
 
 class UAVBSEnv(gym.Env):
