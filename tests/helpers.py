@@ -1,5 +1,10 @@
 """Shared test helpers (on the path by `pythonpath` in pyproject.toml)."""
 
+import os
+import socket
+import subprocess
+import sys
+
 import torch
 
 from uavbs.learn.batch import Batch
@@ -34,3 +39,36 @@ def bandit_batch(policy, n=2000, seed=0):
     reward = -((act - 0.5) ** 2).sum(-1)
     ones = torch.ones(n, dtype=torch.bool)
     return Batch(obs, act, logp, reward, ones, ~ones, ~ones, obs, torch.arange(n))
+
+
+def free_ports(n: int) -> list[int]:
+    """n distinct free TCP ports on 127.0.0.1 (all held open until all are chosen)."""
+    socks = [socket.socket() for _ in range(n)]
+    for s in socks:
+        s.bind(("127.0.0.1", 0))
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    return ports
+
+
+def _cli(args: tuple[str, ...], env: dict | None) -> tuple[list[str], dict]:
+    """`python -m uavbs.tools.cli ARGS` on an embedded Ray (RAY_ADDRESS unset), plus `env`."""
+    full = {**os.environ, "RAY_ADDRESS": "", "PYTHONUNBUFFERED": "1", **(env or {})}
+    return [sys.executable, "-m", "uavbs.tools.cli", *map(str, args)], full
+
+
+def run_uavbs(
+    *args: object, env: dict | None = None, timeout: float = 600, cwd=None
+) -> subprocess.CompletedProcess:
+    """Run one uavbs command to its end; text stdout and stderr captured."""
+    cmd, full = _cli(args, env)
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=full, cwd=cwd)
+
+
+def start_uavbs(*args: object, env: dict | None = None, **popen) -> subprocess.Popen:
+    """Start one uavbs command in the background, stdout and stderr merged into one pipe."""
+    cmd, full = _cli(args, env)
+    return subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=full, **popen
+    )

@@ -1,10 +1,9 @@
 """Experiment YAML: validation errors name the file and the field, before anything runs."""
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from helpers import run_uavbs
 
 from uavbs.config import ConfigError, expand_grid, load_experiment
 
@@ -98,12 +97,7 @@ def test_yaml_is_read_with_a_safe_loader(tmp_path):
 def test_cli_reports_the_error_without_traceback_and_writes_nothing(tmp_path):
     p = _write(tmp_path, "name: bad\nenv:\n  raido: urban\n")
     storage = tmp_path / "results"
-    proc = subprocess.run(
-        [sys.executable, "-m", "uavbs.tools.cli", "train", str(p), "--storage", str(storage)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    proc = run_uavbs("train", p, "--storage", storage, timeout=120)
     assert proc.returncode == 2
     assert "env.raido" in proc.stderr and "Traceback" not in proc.stderr
     assert not storage.exists()

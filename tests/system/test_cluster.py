@@ -5,7 +5,6 @@ import os
 import secrets
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -14,24 +13,12 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from helpers import tiny_experiment
+from helpers import free_ports, tiny_experiment
 
 pytestmark = pytest.mark.ray
 
 BIN = Path(sys.executable).parent
 TINY = tiny_experiment("tinyjob", 3, eval_every=0)
-
-
-def _free_ports(n):
-    socks, ports = [], []
-    for _ in range(n):
-        s = socket.socket()
-        s.bind(("127.0.0.1", 0))
-        socks.append(s)
-        ports.append(s.getsockname()[1])
-    for s in socks:
-        s.close()
-    return ports
 
 
 def _base_env():
@@ -46,7 +33,7 @@ def head():
     tmp = Path(tempfile.mkdtemp(prefix="uh", dir="/tmp"))  # short: Ray's unix sockets live here
     token = tmp / "auth_token"
     token.write_text(secrets.token_hex(32))
-    gcs, dash, node, obj, agent_http, agent_grpc, metrics, rtenv, client = _free_ports(9)
+    gcs, dash, node, obj, agent_http, agent_grpc, metrics, rtenv, client = free_ports(9)
     # worker ports below Linux's ephemeral range (32768+), where _free_ports' ports lie, and apart
     # from Ray's defaults (10002-19999) and the second head of the stop-head test (26000+)
     lo = 20000 + secrets.randbelow(5000)
@@ -125,6 +112,17 @@ def _uavbs(args, env, timeout=120):
     )
 
 
+def _wait_for(job: str, env: dict, timeout: float = 400) -> tuple[str, str]:
+    """(`uavbs status JOB`, `uavbs logs JOB`) once the job has ended, or at the timeout."""
+    deadline, status = time.time() + timeout, ""
+    while time.time() < deadline:
+        status = _uavbs(["status", job], env).stdout
+        if any(s in status for s in ("SUCCEEDED", "FAILED", "STOPPED")):
+            break
+        time.sleep(2)
+    return status, _uavbs(["logs", job], env).stdout
+
+
 def test_submit_status_logs_and_fetch(head, tmp_path):
     cfg = tmp_path / "tiny.yaml"
     cfg.write_text(TINY)
@@ -132,13 +130,7 @@ def test_submit_status_logs_and_fetch(head, tmp_path):
     sub = _uavbs(["submit", str(cfg), "--storage", str(storage)], head["env"])
     assert sub.returncode == 0, sub.stderr
     job = sub.stdout.strip().splitlines()[-1]
-    deadline, status = time.time() + 400, ""
-    while time.time() < deadline:
-        status = _uavbs(["status", job], head["env"]).stdout
-        if any(s in status for s in ("SUCCEEDED", "FAILED", "STOPPED")):
-            break
-        time.sleep(2)
-    logs = _uavbs(["logs", job], head["env"]).stdout
+    status, logs = _wait_for(job, head["env"])
     assert "SUCCEEDED" in status, status + logs[-3000:]
     assert "2/2 trials finished" in logs
     local = tmp_path / "local"
@@ -180,7 +172,7 @@ def test_client_commands_without_the_token_say_what_to_source(head, tmp_path):
     _one_clear_line(
         _uavbs(["submit", str(cfg)], wrong), "refused this shell's auth token", "client.env"
     )
-    (dead,) = _free_ports(1)
+    (dead,) = free_ports(1)
     nowhere = {**env, "RAY_JOBS_ADDRESS": f"http://127.0.0.1:{dead}"}
     _one_clear_line(_uavbs(["status"], nowhere), "cannot reach the Ray Jobs API")
 
@@ -197,7 +189,7 @@ def test_a_token_where_ray_start_keeps_it_is_found_without_any_setting(head, tmp
 
 
 def test_stop_head_stops_only_the_head_it_started(head, tmp_path):
-    ports = _free_ports(9)
+    ports = free_ports(9)
     lo = 26000 + secrets.randbelow(5000)  # apart from the fixture head's 20000-25200
     flags = [
         f"--node-manager-port={ports[2]}",

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from helpers import tiny_experiment
+from helpers import run_uavbs, start_uavbs, tiny_experiment
 
 from uavbs.system.checkpoint import CHECKPOINTS_KEPT
 from uavbs.system.trainable import prune_checkpoints
@@ -20,45 +20,12 @@ pytestmark = pytest.mark.ray
 GRID = "  env.radio: [high-rise, suburban]\n  seed: [0, 1]\n"
 
 
-def _train(
-    cfg: Path,
-    storage: Path | str,
-    *extra: str,
-    timeout: float = 600,
-    env: dict | None = None,
-    cwd: Path | None = None,
-) -> subprocess.CompletedProcess:
-    env = {**os.environ, "RAY_ADDRESS": "", "PYTHONUNBUFFERED": "1", **(env or {})}
-    return subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "uavbs.tools.cli",
-            "train",
-            str(cfg),
-            "--storage",
-            str(storage),
-            *extra,
-        ],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        env=env,
-        cwd=cwd,
-    )
-
-
-def _start_train(cfg: Path, storage: Path, **popen: object) -> subprocess.Popen:
-    """`uavbs train cfg --storage storage` in the background, on its own embedded Ray."""
-    env = {**os.environ, "RAY_ADDRESS": "", "PYTHONUNBUFFERED": "1"}
-    cmd = [sys.executable, "-m", "uavbs.tools.cli", "train", str(cfg), "--storage", str(storage)]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, **popen)
-
-
 def test_grid_writes_tidy_parquet_and_refuses_to_clobber(tmp_path):
     cfg = tmp_path / "tiny.yaml"
     cfg.write_text(tiny_experiment("tiny", 3, grid=GRID))
-    proc = _train(cfg, "res", cwd=tmp_path)  # a relative --storage, as the README's main job has
+    proc = run_uavbs(
+        "train", cfg, "--storage", "res", cwd=tmp_path
+    )  # a relative --storage, as the README's main job has
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "4/4 trials finished" in proc.stdout
     assert proc.stdout.startswith(
@@ -98,11 +65,11 @@ def test_grid_writes_tidy_parquet_and_refuses_to_clobber(tmp_path):
     assert len(trials) == 4 and set(trials.status) == {"TERMINATED"}
     assert (exp / "config.yaml").is_file()
     before = {p: p.stat().st_mtime_ns for p in (exp / "metrics").iterdir()}
-    again = _train(cfg, tmp_path / "res")
+    again = run_uavbs("train", cfg, "--storage", tmp_path / "res")
     assert again.returncode != 0 and "--resume" in again.stderr
     assert before == {p: p.stat().st_mtime_ns for p in (exp / "metrics").iterdir()}  # untouched
     cfg.write_text(tiny_experiment("tiny", 4, grid=GRID))
-    changed = _train(cfg, tmp_path / "res", "--resume")
+    changed = run_uavbs("train", cfg, "--storage", tmp_path / "res", "--resume")
     assert changed.returncode != 0 and "differs from the config" in changed.stderr
     assert before == {p: p.stat().st_mtime_ns for p in (exp / "metrics").iterdir()}
 
@@ -114,8 +81,13 @@ def test_grid_over_workers_places_every_trial_and_leaves_no_temp_files(tmp_path)
     cfg = tmp_path / "workers.yaml"
     cfg.write_text(tiny_experiment("workers", 4, grid="  rollout.num_workers: [1, 2]\n"))
     try:
-        proc = _train(
-            cfg, tmp_path / "res", timeout=300, env={"TMPDIR": str(tmp), "RAY_TMPDIR": "/tmp"}
+        proc = run_uavbs(
+            "train",
+            cfg,
+            "--storage",
+            tmp_path / "res",
+            timeout=300,
+            env={"TMPDIR": str(tmp), "RAY_TMPDIR": "/tmp"},
         )
         assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
         assert "2/2 trials finished" in proc.stdout
@@ -169,7 +141,7 @@ def test_interrupted_experiment_resumes_without_lost_or_duplicated_rows(tmp_path
     cfg = tmp_path / "long.yaml"
     cfg.write_text(tiny_experiment("long", 12, grid=GRID))
     storage = tmp_path / "res"
-    proc = _start_train(cfg, storage, start_new_session=True)
+    proc = start_uavbs("train", cfg, "--storage", storage, start_new_session=True)
     metrics, tune_dir = storage / "long" / "metrics", storage / "long" / "tune"
 
     def two_checkpoints() -> list[Path]:
@@ -185,7 +157,7 @@ def test_interrupted_experiment_resumes_without_lost_or_duplicated_rows(tmp_path
     partial = pd.read_parquet(metrics)  # a crash leaves consistent files: whole chunks from 1
     for its in partial.groupby("trial_id").iteration.apply(sorted):
         assert its == list(range(1, len(its) + 1))
-    resumed = _train(cfg, storage, "--resume")
+    resumed = run_uavbs("train", cfg, "--storage", storage, "--resume")
     assert resumed.returncode == 0, resumed.stdout[-2000:] + resumed.stderr[-3000:]
     assert "snapshotting has been triggered" not in resumed.stdout + resumed.stderr
     # Tune's own pruning, restored from a stale state, deleted missing folders with an ERROR
@@ -229,7 +201,7 @@ def test_a_killed_learner_is_retried_by_tune_from_its_checkpoint_without_lost_ro
     cfg = tmp_path / "crash.yaml"
     cfg.write_text(tiny_experiment("crash", 10, grid="  seed: [0]\n"))
     storage = tmp_path / "res"
-    proc = _start_train(cfg, storage, start_new_session=True)
+    proc = start_uavbs("train", cfg, "--storage", storage, start_new_session=True)
     try:
         trial_dir = storage / "crash" / "tune"
         deadline, learner = time.time() + 300, None
@@ -259,7 +231,7 @@ def test_ctrl_c_stops_cleanly_and_says_how_to_resume(tmp_path):
     cfg = tmp_path / "stop.yaml"
     cfg.write_text(tiny_experiment("stop", 400, grid="  seed: [0, 1, 2]\n"))
     storage = tmp_path / "res"
-    proc = _start_train(cfg, storage, text=True)
+    proc = start_uavbs("train", cfg, "--storage", storage, text=True)
     lines = []
     for line in proc.stdout:  # the first progress line: some trial is running (pytest-timeout
         lines.append(line)  # ends a run that never prints one)
@@ -316,7 +288,7 @@ def stale_cluster_file():
 def test_train_without_ray_address_is_embedded_whatever_else_ran_here(tmp_path, stale_cluster_file):
     cfg = tmp_path / "one.yaml"
     cfg.write_text(tiny_experiment("one", 1, eval_every=0, grid="  seed: [0]\n"))
-    proc = _train(cfg, tmp_path / "res")
+    proc = run_uavbs("train", cfg, "--storage", tmp_path / "res")
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     assert proc.stdout.splitlines()[0].startswith("uavbs: running on an embedded local Ray")
 
