@@ -22,7 +22,7 @@ TINY = tiny_experiment("tinyjob", 3, eval_every=0)
 
 
 def _base_env():
-    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("RAY_", "AWS_"))}
     env["PATH"] = f"{BIN}:{env.get('PATH', '')}"
     return env
 
@@ -144,6 +144,29 @@ def test_submit_status_logs_and_fetch(head, tmp_path):
     assert not (local / "tinyjob" / "tune").exists()  # Tune's state stays on the cluster
     listing = _uavbs(["status"], head["env"]).stdout
     assert job in listing
+
+
+def test_submit_to_s3_storage_passes_the_shells_credentials_to_the_job(head, s3, tmp_path):
+    # the head was started without any AWS variable: the job can only have them from the client
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(TINY)
+    storage = f"s3://{s3.bucket}/submitted"
+    sub = _uavbs(["submit", str(cfg), "--storage", storage], {**head["env"], **s3.env})
+    assert sub.returncode == 0, sub.stderr
+    assert "AWS_ACCESS_KEY_ID" in sub.stderr and s3.env["AWS_SECRET_ACCESS_KEY"] not in sub.stderr
+    job = sub.stdout.strip().splitlines()[-1]
+    status, logs = _wait_for(job, head["env"])
+    assert "SUCCEEDED" in status, status + logs[-3000:]
+    local = tmp_path / "local"
+    fetched = _uavbs(
+        ["fetch", "tinyjob", "--storage", storage, "--to", str(local)], {**head["env"], **s3.env}
+    )
+    assert fetched.returncode == 0, fetched.stderr
+    m = pd.read_parquet(local / "tinyjob" / "metrics")
+    assert len(m) == 2 * 3
+    assert (
+        pd.read_parquet(local / "tinyjob" / "trials.parquet").status.tolist() == ["TERMINATED"] * 2
+    )
 
 
 def _one_clear_line(r, *words):

@@ -52,6 +52,27 @@ def resolve_storage(storage: str) -> str:
     return storage if is_uri(storage) else os.path.abspath(storage)
 
 
+# What pyarrow's S3 filesystem reads from the environment: credentials, region and endpoint
+S3_ENVIRONMENT = (
+    "AWS_ACCESS_KEY_ID",
+    "AWS_SECRET_ACCESS_KEY",
+    "AWS_SESSION_TOKEN",
+    "AWS_DEFAULT_REGION",
+    "AWS_REGION",
+    "AWS_ENDPOINT_URL",
+    "AWS_ENDPOINT_URL_S3",
+    "AWS_PROFILE",
+)
+
+
+def storage_environment(storage: str, environ: dict[str, str]) -> dict[str, str]:
+    """The variables of `environ` that another process needs to reach `storage`: the S3 ones
+    for an `s3://` URI, none otherwise."""
+    if not storage.startswith("s3://"):
+        return {}
+    return {k: environ[k] for k in S3_ENVIRONMENT if k in environ}
+
+
 def filesystem(storage: str) -> tuple[pafs.FileSystem, str]:
     """(filesystem, root path) for a local folder or a URI such as `s3://bucket/prefix`."""
     if is_uri(storage):

@@ -108,9 +108,10 @@ def _cmd_submit(args: argparse.Namespace) -> int:
     from uavbs.config import load_experiment
 
     exp = load_experiment(args.config, args.set)  # refuse a bad config before anything is sent
-    from uavbs.system.results import resolve_storage
+    from uavbs.system.results import resolve_storage, storage_environment
 
     storage = resolve_storage(args.storage)
+    forwarded = storage_environment(storage, dict(os.environ))  # the job's processes reach it too
     work = tempfile.mkdtemp(prefix="uavbs-job-")
     shutil.copy(args.config, os.path.join(work, "experiment.yaml"))
     cmd = ["uavbs", "train", "experiment.yaml", "--storage", storage]
@@ -120,11 +121,15 @@ def _cmd_submit(args: argparse.Namespace) -> int:
         cmd.append("--resume")
     job = jobs_client(args.address).submit_job(
         entrypoint=shlex.join(cmd),
-        runtime_env={"working_dir": work},
+        runtime_env={"working_dir": work, "env_vars": forwarded},
         metadata={"experiment": exp.name, "storage": storage},
     )
     shutil.rmtree(work, ignore_errors=True)
     print(job)
+    if forwarded:
+        print(
+            f"the job reads the storage with this shell's {', '.join(forwarded)}", file=sys.stderr
+        )
     print(
         f"submitted experiment '{exp.name}' as job {job}; results in {storage}/{exp.name}",
         file=sys.stderr,
