@@ -1,6 +1,7 @@
 """A real `ray start --head` on loopback with token auth: submit, status, logs, fetch; refusal
 without the token; and a two-node cluster on which one trial's workers use both nodes."""
 
+import contextlib
 import os
 import secrets
 import shutil
@@ -146,29 +147,6 @@ def test_submit_status_logs_and_fetch(head, tmp_path):
     assert job in listing
 
 
-def test_submit_to_s3_storage_passes_the_shells_credentials_to_the_job(head, s3, tmp_path):
-    # the head was started without any AWS variable: the job can only have them from the client
-    cfg = tmp_path / "tiny.yaml"
-    cfg.write_text(TINY)
-    storage = f"s3://{s3.bucket}/submitted"
-    sub = _uavbs(["submit", str(cfg), "--storage", storage], {**head["env"], **s3.env})
-    assert sub.returncode == 0, sub.stderr
-    assert "AWS_ACCESS_KEY_ID" in sub.stderr and s3.env["AWS_SECRET_ACCESS_KEY"] not in sub.stderr
-    job = sub.stdout.strip().splitlines()[-1]
-    status, logs = _wait_for(job, head["env"])
-    assert "SUCCEEDED" in status, status + logs[-3000:]
-    local = tmp_path / "local"
-    fetched = _uavbs(
-        ["fetch", "tinyjob", "--storage", storage, "--to", str(local)], {**head["env"], **s3.env}
-    )
-    assert fetched.returncode == 0, fetched.stderr
-    m = pd.read_parquet(local / "tinyjob" / "metrics")
-    assert len(m) == 2 * 3
-    assert (
-        pd.read_parquet(local / "tinyjob" / "trials.parquet").status.tolist() == ["TERMINATED"] * 2
-    )
-
-
 def _one_clear_line(r, *words):
     assert r.returncode == 2, r.stdout + r.stderr
     lines = r.stderr.strip().splitlines()
@@ -211,9 +189,12 @@ def test_a_token_where_ray_start_keeps_it_is_found_without_any_setting(head, tmp
     assert r.returncode == 0, r.stderr
 
 
-def test_stop_head_stops_only_the_head_it_started(head, tmp_path):
-    ports = free_ports(9)
-    lo = 26000 + secrets.randbelow(5000)  # apart from the fixture head's 20000-25200
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _script_head(cdir: Path, ports: list[int], worker_ports: int) -> tuple[dict, dict, list[str]]:
+    """(the environment of cluster/start-head.sh and stop-head.sh, a client's environment, the
+    extra `ray start` flags) for a head kept in `cdir` on its own ports."""
     flags = [
         f"--node-manager-port={ports[2]}",
         f"--object-manager-port={ports[3]}",
@@ -222,46 +203,117 @@ def test_stop_head_stops_only_the_head_it_started(head, tmp_path):
         f"--metrics-export-port={ports[6]}",
         f"--runtime-env-agent-port={ports[7]}",
         f"--ray-client-server-port={ports[8]}",
-        f"--min-worker-port={lo}",
-        f"--max-worker-port={lo + 200}",
+        f"--min-worker-port={worker_ports}",
+        f"--max-worker-port={worker_ports + 200}",
     ]
-    cdir = Path(tempfile.mkdtemp(prefix="uc", dir="/tmp"))
     env = {
         **_base_env(),
         "UAVBS_CLUSTER_DIR": str(cdir),
         "RAY_PORT": str(ports[0]),
         "DASHBOARD_PORT": str(ports[1]),
     }
-    repo = Path(__file__).resolve().parents[2]
+    client = {
+        **_base_env(),
+        "RAY_AUTH_MODE": "token",
+        "RAY_AUTH_TOKEN_PATH": str(cdir / "auth_token"),
+        "RAY_JOBS_ADDRESS": f"http://127.0.0.1:{ports[1]}",
+    }
+    return env, client, flags
+
+
+def _script(name: str, env: dict, *flags: str) -> None:
+    r = subprocess.run(
+        ["bash", str(REPO / "cluster" / name), *flags],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_stop_head_stops_only_the_head_it_started(head, tmp_path):
+    cdir = Path(tempfile.mkdtemp(prefix="uc", dir="/tmp"))
+    # worker ports apart from the fixture head's 20000-25200
+    env, mine, flags = _script_head(cdir, free_ports(9), 26000 + secrets.randbelow(5000))
     try:
-        up = subprocess.run(
-            ["bash", str(repo / "cluster/start-head.sh"), *flags],
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=180,
-        )
-        assert up.returncode == 0, up.stdout + up.stderr
-        mine = {
-            **_base_env(),
-            "RAY_AUTH_MODE": "token",
-            "RAY_AUTH_TOKEN_PATH": str(cdir / "auth_token"),
-            "RAY_JOBS_ADDRESS": f"http://127.0.0.1:{ports[1]}",
-        }
+        _script("start-head.sh", env, *flags)
         assert _uavbs(["status"], mine).returncode == 0
-        down = subprocess.run(
-            ["bash", str(repo / "cluster/stop-head.sh")],
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-        assert down.returncode == 0, down.stdout + down.stderr
+        _script("stop-head.sh", env)
         assert "cannot reach" in _uavbs(["status"], mine).stderr  # that head is gone
         assert _uavbs(["status"], head["env"]).returncode == 0  # the other head still runs
     finally:
         subprocess.run(["pkill", "-9", "-f", str(cdir / "ray")], check=False)
         shutil.rmtree(cdir, ignore_errors=True)
+
+
+def test_a_lost_head_leaves_the_results_in_s3_and_a_new_head_resumes_the_grid(s3, tmp_path):
+    iters = 150  # long enough to be cut short by the head's loss
+    cdir = Path(tempfile.mkdtemp(prefix="uc", dir="/tmp"))
+    cfg = tmp_path / "headloss.yaml"
+    cfg.write_text(tiny_experiment("headloss", iters, eval_every=0, grid="  seed: [0]\n"))
+    storage = f"s3://{s3.bucket}/headloss"
+    tune = f"{s3.bucket}/headloss/headloss/tune"
+    local = tmp_path / "local"
+    try:
+        env, client, flags = _script_head(cdir, free_ports(9), 26000 + secrets.randbelow(5000))
+        _script("start-head.sh", env, *flags)
+        client = {**client, **s3.env}
+        sub = _uavbs(["submit", str(cfg), "--storage", storage], client)
+        assert sub.returncode == 0, sub.stderr
+        # the head has no AWS variable: the job reaches the bucket with the shell's, which it names
+        assert (
+            "AWS_ACCESS_KEY_ID" in sub.stderr and s3.env["AWS_SECRET_ACCESS_KEY"] not in sub.stderr
+        )
+        job = sub.stdout.strip().splitlines()[-1]
+        deadline = time.time() + 300
+        while time.time() < deadline and not _checkpoints(s3.fs, tune):
+            time.sleep(0.5)
+        assert _checkpoints(s3.fs, tune), "no checkpoint in the bucket in 300 s"
+        _kill_head(cdir)  # the head's machine is gone, with its job and trials
+        # what a user sees: the jobs commands say the head is unreachable, in one line ...
+        for args in (["status"], ["status", job], ["logs", job]):
+            _one_clear_line(_uavbs(args, client), "cannot reach the Ray Jobs API")
+        # ... and the results so far are in the bucket, without any head
+        fetched = _uavbs(["fetch", "headloss", "--storage", storage, "--to", str(local)], client)
+        assert fetched.returncode == 0, fetched.stderr
+        before = pd.read_parquet(local / "headloss" / "metrics")
+        assert 0 < len(before) < iters, len(before)
+        # a new head (new ports, the same token) resumes the grid from the bucket
+        env, client, flags = _script_head(cdir, free_ports(9), 26000 + secrets.randbelow(5000))
+        _script("start-head.sh", env, *flags)
+        client = {**client, **s3.env}
+        sub = _uavbs(["submit", str(cfg), "--storage", storage, "--resume"], client)
+        assert sub.returncode == 0, sub.stderr
+        status, logs = _wait_for(sub.stdout.strip().splitlines()[-1], client)
+        assert "SUCCEEDED" in status, status + logs[-3000:]
+        assert "1/1 trials finished" in logs
+        fetched = _uavbs(["fetch", "headloss", "--storage", storage, "--to", str(local)], client)
+        assert fetched.returncode == 0, fetched.stderr
+        m = pd.read_parquet(local / "headloss" / "metrics")
+        assert sorted(m.iteration) == list(range(1, iters + 1))  # none lost, none twice
+    finally:
+        _kill_head(cdir)
+        shutil.rmtree(cdir, ignore_errors=True)
+
+
+def _kill_head(cdir: Path) -> None:
+    """SIGKILL the head that cluster/start-head.sh started from `cdir`, as a lost machine."""
+    pgid = cdir / "head.pgid"
+    if pgid.exists():
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(int(pgid.read_text()), signal.SIGKILL)
+        pgid.unlink()
+    subprocess.run(["pkill", "-9", "-f", str(cdir / "ray")], check=False)
+
+
+def _checkpoints(fs, path: str) -> list[str]:
+    import pyarrow.fs as pafs
+
+    if fs.get_file_info(path).type == pafs.FileType.NotFound:
+        return []
+    found = fs.get_file_info(pafs.FileSelector(path, recursive=True))
+    return [i.path for i in found if "checkpoint_" in i.path]
 
 
 def test_two_node_cluster_trial_uses_both_nodes():
