@@ -364,6 +364,61 @@ def test_two_node_cluster_trial_uses_both_nodes():
         cluster.shutdown()
 
 
+def test_a_lost_worker_node_restarts_its_worker_on_another_while_the_learner_runs_on():
+    import ray
+    from ray.cluster_utils import Cluster
+
+    from uavbs.config import TrialConfig
+    from uavbs.system.ray_trial import RayTrial
+
+    # a head that runs nothing and two 1-CPU nodes: a 0.6-CPU worker on each, the learner beside
+    # one of them; the node with a worker alone is killed, and a replacement node joins
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0})
+    nodes = [cluster.add_node(num_cpus=1) for _ in range(2)]
+    cluster.wait_for_nodes()
+    ray.init(address=cluster.address)
+    try:
+        cfg = TrialConfig.model_validate(
+            {
+                "env": {"max_steps": 20},
+                "rollout": {
+                    "num_workers": 2,
+                    "num_envs_per_worker": 8,
+                    "worker_cpus": 0.6,
+                    "learner_cpus": 0.3,
+                },
+                "trpo": {
+                    "iterations": 6,
+                    "batch_size": 160,
+                    "hidden_sizes": [16, 16],
+                    "value_minibatch": 40,
+                },
+                "evaluation": {"eval_every": 0, "episodes": 1},
+            }
+        )
+        trial = RayTrial(cfg)
+        try:
+            rows = [trial.step() for _ in range(2)]
+            (doomed,) = [n for n in nodes if n.node_id != trial.learner_node]
+            (lost,) = [i for i, s in enumerate(trial.slots) if s.node_id == doomed.node_id]
+            cluster.remove_node(doomed, allow_graceful=False)
+            spare = cluster.add_node(num_cpus=1)
+            rows += [trial.step() for _ in range(4)]
+        finally:
+            trial.shutdown()
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
+    assert [r["iteration"] for r in rows] == list(range(1, 7))
+    assert len({r["learner_node"] for r in rows}) == 1  # the learner never moved nor restarted
+    assert all(doomed.node_id in r["worker_nodes"] for r in rows[:2])
+    assert not any(doomed.node_id in r["worker_nodes"] for r in rows[2:])
+    assert all(spare.node_id in r["worker_nodes"] for r in rows[2:])  # the only room left
+    assert [r["worker_restarts"] for r in rows] == [0, 0, 1, 1, 1, 1]
+    assert f"worker {lost} died" in rows[2]["events"] and "restarted" in rows[2]["events"]
+    assert all(r["trpo_accepted"] for r in rows)
+
+
 def test_a_node_lost_mid_grid_its_trials_resume_on_the_other_from_shared_storage(tmp_path, capsys):
     import threading
 
