@@ -1,0 +1,12 @@
+"""Test order: unit tests first, so that a failure shows in seconds; then the slow statistical
+ones; the tests that start Ray processes last."""
+
+import pytest
+
+
+def _cost(item: pytest.Item) -> int:
+    return 2 if item.get_closest_marker("ray") else 1 if item.get_closest_marker("slow") else 0
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    items.sort(key=_cost)  # stable: within a class of cost, the files' own order
