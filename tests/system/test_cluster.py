@@ -316,87 +316,76 @@ def _checkpoints(fs, path: str) -> list[str]:
     return [i.path for i in found if "checkpoint_" in i.path]
 
 
-def test_two_node_cluster_trial_uses_both_nodes():
+@contextlib.contextmanager
+def _cluster(head_cpus: int, nodes: int):
+    """A `ray.cluster_utils.Cluster` of a head and `nodes` 1-CPU nodes, this process its driver."""
     import ray
     from ray.cluster_utils import Cluster
 
-    from uavbs.config import TrialConfig
-    from uavbs.system.ray_trial import RayTrial
-
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
-    cluster.add_node(num_cpus=1)
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": head_cpus})
+    added = [cluster.add_node(num_cpus=1) for _ in range(nodes)]
     cluster.wait_for_nodes()
     ray.init(address=cluster.address)
     try:
-        # two workers of 0.6 CPU cannot share a 1-CPU node: they must land on both
-        cfg = TrialConfig.model_validate(
-            {
-                "env": {"max_steps": 20},
-                "rollout": {
-                    "num_workers": 2,
-                    "num_envs_per_worker": 8,
-                    "worker_cpus": 0.6,
-                    "learner_cpus": 0.3,
-                },
-                "trpo": {
-                    "iterations": 2,
-                    "batch_size": 160,
-                    "hidden_sizes": [16, 16],
-                    "value_minibatch": 40,
-                },
-                "evaluation": {"eval_every": 0, "episodes": 1},
-            }
-        )
-        trial = RayTrial(cfg)
-        try:
-            nodes = ray.get([s.actor.node_id.remote() for s in trial.slots])
-            rows = trial.run()
-        finally:
-            trial.shutdown()
-        assert len(set(nodes)) == 2
-        assert [r["iteration"] for r in rows] == [1, 2]
-        # every row says where its actors ran; one worker's batches crossed to the learner's node
-        assert all(r["worker_nodes"] == ",".join(nodes) for r in rows)
-        assert rows[0]["learner_node"] in nodes and len(set(nodes) - {rows[0]["learner_node"]}) == 1
-        assert all(r["trpo_accepted"] for r in rows)
+        yield cluster, added
     finally:
         ray.shutdown()
         cluster.shutdown()
 
 
-def test_a_lost_worker_node_restarts_its_worker_on_another_while_the_learner_runs_on():
-    import ray
-    from ray.cluster_utils import Cluster
-
+def _two_worker_trial(iterations: int):
+    """A tiny trial of two 0.6-CPU workers and a 0.3-CPU learner: one worker per 1-CPU node."""
     from uavbs.config import TrialConfig
+
+    return TrialConfig.model_validate(
+        {
+            "env": {"max_steps": 20},
+            "rollout": {
+                "num_workers": 2,
+                "num_envs_per_worker": 8,
+                "worker_cpus": 0.6,
+                "learner_cpus": 0.3,
+            },
+            "trpo": {
+                "iterations": iterations,
+                "batch_size": 160,
+                "hidden_sizes": [16, 16],
+                "value_minibatch": 40,
+            },
+            "evaluation": {"eval_every": 0, "episodes": 1},
+        }
+    )
+
+
+def test_two_node_cluster_trial_uses_both_nodes():
+    import ray
+
+    from uavbs.system.ray_trial import RayTrial
+
+    with _cluster(head_cpus=1, nodes=1):
+        # two workers of 0.6 CPU cannot share a 1-CPU node: they must land on both
+        trial = RayTrial(_two_worker_trial(iterations=2))
+        try:
+            nodes = ray.get([s.actor.node_id.remote() for s in trial.slots])
+            rows = trial.run()
+        finally:
+            trial.shutdown()
+    assert len(set(nodes)) == 2
+    assert [r["iteration"] for r in rows] == [1, 2]
+    # every row says where its actors ran; one worker's batches crossed to the learner's node
+    assert all(r["worker_nodes"] == ",".join(nodes) for r in rows)
+    assert rows[0]["learner_node"] in nodes and len(set(nodes) - {rows[0]["learner_node"]}) == 1
+    assert all(r["trpo_accepted"] for r in rows)
+
+
+def test_a_lost_worker_node_restarts_its_worker_on_another_while_the_learner_runs_on():
+
     from uavbs.system.ray_trial import RayTrial
 
     # a head that runs nothing and two 1-CPU nodes: a 0.6-CPU worker on each, the learner beside
     # one of them; the node with a worker alone is killed, and a replacement node joins
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0})
-    nodes = [cluster.add_node(num_cpus=1) for _ in range(2)]
-    cluster.wait_for_nodes()
-    ray.init(address=cluster.address)
-    try:
-        cfg = TrialConfig.model_validate(
-            {
-                "env": {"max_steps": 20},
-                "rollout": {
-                    "num_workers": 2,
-                    "num_envs_per_worker": 8,
-                    "worker_cpus": 0.6,
-                    "learner_cpus": 0.3,
-                },
-                "trpo": {
-                    "iterations": 6,
-                    "batch_size": 160,
-                    "hidden_sizes": [16, 16],
-                    "value_minibatch": 40,
-                },
-                "evaluation": {"eval_every": 0, "episodes": 1},
-            }
-        )
-        trial = RayTrial(cfg)
+    with _cluster(head_cpus=0, nodes=2) as (cluster, nodes):
+        trial = RayTrial(_two_worker_trial(iterations=6))
         try:
             rows = [trial.step() for _ in range(2)]
             (doomed,) = [n for n in nodes if n.node_id != trial.learner_node]
@@ -406,9 +395,6 @@ def test_a_lost_worker_node_restarts_its_worker_on_another_while_the_learner_run
             rows += [trial.step() for _ in range(4)]
         finally:
             trial.shutdown()
-    finally:
-        ray.shutdown()
-        cluster.shutdown()
     assert [r["iteration"] for r in rows] == list(range(1, 7))
     assert len({r["learner_node"] for r in rows}) == 1  # the learner never moved nor restarted
     assert all(doomed.node_id in r["worker_nodes"] for r in rows[:2])
@@ -422,19 +408,13 @@ def test_a_lost_worker_node_restarts_its_worker_on_another_while_the_learner_run
 def test_a_node_lost_mid_grid_its_trials_resume_on_the_other_from_shared_storage(tmp_path, capsys):
     import threading
 
-    import ray
     import yaml
-    from ray.cluster_utils import Cluster
 
     from uavbs.config import ExperimentConfig
     from uavbs.system.experiment import run_experiment
 
     # a trial takes 1 CPU (learner 0.5 + worker 0.5): the 1-CPU head holds one, the other runs on
     # the second node, which is killed once every trial has a checkpoint in the shared storage
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
-    doomed = cluster.add_node(num_cpus=1)
-    cluster.wait_for_nodes()
-    ray.init(address=cluster.address)
     exp = ExperimentConfig.model_validate(
         yaml.safe_load(tiny_experiment("lost", 24, eval_every=0, grid="  seed: [0, 1]\n"))
     )
@@ -447,7 +427,7 @@ def test_a_node_lost_mid_grid_its_trials_resume_on_the_other_from_shared_storage
             done["error"] = err
 
     runner = threading.Thread(target=grid, daemon=True)
-    try:
+    with _cluster(head_cpus=1, nodes=1) as (cluster, (doomed,)):
         runner.start()
         tune_dir = storage / "lost" / "tune"
         deadline = time.time() + 300
@@ -463,9 +443,6 @@ def test_a_node_lost_mid_grid_its_trials_resume_on_the_other_from_shared_storage
         cluster.remove_node(doomed, allow_graceful=False)
         runner.join(timeout=600)
         assert not runner.is_alive(), "the grid did not finish on the remaining node"
-    finally:
-        ray.shutdown()
-        cluster.shutdown()
     assert "error" not in done, done.get("error")
     out = capsys.readouterr().out
     m = pd.read_parquet(storage / "lost" / "metrics")
