@@ -67,6 +67,7 @@ def test_grid_writes_tidy_parquet_and_refuses_to_clobber(tmp_path):
     before = {p: p.stat().st_mtime_ns for p in (exp / "metrics").iterdir()}
     again = run_uavbs("train", cfg, "--storage", tmp_path / "res")
     assert again.returncode != 0 and "--resume" in again.stderr
+    assert "running on" not in again.stdout  # refused before Ray started
     assert before == {p: p.stat().st_mtime_ns for p in (exp / "metrics").iterdir()}  # untouched
     cfg.write_text(tiny_experiment("tiny", 4, grid=GRID))
     changed = run_uavbs("train", cfg, "--storage", tmp_path / "res", "--resume")

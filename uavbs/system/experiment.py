@@ -135,8 +135,6 @@ def run_experiment(
     """Run (or `resume`) every trial of `exp`; results under `<storage>/<exp.name>/`."""
     storage = resolve_storage(storage)  # as the trials see it: Tune runs them in other folders
     points = expand_grid(exp, source)
-    if any(uses_auto(cfg.trpo) for _, cfg in points):
-        print(f"uavbs: {auto_note()}", flush=True)
     fs, root = filesystem(storage)
     exp_dir = f"{root}/{exp.name}"
     exists = fs.get_file_info(f"{exp_dir}/{TUNE_DIR}").type != pa.fs.FileType.NotFound
@@ -144,6 +142,9 @@ def run_experiment(
     tune_uri = f"{experiment_uri}/{TUNE_DIR}"
     resolved, previous = _check_resume(exp, source, storage, exists, resume)
     trials, configs = trial_records(exp, points, storage, previous)
+    ensure_ray()  # only now: a refused storage or config has started nothing
+    if any(uses_auto(cfg.trpo) for _, cfg in points):
+        print(f"uavbs: {auto_note()}", flush=True)
     _check_resources([cfg for _, cfg in points], source)
     write_atomic(fs, f"{exp_dir}/{CONFIG}", resolved.encode())
     write_trials(storage, exp.name, trials)

@@ -76,9 +76,8 @@ def bench_grid(iterations: int = 8) -> dict[str, float]:
     import tempfile
 
     from uavbs.config import ExperimentConfig
-    from uavbs.system.experiment import ensure_ray, run_experiment
+    from uavbs.system.experiment import run_experiment
 
-    ensure_ray()
     base = {
         "trpo": {"iterations": iterations, "batch_size": 10000, "fvp_fraction": 0.2},
         "rollout": {"num_envs_per_worker": 20},

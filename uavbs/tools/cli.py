@@ -66,10 +66,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from uavbs.config import load_experiment
 
     exp = load_experiment(args.config, args.set)  # every trial validates before Ray starts
-    from uavbs.system.experiment import ensure_ray, run_experiment
+    from uavbs.system.experiment import run_experiment
     from uavbs.system.results import resolve_storage
 
-    ensure_ray()
     trials = run_experiment(exp, args.config, args.storage, resume=args.resume)
     where = f"{resolve_storage(args.storage)}/{exp.name}"
     return train_outcome(trials, where, args.config, args.storage, args.set)
