@@ -35,7 +35,7 @@ def head():
     token = tmp / "auth_token"
     token.write_text(secrets.token_hex(32))
     gcs, dash, node, obj, agent_http, agent_grpc, metrics, rtenv, client = free_ports(9)
-    # worker ports below Linux's ephemeral range (32768+), where _free_ports' ports lie, and apart
+    # worker ports below Linux's ephemeral range (32768+), where free_ports' ports lie, and apart
     # from Ray's defaults (10002-19999) and the second head of the stop-head test (26000+)
     lo = 20000 + secrets.randbelow(5000)
     hi = lo + 200
