@@ -72,3 +72,17 @@ def start_uavbs(*args: object, env: dict | None = None, **popen) -> subprocess.P
     return subprocess.Popen(
         cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=full, **popen
     )
+
+
+def stored_files(fs, path: str) -> list[str]:
+    """The files below `path` on a pyarrow filesystem (e.g. an S3 bucket), relative to it, sorted;
+    none if `path` does not exist."""
+    import pyarrow.fs as pafs
+
+    if fs.get_file_info(path).type == pafs.FileType.NotFound:
+        return []
+    return sorted(
+        i.path[len(path) + 1 :]
+        for i in fs.get_file_info(pafs.FileSelector(path, recursive=True))
+        if i.type == pafs.FileType.File
+    )

@@ -57,8 +57,9 @@ def s3():
             region="us-east-1",
             allow_bucket_creation=True,
         )
-        fs.create_dir("uavbs-results")
-        yield S3(fs, env, "uavbs-results")
+        bucket = "uavbs-results"
+        fs.create_dir(bucket)
+        yield S3(fs, env, bucket)
     finally:
         os.killpg(server.pid, signal.SIGKILL)
         server.wait()

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from helpers import free_ports, tiny_experiment
+from helpers import free_ports, stored_files, tiny_experiment
 
 pytestmark = pytest.mark.ray
 
@@ -243,7 +243,7 @@ def test_stop_head_stops_only_the_head_it_started(head, tmp_path):
         assert "cannot reach" in _uavbs(["status"], mine).stderr  # that head is gone
         assert _uavbs(["status"], head["env"]).returncode == 0  # the other head still runs
     finally:
-        subprocess.run(["pkill", "-9", "-f", str(cdir / "ray")], check=False)
+        _kill_head(cdir)
         shutil.rmtree(cdir, ignore_errors=True)
 
 
@@ -308,12 +308,7 @@ def _kill_head(cdir: Path) -> None:
 
 
 def _checkpoints(fs, path: str) -> list[str]:
-    import pyarrow.fs as pafs
-
-    if fs.get_file_info(path).type == pafs.FileType.NotFound:
-        return []
-    found = fs.get_file_info(pafs.FileSelector(path, recursive=True))
-    return [i.path for i in found if "checkpoint_" in i.path]
+    return [f for f in stored_files(fs, path) if "checkpoint_" in f]
 
 
 @contextlib.contextmanager
@@ -379,7 +374,6 @@ def test_two_node_cluster_trial_uses_both_nodes():
 
 
 def test_a_lost_worker_node_restarts_its_worker_on_another_while_the_learner_runs_on():
-
     from uavbs.system.ray_trial import RayTrial
 
     # a head that runs nothing and two 1-CPU nodes: a 0.6-CPU worker on each, the learner beside

@@ -23,9 +23,8 @@ GRID = "  env.radio: [high-rise, suburban]\n  seed: [0, 1]\n"
 def test_grid_writes_tidy_parquet_and_refuses_to_clobber(tmp_path):
     cfg = tmp_path / "tiny.yaml"
     cfg.write_text(tiny_experiment("tiny", 3, grid=GRID))
-    proc = run_uavbs(
-        "train", cfg, "--storage", "res", cwd=tmp_path
-    )  # a relative --storage, as the README's main job has
+    # a relative --storage, as the README's main job has
+    proc = run_uavbs("train", cfg, "--storage", "res", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "4/4 trials finished" in proc.stdout
     assert proc.stdout.startswith(

@@ -4,27 +4,13 @@ through the environment variables the README gives."""
 
 import os
 import signal
-import sys
 import time
-from pathlib import Path
 
 import pandas as pd
-import pyarrow.fs as pafs
 import pytest
-from helpers import run_uavbs, start_uavbs, tiny_experiment
+from helpers import run_uavbs, start_uavbs, stored_files, tiny_experiment
 
 pytestmark = pytest.mark.ray
-BIN = Path(sys.executable).parent
-
-
-def _files(fs, path):
-    if fs.get_file_info(path).type == pafs.FileType.NotFound:
-        return []
-    return sorted(
-        i.path[len(path) + 1 :]
-        for i in fs.get_file_info(pafs.FileSelector(path, recursive=True))
-        if i.type == pafs.FileType.File
-    )
 
 
 def test_train_resume_fetch_and_report_through_s3(s3, tmp_path):
@@ -37,9 +23,13 @@ def test_train_resume_fetch_and_report_through_s3(s3, tmp_path):
     tune = f"{bucket}/runs/ons3/tune"
     try:
         deadline = time.time() + 300
-        while time.time() < deadline and not any("checkpoint_" in f for f in _files(fs, tune)):
+        while time.time() < deadline and not any(
+            "checkpoint_" in f for f in stored_files(fs, tune)
+        ):
             time.sleep(0.3)
-        assert any("checkpoint_" in f for f in _files(fs, tune)), "no checkpoint in S3 in 300 s"
+        assert any("checkpoint_" in f for f in stored_files(fs, tune)), (
+            "no checkpoint in S3 in 300 s"
+        )
         assert proc.poll() is None, "the trial finished before it could be interrupted"
     finally:
         os.killpg(proc.pid, signal.SIGKILL)
@@ -48,7 +38,7 @@ def test_train_resume_fetch_and_report_through_s3(s3, tmp_path):
     resumed = run_uavbs("train", cfg, "--storage", storage, "--resume", env=env)
     assert resumed.returncode == 0, resumed.stdout[-2000:] + resumed.stderr[-3000:]
     assert "1/1 trials finished" in resumed.stdout
-    files = _files(fs, f"{bucket}/runs/ons3")
+    files = stored_files(fs, f"{bucket}/runs/ons3")
     for part in ("config.yaml", "trials.parquet", "metrics/", "trajectories/", "checkpoint_"):
         assert any(part in f for f in files), (part, files)
     ours = [f for f in files if not f.startswith("tune/")]  # Tune keeps hidden markers of its own
