@@ -89,6 +89,12 @@ class EnvConfig(_Frozen):
         "and its spread (uavbs/sim/belief.py: the radio model's RSS profile and the UAV's own "
         "displacement, never its position)",
     )
+    belief_mode: bool = Field(
+        False,
+        description="append the belief filter's most likely cell relative to the UAV (x, y), divided "
+        "by the area's half width, after its mean and spread; early on the posterior is a ring round "
+        "the start whose mean is the start itself, and the mode picks a side (needs observe_belief)",
+    )
     belief_cell: float = Field(
         100.0,
         gt=0,
@@ -159,16 +165,22 @@ class EnvConfig(_Frozen):
                     f"cluster_center {[cx, cy]} with cluster_radius {self.cluster_radius} "
                     f"lies outside the search area [-{L}, {L}]^2"
                 )
-        if self.critic_position and self.observe_position:
-            raise ValueError(
-                "critic_position: the policy already sees the position (observe_position)"
-            )
         if self.start != "random":
             x, y, h = self.start
             if max(abs(x), abs(y)) > L or not self.h_min <= h <= self.h_max:
                 raise ValueError(
                     f"start {self.start} lies outside the search area or altitude band"
                 )
+        return self
+
+    @model_validator(mode="after")
+    def _observation_consistent(self) -> EnvConfig:
+        if self.belief_mode and not self.observe_belief:
+            raise ValueError("belief_mode: the belief's mode needs observe_belief: true")
+        if self.critic_position and self.observe_position:
+            raise ValueError(
+                "critic_position: the policy already sees the position (observe_position)"
+            )
         return self
 
     def cluster_centers(self) -> list[tuple[float, float]]:
@@ -194,6 +206,7 @@ OBSERVER_FIELDS = (
     "critic_position",
     "critic_center",
     "observe_belief",
+    "belief_mode",
     "belief_profile",
     "belief_calibration_steps",
     "action_map",

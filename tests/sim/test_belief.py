@@ -96,6 +96,26 @@ def test_belief_observation_layout_reset_and_checkpoint():
     assert env.belief.log_post[0].min() > env.belief.log_post[1].min()  # row 0 begins afresh
 
 
+def test_the_mode_picks_a_side_of_the_ring_the_mean_sits_in_the_middle_of():
+    # a UAV hovering where it began: the RSS gives a distance, not a direction, so the posterior
+    # is a ring round the start; its mean is the start, its most likely cell lies on the ring
+    kw = dict(history=2, observe_belief=True, belief_mode=True, cluster_center=(1500.0, 1500.0))
+    env = UAVBSVectorEnv(4, **kw, start=(-1500.0, -1500.0, 100.0))
+    assert env.policy_observation_size == 2 * 10 + 3 + 3 + 2
+    obs, _ = env.reset(seed=3)
+    for _ in range(40):
+        obs, *_ = env.step(np.tile([0.0, 0.0, -1.0], (4, 1)))  # straight up: x, y stay
+    f, L = env.belief, env.cfg.area_half_width
+    here = env.state.uav[:, :2] - f.start
+    want = f.cells[:, f.log_post.argmax(1)].T - here
+    np.testing.assert_allclose(obs[:, 26:28], want / L, atol=1e-6)  # after the mean and spread
+    distance = np.hypot(3000.0, 3000.0)
+    assert np.abs(np.hypot(*(want.T)) / distance - 1).max() < 0.35  # on the ring
+    assert np.hypot(*obs[:, 23:25].T).max() < 0.4 * distance / L  # the mean: near the start
+    with pytest.raises(ValueError, match="belief_mode"):
+        EnvConfig(belief_mode=True)
+
+
 @pytest.mark.parametrize("profile", ["model-based", "calibrated"])
 def test_the_filter_navigator_finds_the_cluster_from_rss_in_high_rise(profile):
     from uavbs.system.evaluation import evaluate_reference, summarise

@@ -221,14 +221,22 @@ class BeliefFilter:
             lp[beyond] = IMPOSSIBLE
         self.log_post[ids] = lp
 
-    def summary(self, uav: np.ndarray) -> np.ndarray:
+    def summary(self, uav: np.ndarray, mode: bool = False) -> np.ndarray:
         """[B, 3]: the posterior mean of the centre relative to the UAV (x, y) and the posterior's
-        spread √(var_x + var_y), all divided by the area's half width."""
+        spread √(var_x + var_y); with `mode`, [B, 5]: then the most likely cell relative to the
+        UAV (x, y); all divided by the area's half width."""
         m = np.exp(self.log_post) @ self._moments  # [B, 5]: mass, first and second moments
         mean, second = m[:, 1:3] / m[:, :1], m[:, 3:5] / m[:, :1]  # offsets from the start
         spread = np.sqrt(np.maximum(second - mean**2, 0).sum(1, keepdims=True))
-        rel = mean - (uav[:, :2] - self.start)
-        return (np.concatenate([rel, spread], 1) / self.cfg.area_half_width).astype(np.float32)
+        here = uav[:, :2] - self.start
+        parts = [mean - here, spread]
+        if mode:
+            parts.append(self.mode() - here)
+        return (np.concatenate(parts, 1) / self.cfg.area_half_width).astype(np.float32)
+
+    def mode(self) -> np.ndarray:
+        """[B, 2]: the most likely cell's offset from the start (the first of equals)."""
+        return self.cells[:, self.log_post.argmax(1)].T
 
     def state_dict(self) -> dict[str, np.ndarray]:
         return {"log_post": self.log_post, "start": self.start}

@@ -110,10 +110,13 @@ class Slot(NamedTuple):
 
 def policy_observation_size(cfg: EnvConfig) -> int:
     """What the policy sees: the RSS history, the last action (n > 1), the belief filter's
-    summary, the odometry (5) and the position (each if observed)."""
+    summary (3, and its mode: 2), the odometry (5) and the position (each if observed)."""
     n, k = cfg.history, cfg.num_users
     return (
-        n * k + 3 * ((n > 1) + cfg.observe_belief + cfg.observe_position) + 5 * cfg.observe_odometry
+        n * k
+        + 3 * ((n > 1) + cfg.observe_belief + cfg.observe_position)
+        + 2 * cfg.belief_mode
+        + 5 * cfg.observe_odometry
     )
 
 
@@ -478,7 +481,7 @@ class UAVBSVectorEnv(VectorEnv):
         if cfg.history > 1:
             parts.append(s.last_action)
         if self.belief is not None:
-            parts.append(self.belief.summary(s.uav))
+            parts.append(self.belief.summary(s.uav, mode=cfg.belief_mode))
         if cfg.observe_odometry:
             parts.append(self._odometry())
         if cfg.observe_position or cfg.critic_position:

@@ -142,7 +142,7 @@ class BeliefPolicy:
             self.filter.reset(np.arange(self.num_envs), uav)
         f = self.filter
         f.update(slice(None), uav, mean_newest_rss(obs, cfg), env.state.wall)
-        target = f.cells[:, f.log_post.argmax(1)].T - (uav[:, :2] - f.start)  # relative to the UAV
+        target = f.mode() - (uav[:, :2] - f.start)  # relative to the UAV
         dist = np.hypot(target[:, 0], target[:, 1])
         scale = np.minimum(cfg.v_max, dist / cfg.dt) / np.maximum(dist, 1e-9)
         climb = (cfg.h_max - uav[:, 2:3]) / cfg.dt
