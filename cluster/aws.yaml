@@ -18,15 +18,19 @@ available_node_types:
     resources: {}
 head_node_type: head
 file_mounts:
-  /opt/uavbs: .
+  /opt/uavbs: .               # this checkout
+  # one token for every node and for the clients: make it once on this machine with
+  # mkdir -p ~/.uavbs-cluster && python3 -c 'import secrets; print(secrets.token_hex(32))' > ~/.uavbs-cluster/auth_token
+  ~/.uavbs-cluster/auth_token: ~/.uavbs-cluster/auth_token
 setup_commands:
   - sudo apt-get update && sudo apt-get install -y python3.11-venv
   - python3.11 -m venv ~/uavbs-venv
   - ~/uavbs-venv/bin/pip install torch==2.13.0 && ~/uavbs-venv/bin/pip install -e /opt/uavbs boto3
-  - test -s ~/.uavbs-token || python3 -c 'import secrets; print(secrets.token_hex(32))' > ~/.uavbs-token
+# The same scripts as on one machine (cluster/start-head.sh, cluster/start-node.sh: token
+# authentication, their own process group and temp dir), on each machine's own address.
 head_start_ray_commands:
   - ~/uavbs-venv/bin/ray stop
-  - RAY_AUTH_MODE=token RAY_AUTH_TOKEN_PATH=~/.uavbs-token ~/uavbs-venv/bin/ray start --head --port=6379 --dashboard-host=0.0.0.0 --autoscaling-config=~/ray_bootstrap_config.yaml
+  - NODE_IP=auto NUM_CPUS= DASHBOARD_HOST=0.0.0.0 PATH=~/uavbs-venv/bin:$PATH bash /opt/uavbs/cluster/start-head.sh --autoscaling-config=~/ray_bootstrap_config.yaml
 worker_start_ray_commands:
   - ~/uavbs-venv/bin/ray stop
-  - RAY_AUTH_MODE=token RAY_AUTH_TOKEN_PATH=~/.uavbs-token ~/uavbs-venv/bin/ray start --address=$RAY_HEAD_IP:6379
+  - PATH=~/uavbs-venv/bin:$PATH bash /opt/uavbs/cluster/start-node.sh

@@ -13,15 +13,17 @@ min_workers: 2
 max_workers: 2
 file_mounts:
   /opt/uavbs: .               # this checkout
+  # one token for every node and for the clients: make it once on this machine with
+  # mkdir -p ~/.uavbs-cluster && python3 -c 'import secrets; print(secrets.token_hex(32))' > ~/.uavbs-cluster/auth_token
+  ~/.uavbs-cluster/auth_token: ~/.uavbs-cluster/auth_token
 setup_commands:
   - python3 -m venv ~/uavbs-venv
   - ~/uavbs-venv/bin/pip install torch==2.13.0 && ~/uavbs-venv/bin/pip install -e /opt/uavbs
-  - test -s ~/.uavbs-token || python3 -c 'import secrets; print(secrets.token_hex(32))' > ~/.uavbs-token
-# Token authentication on every node: the same token file must be on every machine
-# (copy the head's ~/.uavbs-token to the workers, e.g. with an extra file_mounts entry).
+# The same scripts as on one machine (cluster/start-head.sh, cluster/start-node.sh: token
+# authentication, their own process group and temp dir), on each machine's own address.
 head_start_ray_commands:
   - ~/uavbs-venv/bin/ray stop
-  - RAY_AUTH_MODE=token RAY_AUTH_TOKEN_PATH=~/.uavbs-token ~/uavbs-venv/bin/ray start --head --port=6379 --dashboard-host=0.0.0.0 --autoscaling-config=~/ray_bootstrap_config.yaml
+  - NODE_IP=auto NUM_CPUS= DASHBOARD_HOST=0.0.0.0 PATH=~/uavbs-venv/bin:$PATH bash /opt/uavbs/cluster/start-head.sh --autoscaling-config=~/ray_bootstrap_config.yaml
 worker_start_ray_commands:
   - ~/uavbs-venv/bin/ray stop
-  - RAY_AUTH_MODE=token RAY_AUTH_TOKEN_PATH=~/.uavbs-token ~/uavbs-venv/bin/ray start --address=$RAY_HEAD_IP:6379
+  - PATH=~/uavbs-venv/bin:$PATH bash /opt/uavbs/cluster/start-node.sh

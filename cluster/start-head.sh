@@ -2,6 +2,8 @@
 # Start a Ray head on this machine, bound to 127.0.0.1, with Ray's token authentication on.
 #   cluster/start-head.sh            # 2 CPUs, GCS :6379, dashboard/jobs :8265
 #   NUM_CPUS=8 RAY_PORT=6380 DASHBOARD_PORT=8266 cluster/start-head.sh [more `ray start` flags]
+#   NODE_IP=auto NUM_CPUS= DASHBOARD_HOST=0.0.0.0 cluster/start-head.sh   # a head other machines
+#     join (cluster/start-node.sh): Ray picks this machine's address and counts its CPUs
 # Then, in any shell that submits or fetches:  source ~/.uavbs-cluster/client.env
 # The head runs in its own process group with its own temp dir, so cluster/stop-head.sh stops it
 # and nothing else.
@@ -18,8 +20,12 @@ if [ -s "$dir/head.pgid" ] && kill -0 -- "-$(cat "$dir/head.pgid")" 2>/dev/null;
 fi
 temp="$dir/ray"  # short: Ray's unix sockets live below it
 export RAY_AUTH_MODE=token RAY_AUTH_TOKEN_PATH="$token"
-setsid --wait ray start --head --node-ip-address 127.0.0.1 --port "${RAY_PORT:-6379}" \
-  --num-cpus "${NUM_CPUS:-2}" --dashboard-host 127.0.0.1 --dashboard-port "${DASHBOARD_PORT:-8265}" \
+where=(--node-ip-address "${NODE_IP:-127.0.0.1}")
+[ "${NODE_IP:-}" = auto ] && where=()
+cpus=(--num-cpus "${NUM_CPUS-2}")
+[ -z "${NUM_CPUS-2}" ] && cpus=()
+setsid --wait ray start --head "${where[@]}" --port "${RAY_PORT:-6379}" "${cpus[@]}" \
+  --dashboard-host "${DASHBOARD_HOST:-127.0.0.1}" --dashboard-port "${DASHBOARD_PORT:-8265}" \
   --temp-dir "$temp" --disable-usage-stats "$@" < /dev/null
 gcs=$(pgrep -f -- "gcs_server --log_dir=$temp/" | head -n 1)
 ps -o pgid= -p "$gcs" | tr -d ' ' > "$dir/head.pgid"

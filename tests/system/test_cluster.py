@@ -1,5 +1,7 @@
-"""A real `ray start --head` on loopback with token auth: submit, status, logs, fetch; refusal
-without the token; and a two-node cluster on which one trial's workers use both nodes."""
+"""Ray clusters on loopback with token auth: a `ray start --head` for submit, status, logs and
+fetch, and refusal without the token; two-node clusters on which a trial's workers use both
+nodes, a worker's node is lost, and a node started by the launcher configs' own command is lost
+mid-grid; a head from cluster/start-head.sh lost and replaced."""
 
 import contextlib
 import os
@@ -297,14 +299,16 @@ def test_a_lost_head_leaves_the_results_in_s3_and_a_new_head_resumes_the_grid(s3
         shutil.rmtree(cdir, ignore_errors=True)
 
 
-def _kill_head(cdir: Path) -> None:
-    """SIGKILL the head that cluster/start-head.sh started from `cdir`, as a lost machine."""
-    pgid = cdir / "head.pgid"
+def _kill_head(cdir: Path, role: str = "head") -> None:
+    """SIGKILL the head (or node) that cluster/start-head.sh (start-node.sh) started from `cdir`,
+    as a lost machine."""
+    pgid = cdir / f"{role}.pgid"
     if pgid.exists():
         with contextlib.suppress(ProcessLookupError):
             os.killpg(int(pgid.read_text()), signal.SIGKILL)
         pgid.unlink()
-    subprocess.run(["pkill", "-9", "-f", str(cdir / "ray")], check=False)
+    temp = cdir / ("ray" if role == "head" else "node-ray")
+    subprocess.run(["pkill", "-9", "-f", f"{temp}/"], check=False)
 
 
 def _checkpoints(fs, path: str) -> list[str]:
@@ -399,63 +403,130 @@ def test_a_lost_worker_node_restarts_its_worker_on_another_while_the_learner_run
     assert all(r["trpo_accepted"] for r in rows)
 
 
-def test_a_node_lost_mid_grid_its_trials_resume_on_the_other_from_shared_storage(tmp_path, capsys):
-    import threading
-
+def _launcher_commands(kind: str) -> list[str]:
+    """The `kind` (head, worker) start commands of cluster/local.yaml, the same in aws.yaml, as a
+    machine of the launcher runs them (/opt/uavbs: this checkout), less the leading `ray stop`,
+    which would stop every Ray of this user, other tests' included."""
     import yaml
 
-    from uavbs.config import ExperimentConfig
-    from uavbs.system.experiment import run_experiment
-
-    # a trial takes 1 CPU (learner 0.5 + worker 0.5): the 1-CPU head holds one, the other runs on
-    # the second node, which is killed once every trial has a checkpoint in the shared storage
-    exp = ExperimentConfig.model_validate(
-        yaml.safe_load(tiny_experiment("lost", 24, eval_every=0, grid="  seed: [0, 1]\n"))
+    key = f"{kind}_start_ray_commands"
+    local, aws = (
+        yaml.safe_load((REPO / "cluster" / n).read_text()) for n in ("local.yaml", "aws.yaml")
     )
-    storage, done = tmp_path / "res", {}
+    assert local[key] == aws[key]
+    assert local[key][0] == "~/uavbs-venv/bin/ray stop"
+    return [c.replace("/opt/uavbs", str(REPO)) for c in local[key][1:]]
 
-    def grid() -> None:
-        try:
-            done["trials"] = run_experiment(exp, "lost.yaml", str(storage))
-        except BaseException as err:  # surfaced by the assertion below
-            done["error"] = err
 
-    runner = threading.Thread(target=grid, daemon=True)
-    with _cluster(head_cpus=1, nodes=1) as (cluster, (doomed,)):
-        runner.start()
-        tune_dir = storage / "lost" / "tune"
-        deadline = time.time() + 300
+def _machine(root: Path, name: str, token: str) -> Path:
+    """A home as the launcher leaves a machine: the venv at ~/uavbs-venv (this one) and the
+    cluster's token in ~/.uavbs-cluster (file_mounts)."""
+    home = root / name
+    (home / ".uavbs-cluster").mkdir(parents=True)
+    (home / ".uavbs-cluster" / "auth_token").write_text(token)
+    (home / "uavbs-venv").symlink_to(sys.prefix)
+    return home
 
-        def checkpointed() -> int:  # trials with a checkpoint: both run, one on each node
+
+def _run_line(line: str, env: dict, *flags: str) -> None:
+    r = subprocess.run(
+        ["bash", "-c", " ".join([line, *flags])],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_a_node_joined_by_the_launchers_command_is_lost_mid_grid_and_the_grid_finishes(tmp_path):
+    # a head and a node started by cluster/local.yaml's own commands, each in its own home, with
+    # 1 CPU each; a trial takes 1 CPU (learner 0.5 + worker 0.5), so the grid's two trials run
+    # one on each machine. The node is SIGKILLed (a lost machine) once both trials have a
+    # checkpoint in the shared storage: the grid finishes on the head, every row once.
+    iters = 60
+    root = Path(tempfile.mkdtemp(prefix="ul", dir="/tmp"))  # short: Ray's unix sockets live here
+    token = secrets.token_hex(32)
+    head_home, node_home = _machine(root, "h", token), _machine(root, "n", token)
+    cfg = tmp_path / "lost.yaml"
+    cfg.write_text(tiny_experiment("lost", iters, eval_every=0, grid="  seed: [0, 1]\n"))
+    storage = tmp_path / "res"
+    ports, node_ports = free_ports(9), free_ports(6)
+    env, client, flags = _script_head(
+        head_home / ".uavbs-cluster", ports, 26000 + secrets.randbelow(2000)
+    )
+    (head_line,) = _launcher_commands("head")
+    (node_line,) = _launcher_commands("worker")
+    # the launcher writes the autoscaler's config; here no autoscaler runs. On loopback, 1 CPU.
+    head_line = head_line.replace(" --autoscaling-config=~/ray_bootstrap_config.yaml", "")
+    low = 28500 + secrets.randbelow(2000)
+    node_flags = [  # ports two nodes on one machine must not share
+        f"--node-manager-port={node_ports[0]}",
+        f"--object-manager-port={node_ports[1]}",
+        f"--dashboard-agent-listen-port={node_ports[2]}",
+        f"--dashboard-agent-grpc-port={node_ports[3]}",
+        f"--metrics-export-port={node_ports[4]}",
+        f"--runtime-env-agent-port={node_ports[5]}",
+        f"--min-worker-port={low}",
+        f"--max-worker-port={low + 200}",
+    ]
+    node_env = {
+        **_base_env(),
+        "HOME": str(node_home),
+        "RAY_HEAD_IP": "127.0.0.1",  # exported by the launcher on every worker machine
+        "RAY_PORT": str(ports[0]),
+        "NODE_IP": "127.0.0.1",
+        "NUM_CPUS": "1",
+    }
+    try:
+        _run_line(
+            head_line,
+            {**env, "HOME": str(head_home)},
+            *flags,
+            "--node-ip-address=127.0.0.1",
+            "--num-cpus=1",
+        )
+        _run_line(node_line, node_env, *node_flags)
+        deadline = time.time() + 60
+        while _uavbs(["status"], client).returncode != 0 and time.time() < deadline:
+            time.sleep(1)  # the dashboard comes up a little after `ray start` returns
+        sub = _uavbs(["submit", str(cfg), "--storage", str(storage)], client)
+        assert sub.returncode == 0, sub.stderr
+        job = sub.stdout.strip().splitlines()[-1]
+        tune_dir, deadline = storage / "lost" / "tune", time.time() + 300
+
+        def checkpointed() -> int:  # trials with a checkpoint: both run, one on each machine
             return len({p.parent for p in tune_dir.glob("t0*/checkpoint_*")})
 
         while time.time() < deadline and checkpointed() < 2:
             time.sleep(0.2)
         assert checkpointed() == 2, "not every trial had a checkpoint within 300 s"
-        assert runner.is_alive(), "the grid finished before the node could be lost"
-        lost_node = doomed.node_id
-        cluster.remove_node(doomed, allow_graceful=False)
-        runner.join(timeout=600)
-        assert not runner.is_alive(), "the grid did not finish on the remaining node"
-    assert "error" not in done, done.get("error")
-    out = capsys.readouterr().out
+        _kill_head(node_home / ".uavbs-cluster", "node")  # the node's machine is gone
+        status, logs = _wait_for(job, client)
+        assert "SUCCEEDED" in status, status + logs[-3000:]
+    finally:
+        _kill_head(node_home / ".uavbs-cluster", "node")
+        _kill_head(head_home / ".uavbs-cluster")
+        shutil.rmtree(root, ignore_errors=True)
+    assert "2/2 trials finished" in logs
     m = pd.read_parquet(storage / "lost" / "metrics")
     counts = m.groupby(["seed", "iteration"]).size()
-    assert (counts == 1).all() and len(counts) == 2 * 24  # every row once
+    assert (counts == 1).all() and len(counts) == 2 * iters  # every row once
     trials = pd.read_parquet(storage / "lost" / "trials.parquet").set_index("seed")
     assert (trials.status == "TERMINATED").all()
+    nodes = set(m.learner_node) | {n for w in m.worker_nodes for n in w.split(",")}
+    assert len(nodes) == 2, nodes  # both machines ran actors
+    last = m[m.iteration == iters]
+    (lost,) = nodes - set(last.learner_node) - {n for w in last.worker_nodes for n in w.split(",")}
     # the trials with an actor on the lost node: Tune retried them from their checkpoint (a lost
-    # learner) or Ray restarted their workers elsewhere (a lost worker); either way they finished
-    # on the head, and the rows say so
-    there = (m.learner_node == lost_node) | m.worker_nodes.str.contains(lost_node)
-    affected = m[there].seed.unique()
-    assert len(affected) >= 1, m[["seed", "iteration", "learner_node", "worker_nodes"]]
-    for seed in affected:
+    # learner) or Ray restarted their workers on the head (a lost worker); the rows say which
+    there = (m.learner_node == lost) | m.worker_nodes.str.contains(lost)
+    for seed in m[there].seed.unique():
         rows = m[m.seed == seed].sort_values("iteration")
         last_there = rows[there[rows.index]].iteration.max()
-        assert last_there < 24 and not there[rows[rows.iteration > last_there].index].any()
+        assert last_there < iters and not there[rows[rows.iteration > last_there].index].any()
         retried = trials.loc[seed, "retries"] >= 1
         restarted = rows.events.str.contains("restarted").any()
         assert retried or restarted, (trials.loc[seed], rows.events.tolist())
         if retried:
-            assert "from its last checkpoint" in out
+            assert "from its last checkpoint" in logs

@@ -16,8 +16,10 @@ def test_launcher_config_passes_rays_validation(name):
     raw = yaml.safe_load((CLUSTER / name).read_text())
     config = prepare_config(copy.deepcopy(raw))  # what `ray up` does before it validates
     validate_config(config)
-    commands = " ".join(config["head_start_ray_commands"] + config["worker_start_ray_commands"])
-    assert "RAY_AUTH_MODE=token" in commands and "RAY_AUTH_TOKEN_PATH=" in commands
+    # every node starts Ray through the scripts the cluster tests run, with the one token
+    assert "/opt/uavbs/cluster/start-head.sh" in config["head_start_ray_commands"][-1]
+    assert "/opt/uavbs/cluster/start-node.sh" in config["worker_start_ray_commands"][-1]
+    assert config["file_mounts"]["~/.uavbs-cluster/auth_token"] == "~/.uavbs-cluster/auth_token"
     assert any("pip install torch==2.13.0" in c for c in config["setup_commands"])
 
 
