@@ -207,3 +207,48 @@ def summary_bars(summary: pd.DataFrame, path: Path, metric: str = "delta_r") -> 
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=90)
     plt.close(fig)
+
+
+def learning_curves(
+    m: pd.DataFrame,
+    path: Path,
+    references: pd.DataFrame | None = None,
+    metric: str = "delta_r",
+    smooth: int = 10,
+) -> None:
+    """A panel per radio: each experiment's `metric` over env-steps (a rolling mean over `smooth`
+    iterations; the mean over its trials, the band their min–max), and the references of an
+    `uavbs evaluate` summary (its rows that are not `trained …`) as labelled grey lines."""
+    radios = list(dict.fromkeys(m.radio))
+    fig, axes = plt.subplots(1, len(radios), figsize=(6.2 * len(radios), 4.2), squeeze=False)
+    for ax, radio in zip(axes[0], radios, strict=True):
+        for name, g in m[m.radio == radio].groupby("experiment", sort=False):
+            per_trial = g.pivot_table(index="env_steps", columns="trial_id", values=metric)
+            per_trial = per_trial.astype(float).rolling(smooth, min_periods=1).mean()
+            x = per_trial.index / 1e6
+            ax.plot(x, per_trial.mean(axis=1), lw=1.4, label=f"{name} ({per_trial.shape[1]} seeds)")
+            ax.fill_between(x, per_trial.min(axis=1), per_trial.max(axis=1), alpha=0.2, lw=0)
+        if references is not None:
+            refs = references[
+                (references.radio == radio) & ~references.policy.str.startswith("trained")
+            ]
+            for (policy, value), ls in zip(
+                refs[["policy", metric]].values, ("-", "--", ":", "-.") * 3, strict=False
+            ):
+                ax.axhline(value, color="grey", ls=ls, lw=0.9)
+                ax.annotate(
+                    policy.split(" (")[0],
+                    (0, value),
+                    xycoords=("axes fraction", "data"),
+                    fontsize=6,
+                    color="grey",
+                    va="bottom",
+                )
+        ax.set_title(f"{radio}: {metric} while training", fontsize=10)
+        ax.set_xlabel("env-steps (M)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=90)
+    plt.close(fig)
