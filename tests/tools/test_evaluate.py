@@ -132,9 +132,33 @@ def test_placements_summarise_each_and_all_with_the_worst_quadrant(tmp_path):
     traj = pd.read_parquet(tmp_path / "out" / "trajectories.parquet")
     centers = traj[traj.step == 0].groupby("placement")[["cluster_x", "cluster_y"]].nunique()
     assert (centers == 1).all().all()  # one centre per placement, recorded on every step
+    from uavbs.system.evaluation import start_band_columns
     from uavbs.tools.evaluate import summary_table
 
-    assert "worst quadrant" in summary_table(summary)
+    table = summary_table(summary)
+    assert "worst quadrant" in table and "Δr by start" in table
+    # over all placements a start band pools every episode that began in it
+    mine = traj[traj.policy == "fly-to-cluster"]
+    eps = mine.sort_values("step").groupby(["placement", "episode"])
+    start, dr = eps.distance.first(), eps.delta_r.mean()
+    far = start > 3000
+    want = dr[far].mean() if far.any() else float("nan")
+    assert fly[start_band_columns()[-1]] == pytest.approx(want, nan_ok=True)
+
+
+def test_start_bands_hold_each_episodes_delta_r_by_its_first_slots_distance():
+    from uavbs.system.evaluation import by_start_distance
+
+    rows = []  # episode e starts at distance d_e and has Δr 0.1·e in every slot
+    for e, d in enumerate([500.0, 1000.0, 1500.0, 2500.0, 2600.0, 3500.0]):
+        rows += [
+            {"episode": e, "step": t, "distance": d - 10 * t, "delta_r": 0.1 * e} for t in range(3)
+        ]
+    got = by_start_distance(pd.DataFrame(rows).sample(frac=1.0, random_state=0))
+    assert list(got.values())[:3] == pytest.approx([0.05, 0.2, 0.35])  # ≤ 1 km holds 1000 m
+    assert list(got.values())[3] == pytest.approx(0.5)
+    empty = by_start_distance(pd.DataFrame(rows[:3]))
+    assert np.isnan(list(empty.values())[1:]).all()
 
 
 def test_a_policy_evaluated_with_another_belief_profile_than_it_trained_with_is_warned(tmp_path):

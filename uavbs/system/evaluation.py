@@ -7,6 +7,9 @@ agent's evaluation episodes (the env's draws do not depend on the actions), so t
 
 from __future__ import annotations
 
+import itertools
+
+import numpy as np
 import pandas as pd
 import pyarrow as pa
 
@@ -16,6 +19,7 @@ from uavbs.sim.policies import REFERENCES
 from uavbs.system.sampler import run_episodes
 
 NEAR_M = 300.0  # "on the cluster": within this horizontal distance of its centre
+START_BANDS_M = (1000.0, 2000.0, 3000.0)  # bands of the start's distance: ≤ 1 km, 1–2, 2–3, > 3
 # the per-slot quantities summarised by their mean over all steps
 MEANS = (
     "reward",
@@ -53,6 +57,31 @@ def summarise(trajectories: pd.DataFrame) -> dict[str, float]:
         "final_distance": float(final.mean()),
         "near_at_end": float((final <= NEAR_M).mean()),
         "first_near_slot": float(near.mean()) if len(near) else float("nan"),
+        **by_start_distance(trajectories),
+    }
+
+
+def start_band_columns() -> list[str]:
+    """The names of `by_start_distance`'s numbers, nearest band first."""
+    edges = [0, *(int(e) for e in START_BANDS_M)]
+    return [f"delta_r_start_{a}_{b}m" for a, b in itertools.pairwise(edges)] + [
+        f"delta_r_start_{edges[-1]}m_up"
+    ]
+
+
+def by_start_distance(
+    trajectories: pd.DataFrame, episode: tuple[str, ...] = ("episode",)
+) -> dict[str, float]:
+    """Δr (the mean over all slots) of the episodes whose first slot lies in each band of
+    distance to the cluster centre (`START_BANDS_M`: ≤ 1 km, 1–2, 2–3, > 3 km); NaN for a band
+    without an episode. `episode`: the columns that tell an episode (with `placement` when
+    several placements are pooled)."""
+    eps = trajectories.sort_values([*episode, "step"]).groupby(list(episode))
+    band = np.searchsorted(START_BANDS_M, eps.distance.first().to_numpy(), side="left")
+    delta_r = eps.delta_r.mean().to_numpy()
+    return {
+        name: float(delta_r[band == i].mean()) if (band == i).any() else float("nan")
+        for i, name in enumerate(start_band_columns())
     }
 
 

@@ -25,7 +25,13 @@ from uavbs.learn.nets import make_policy
 from uavbs.sim.env import UAVBSVectorEnv
 from uavbs.sim.policies import REFERENCES
 from uavbs.system.checkpoint import CHECKPOINT_FILE, CheckpointError, load_policy
-from uavbs.system.evaluation import NEAR_M, evaluate_reference, summarise
+from uavbs.system.evaluation import (
+    NEAR_M,
+    by_start_distance,
+    evaluate_reference,
+    start_band_columns,
+    summarise,
+)
 from uavbs.system.export import POLICIES
 from uavbs.system.results import TUNE_DIR, atomic_path
 from uavbs.system.sampler import env_dims, mean_actions, run_episodes
@@ -207,6 +213,13 @@ def evaluate(
     summary = pd.DataFrame(rows)
     if placements:
         summary = pd.concat([summary, over_placements(summary)], ignore_index=True)
+        # over all placements, each start band pools its episodes (not a mean of the placements')
+        pooled = {
+            p: by_start_distance(g, ("placement", EVAL_EPISODE)) for p, g in traj.groupby("policy")
+        }
+        every = summary.placement == "all"
+        for col in start_band_columns():
+            summary.loc[every, col] = [pooled[p][col] for p in summary.policy[every]]
     for name, frame, write in (
         ("trajectories.parquet", traj, lambda f, p: f.to_parquet(p, index=False)),
         ("summary.csv", summary, lambda f, p: f.to_csv(p, index=False)),
@@ -323,12 +336,18 @@ def summary_table(summary: pd.DataFrame) -> str:
         summary = summary[summary.placement == "all"]
     near = f"within {NEAR_M:.0f} m at the end"
     head = f"| policy | reward / slot | Δr | final distance (m) | {near} | first slot within |"
-    lines = [head + (" worst quadrant: Δr |" if placed else ""), "|---|---:|---:|---:|---:|---:|"]
+    head += " Δr by start ≤ 1 / 1–2 / 2–3 / > 3 km |"
+    lines = [
+        head + (" worst quadrant: Δr |" if placed else ""),
+        "|---|---:|---:|---:|---:|---:|---|",
+    ]
     lines[1] += "---:|" if placed else ""
+    bands = start_band_columns()
     for r in summary.itertuples():
+        by_start = " / ".join(f"{getattr(r, c):.2f}" for c in bands)
         lines.append(
             f"| {r.policy} | {r.reward:.2f} | {r.delta_r:.3f} | {r.final_distance:.0f} | "
-            f"{r.near_at_end:.0%} | {r.first_near_slot:.0f} |"
+            f"{r.near_at_end:.0%} | {r.first_near_slot:.0f} | {by_start} |"
             + (f" {r.worst_quadrant}: {r.worst_quadrant_delta_r:.3f} |" if placed else "")
         )
     return "\n".join(lines)
