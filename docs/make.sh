@@ -13,7 +13,12 @@ from pathlib import Path
 
 import pandas as pd
 
-from uavbs.tools.figures import summary_bars
+from uavbs.tools.figures import learning_curves, summary_bars
+from uavbs.tools.report import load
 
-summary_bars(pd.read_csv("docs/navigator/all/summary.csv"), Path("docs/navigator/bars.png"))
+summary = pd.read_csv("docs/navigator/all/summary.csv")
+summary_bars(summary, Path("docs/navigator/bars.png"))
+# the exported navigators' training curves, the references of the fixed cluster beside them
+metrics, _ = load(sorted(str(p) for p in Path("runs").glob("navigator-*")))
+learning_curves(metrics, Path("docs/navigator/curves.png"), references=summary)
 PY

@@ -226,28 +226,37 @@ def learning_curves(
             per_trial = g.pivot_table(index="env_steps", columns="trial_id", values=metric)
             per_trial = per_trial.astype(float).rolling(smooth, min_periods=1).mean()
             x = per_trial.index / 1e6
-            ax.plot(x, per_trial.mean(axis=1), lw=1.4, label=f"{name} ({per_trial.shape[1]} seeds)")
+            ax.plot(
+                x,
+                per_trial.mean(axis=1),
+                lw=1.4,
+                label=f"{name} ({per_trial.shape[1]} seed{'s' * (per_trial.shape[1] > 1)})",
+            )
             ax.fill_between(x, per_trial.min(axis=1), per_trial.max(axis=1), alpha=0.2, lw=0)
         if references is not None:
-            refs = references[
-                (references.radio == radio) & ~references.policy.str.startswith("trained")
-            ]
-            for (policy, value), ls in zip(
-                refs[["policy", metric]].values, ("-", "--", ":", "-.") * 3, strict=False
-            ):
-                ax.axhline(value, color="grey", ls=ls, lw=0.9)
+            mine = references[references.radio == radio]
+            refs = mine[~mine.policy.str.startswith("trained")]
+            drawn = set()
+            for policy, value in refs[["policy", metric]].values:
+                short = policy.split(" (")[0]
+                if short in drawn:  # one line per kind (the two filter profiles agree)
+                    continue
+                drawn.add(short)
+                ax.axhline(value, color="grey", ls=":", lw=0.9)
                 ax.annotate(
-                    policy.split(" (")[0],
-                    (0, value),
+                    short,
+                    (1.0, value),
                     xycoords=("axes fraction", "data"),
-                    fontsize=6,
+                    xytext=(-2, 2),
+                    textcoords="offset points",
+                    ha="right",
+                    fontsize=7,
                     color="grey",
-                    va="bottom",
                 )
         ax.set_title(f"{radio}: {metric} while training", fontsize=10)
         ax.set_xlabel("env-steps (M)")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="lower right")
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, 0.93))
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=90)
