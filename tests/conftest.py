@@ -1,5 +1,6 @@
 """Test order: unit tests first, so that a failure shows in seconds; then the slow statistical
-ones; the tests that start Ray processes last."""
+ones; the tests that start Ray processes last. Under `-n 2 --dist loadscope` (the README's test
+command) the modules go to the two workers in this order, each module's tests to one worker."""
 
 import pytest
 
