@@ -159,3 +159,38 @@ def test_export_refuses_another_config_and_a_missing_checkpoint_before_writing(t
     torch.save({"policy": {}}, bad)
     with pytest.raises(CheckpointError, match="malformed checkpoint"):
         load_policy(bad)
+
+
+def test_export_as_another_experiment_takes_the_trials_that_are_its_grid_points(tmp_path):
+    # "reward" ran seeds 0-1 in high-rise; "radio" (seeds 0-1 × two radios) has the same trial
+    # config at its high-rise points: those trials are its trials too, under its ids
+    _make(tmp_path / "a", seeds=(0, 1), name="reward")
+    radio = tmp_path / "radio.yaml"
+    radio.write_text(
+        yaml.safe_dump(
+            {
+                "name": "radio",
+                "trpo": {"iterations": ITERATIONS, "hidden_sizes": [16]},
+                "grid": {"seed": [0, 1], "env.radio": ["high-rise", "suburban"]},
+            },
+            sort_keys=False,
+        )
+    )
+    runs = str(tmp_path / "runs")
+    done = export_experiment(str(tmp_path / "a"), "reward", runs, as_config=str(radio))
+    assert done == ["t000_seed=0_radio=high-rise", "t002_seed=1_radio=high-rise"]
+    out = tmp_path / "runs" / "radio"
+    trials = pd.read_parquet(out / "trials.parquet").set_index("trial_id")
+    assert list(trials.exported_from) == ["reward/t000_seed=0", "reward/t001_seed=1"]
+    assert list(trials["env.radio"]) == ["high-rise"] * 2
+    metrics, _ = load([str(out)])
+    assert set(metrics.trial_id) == set(done) and set(metrics["env.radio"]) == {"high-rise"}
+    assert metrics.groupby("trial_id").size().tolist() == [ITERATIONS] * 2
+    assert sorted(find_checkpoints(str(out), None, None)) == done  # the policies, new ids
+    # a config none of whose grid points any trial ran: refused, nothing written
+    other = tmp_path / "other.yaml"
+    other.write_text(yaml.safe_dump({"name": "other", "trpo": {"max_kl": 0.05}}))
+    before = sorted(p.relative_to(tmp_path) for p in (tmp_path / "runs").rglob("*"))
+    with pytest.raises(ResultsError, match=r"other.yaml: no grid point has the trial config"):
+        export_experiment(str(tmp_path / "a"), "reward", runs, as_config=str(other))
+    assert sorted(p.relative_to(tmp_path) for p in (tmp_path / "runs").rglob("*")) == before

@@ -14,6 +14,11 @@ Exports of one experiment from several machines (e.g. each run with its own
 under another grid index) is kept once, from the export holding most of its iterations. Only
 trials that ran all their iterations (TERMINATED) are exported. Every file is written under a
 temporary name and renamed.
+
+`--as CONFIG` exports them as grid points of another experiment instead: each trial whose
+validated trial config equals one of CONFIG's grid points (the same computation, e.g.
+`reward.yaml`'s r1 trials and `radio.yaml`'s high-rise ones) goes in under that experiment's name
+and that point's trial id and grid values, its record naming where it came from (`exported_from`).
 """
 
 from __future__ import annotations
@@ -31,7 +36,13 @@ import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 import yaml
 
-from uavbs.config import ExperimentConfig, differences
+from uavbs.config import (
+    ExperimentConfig,
+    TrialConfig,
+    differences,
+    expand_grid,
+    load_experiment,
+)
 from uavbs.system.checkpoint import CHECKPOINT_FILE, load_checkpoint, save_policy
 from uavbs.system.results import (
     CONFIG,
@@ -86,10 +97,13 @@ def compact_metrics(table: pa.Table) -> pa.Table:
     return table
 
 
-def export_experiment(storage: str, experiment: str, to: str) -> list[str]:
-    """Export every TERMINATED trial of `experiment` in `storage` into `<to>/<experiment>/`;
-    returns the exported trial ids. Refuses (before writing anything) an experiment with no
-    finished trial, and a folder holding an export of the same name under another config."""
+def export_experiment(
+    storage: str, experiment: str, to: str, as_config: str | None = None
+) -> list[str]:
+    """Export every TERMINATED trial of `experiment` in `storage` into `<to>/<experiment>/` (with
+    `as_config`, those that are grid points of that experiment file, into its folder); returns
+    the exported trial ids. Refuses (before writing anything) an experiment with no finished
+    trial, and a folder holding an export of the same name under another config."""
     fs, root = filesystem(storage)
     src = f"{root}/{experiment}"
     records = {r["trial_id"]: r for r in read_trials(storage, experiment)}
@@ -98,18 +112,77 @@ def export_experiment(storage: str, experiment: str, to: str) -> list[str]:
     done = [tid for tid, r in records.items() if r.get("status") == "TERMINATED"]
     if not done:
         raise ResultsError(f"{src}: no trial has finished all its iterations (TERMINATED) yet")
-    dst = Path(to).absolute() / experiment
-    local = pafs.LocalFileSystem()
     with fs.open_input_stream(f"{src}/{CONFIG}") as f:
         config_text = f.read().decode()
+    name, renamed = experiment, {tid: (tid, {}) for tid in done}
+    old_grid = list(yaml.safe_load(config_text).get("grid") or {})
+    if as_config is not None:
+        target = load_experiment(as_config)
+        name, config_text = (
+            target.name,
+            yaml.safe_dump(target.model_dump(mode="json"), sort_keys=False),
+        )
+        renamed = _as_grid_points(records, done, target, as_config, src)
+    dst = Path(to).absolute() / name
     _check_same_experiment(dst / CONFIG, config_text)
     # read everything first: a missing file refuses the export before anything is written
-    found = {tid: _read_trial(fs, src, tid) for tid in done}
+    found = {}
+    for tid, (new, point) in renamed.items():
+        metrics, final_eval, state = _read_trial(fs, src, tid)
+        record = records[tid]
+        if as_config is not None:
+            metrics, final_eval = (_regrid(t, new, old_grid, point) for t in (metrics, final_eval))
+            record = {k: v for k, v in record.items() if k not in old_grid} | point
+            record |= {"trial_id": new, "exported_from": f"{experiment}/{tid}"}
+        found[new] = (metrics, final_eval, state, record)
+    _write_export(dst, name, config_text, found)
+    return list(found)
+
+
+def _as_grid_points(
+    records: dict[str, dict], done: list[str], target: ExperimentConfig, source: str, src: str
+) -> dict[str, tuple[str, dict[str, Any]]]:
+    """{trial id: (the grid point's trial id in `target`, its grid values)} for every finished
+    trial whose validated trial config is one of `target`'s grid points."""
+    from uavbs.system.experiment import trial_id  # Tune's module: only when needed
+
+    points = {
+        cfg.model_dump_json(): (trial_id(i, point), point)
+        for i, (point, cfg) in enumerate(expand_grid(target, source))
+    }
+    renamed = {}
+    for tid in done:
+        ours = TrialConfig.model_validate_json(records[tid]["config"]).model_dump_json()
+        if ours in points:
+            renamed[tid] = points[ours]
+    if not renamed:
+        raise ResultsError(
+            f"{source}: no grid point has the trial config of a finished trial of {src} "
+            "(nothing was written)"
+        )
+    return renamed
+
+
+def _regrid(table: pa.Table | None, tid: str, old_grid: list[str], point: dict) -> pa.Table | None:
+    """`table` under trial id `tid`, its old grid columns replaced by `point`'s values."""
+    if table is None:
+        return None
+    ids = pa.array([tid] * len(table)).cast(table.schema.field("trial_id").type)
+    table = table.set_column(table.column_names.index("trial_id"), "trial_id", ids)
+    table = table.drop_columns([c for c in {*old_grid, *point} if c in table.column_names])
+    for key, value in point.items():
+        table = table.append_column(key, pa.array([value] * len(table)))
+    return table
+
+
+def _write_export(dst: Path, experiment: str, config_text: str, found: dict[str, tuple]) -> None:
+    """Write the trials `found` ({trial id: (metrics, final evaluation, checkpoint, record)})
+    into the export folder `dst`, each replacing a shorter export of itself."""
+    local = pafs.LocalFileSystem()
     previous = {r["trial_id"]: r for r in read_trials(str(dst.parent), experiment)}
     if not (dst / CONFIG).is_file():
         write_atomic(local, str(dst / CONFIG), config_text.encode())
-    for tid in done:
-        metrics, final_eval, state = found[tid]
+    for tid, (metrics, final_eval, state, record) in found.items():
         last = int(metrics["iteration"][-1].as_py())
         for old in [t for t in previous if trial_key(t) == trial_key(tid)]:
             old_last = int(previous[old].get("iteration") or 0)
@@ -122,9 +195,8 @@ def export_experiment(storage: str, experiment: str, to: str) -> list[str]:
             if final_eval is not None:
                 write_atomic(local, f"{dst}/{TRAJECTORIES}/{tid}-{last:06d}.parquet", final_eval)
             save_policy(dst / POLICIES / f"{tid}.pt", state)
-            previous[tid] = records[tid]
+            previous[tid] = {k: v for k, v in record.items() if k != "trial_id"}
     write_trials(str(dst.parent), experiment, previous)
-    return done
 
 
 def _check_same_experiment(path: Path, config_text: str) -> None:

@@ -179,10 +179,12 @@ def _cmd_fetch(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
+    from uavbs.config import load_experiment
     from uavbs.system.export import export_experiment
 
-    done = export_experiment(args.storage, args.experiment, args.to)
-    dst = os.path.join(args.to, args.experiment)
+    done = export_experiment(args.storage, args.experiment, args.to, args.as_config)
+    name = args.experiment if args.as_config is None else load_experiment(args.as_config).name
+    dst = os.path.join(args.to, name)
     print(f"exported {len(done)} finished trials of '{args.experiment}' into {dst}")
     for tid in done:
         print(f"  {tid}")
@@ -293,6 +295,13 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("experiment")
     x.add_argument("--to", required=True, help="folder; the trials land in <to>/<experiment>")
     x.add_argument("--storage", default=DEFAULT_STORAGE)
+    x.add_argument(
+        "--as",
+        dest="as_config",
+        metavar="CONFIG",
+        help="export the trials that are grid points of this experiment file (the same trial "
+        "config) as its trials, e.g. reward.yaml's r1 trials as radio.yaml's high-rise ones",
+    )
     x.set_defaults(func=_cmd_export)
 
     r = sub.add_parser(
