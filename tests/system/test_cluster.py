@@ -98,7 +98,7 @@ def head():
     yield {"address": address, "env": client_env, "tmp": tmp}
     os.killpg(proc.pid, signal.SIGTERM)
     try:
-        proc.wait(timeout=30)
+        proc.wait(timeout=5)  # `ray start --block` often outwaits SIGTERM: the SIGKILL below
     except subprocess.TimeoutExpired:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
@@ -147,6 +147,18 @@ def test_submit_status_logs_and_fetch(head, tmp_path):
     assert not (local / "tinyjob" / "tune").exists()  # Tune's state stays on the cluster
     listing = _uavbs(["status"], head["env"]).stdout
     assert job in listing
+
+
+def test_logs_follow_ends_with_the_jobs_outcome(head, tmp_path):
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(TINY)
+    # storage the head cannot write: the job fails on the cluster, after submit's local checks
+    sub = _uavbs(["submit", str(cfg), "--storage", "/proc/uavbs-nowhere"], head["env"])
+    assert sub.returncode == 0, sub.stderr
+    job = sub.stdout.strip().splitlines()[-1]
+    follow = _uavbs(["logs", job, "--follow"], head["env"], timeout=300)
+    assert follow.returncode == 1, follow.stdout[-2000:] + follow.stderr
+    assert f"{job}: FAILED" in follow.stderr
 
 
 def _one_clear_line(r, *words):

@@ -161,7 +161,11 @@ def _cmd_logs(args: argparse.Namespace) -> int:
             print(lines, end="", flush=True)
 
     asyncio.run(tail())
-    return 0
+    info = client.get_job_info(args.job)  # the log ends with the job: say how it ended
+    if str(info.status) == "SUCCEEDED":
+        return 0
+    print(f"{args.job}: {info.status} {info.message or ''}".rstrip(), file=sys.stderr)
+    return 1
 
 
 def _cmd_stop(args: argparse.Namespace) -> int:
