@@ -3,8 +3,8 @@
 # a direction) whose mean is the start itself: a policy that reads only the mean and the spread
 # has no side to turn to until it has moved, and a fixed-cluster policy turns towards where the
 # users were in training. The most likely cell picks a side, as the filter policy does.
-# Cluster anywhere, the critic also sees the centre; both radios, 3 seeds, 1000 iterations
-# (10 M steps per trial). Evaluate it over placements training never used:
+# Cluster anywhere, the critic also sees the centre; both radios, 3 seeds, 600 iterations
+# (6 M steps per trial). Evaluate it over placements training never used:
 # uavbs evaluate <storage>/navigator-anywhere-mode --placements 10 --episodes 10 --seed 20000
 name: navigator-anywhere-mode
 env:
@@ -19,7 +19,7 @@ env:
   belief_mode: true
   belief_profile: calibrated
 trpo:
-  iterations: 1000
+  iterations: 600
   batch_size: 10000
   fvp_fraction: 0.1
   fvp_matmul: auto
