@@ -3,7 +3,7 @@
 # committed evaluation summaries); the one command that writes into docs/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-uavbs report runs/reward --finished-only --out docs/paper
+uavbs report runs/reward runs/radio --finished-only --out docs/paper
 # the README's headline figure: the paper's agents and a belief navigator (seed 0 of each) beside
 # the references, 20 held-out episodes in high-rise
 uavbs evaluate runs/reward runs/navigator-calibrated --trial seed=0_ --episodes 20 \
