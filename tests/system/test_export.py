@@ -76,7 +76,7 @@ def _make(root, seeds=(0, 1), grid_index=None, name="exp", max_kl=0.02, unfinish
 
 def test_export_keeps_finished_trials_compact_and_report_and_evaluate_read_it(tmp_path):
     _make(tmp_path / "store", seeds=(0, 1, 2), unfinished=(2,))
-    done = export_experiment(str(tmp_path / "store"), "exp", str(tmp_path / "runs"))
+    done = export_experiment(str(tmp_path / "store"), "exp", str(tmp_path / "runs")).trials
     assert done == ["t000_seed=0", "t001_seed=1"]  # the INTERRUPTED trial stays behind
     out = tmp_path / "runs" / "exp"
     assert sorted(p.name for p in (out / "policies").iterdir()) == [
@@ -177,7 +177,9 @@ def test_export_as_another_experiment_takes_the_trials_that_are_its_grid_points(
         )
     )
     runs = str(tmp_path / "runs")
-    done = export_experiment(str(tmp_path / "a"), "reward", runs, as_config=str(radio))
+    exported = export_experiment(str(tmp_path / "a"), "reward", runs, as_config=str(radio))
+    assert exported.folder == tmp_path / "runs" / "radio"
+    done = exported.trials
     assert done == ["t000_seed=0_radio=high-rise", "t002_seed=1_radio=high-rise"]
     out = tmp_path / "runs" / "radio"
     trials = pd.read_parquet(out / "trials.parquet").set_index("trial_id")

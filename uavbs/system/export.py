@@ -27,7 +27,7 @@ import json
 import re
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import pyarrow as pa
 import pyarrow.compute as pc
@@ -97,13 +97,18 @@ def compact_metrics(table: pa.Table) -> pa.Table:
     return table
 
 
+class Exported(NamedTuple):
+    folder: Path  # the export folder written: <to>/<experiment name>
+    trials: list[str]  # the exported trial ids (the grid points' ids with `as_config`)
+
+
 def export_experiment(
     storage: str, experiment: str, to: str, as_config: str | None = None
-) -> list[str]:
+) -> Exported:
     """Export every TERMINATED trial of `experiment` in `storage` into `<to>/<experiment>/` (with
-    `as_config`, those that are grid points of that experiment file, into its folder); returns
-    the exported trial ids. Refuses (before writing anything) an experiment with no finished
-    trial, and a folder holding an export of the same name under another config."""
+    `as_config`, those that are grid points of that experiment file, into its folder). Refuses
+    (before writing anything) an experiment with no finished trial, and a folder holding an
+    export of the same name under another config."""
     fs, root = filesystem(storage)
     src = f"{root}/{experiment}"
     records = {r["trial_id"]: r for r in read_trials(storage, experiment)}
@@ -114,9 +119,9 @@ def export_experiment(
         raise ResultsError(f"{src}: no trial has finished all its iterations (TERMINATED) yet")
     with fs.open_input_stream(f"{src}/{CONFIG}") as f:
         config_text = f.read().decode()
-    name, renamed = experiment, {tid: (tid, {}) for tid in done}
-    old_grid = list(yaml.safe_load(config_text).get("grid") or {})
+    name, renamed, old_grid = experiment, {tid: (tid, {}) for tid in done}, []
     if as_config is not None:
+        old_grid = list(yaml.safe_load(config_text).get("grid") or {})
         target = load_experiment(as_config)
         name, config_text = (
             target.name,
@@ -136,7 +141,7 @@ def export_experiment(
             record |= {"trial_id": new, "exported_from": f"{experiment}/{tid}"}
         found[new] = (metrics, final_eval, state, record)
     _write_export(dst, name, config_text, found)
-    return list(found)
+    return Exported(dst, list(found))
 
 
 def _as_grid_points(

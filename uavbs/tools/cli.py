@@ -183,14 +183,11 @@ def _cmd_fetch(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from uavbs.config import load_experiment
     from uavbs.system.export import export_experiment
 
     done = export_experiment(args.storage, args.experiment, args.to, args.as_config)
-    name = args.experiment if args.as_config is None else load_experiment(args.as_config).name
-    dst = os.path.join(args.to, name)
-    print(f"exported {len(done)} finished trials of '{args.experiment}' into {dst}")
-    for tid in done:
+    print(f"exported {len(done.trials)} finished trials of '{args.experiment}' into {done.folder}")
+    for tid in done.trials:
         print(f"  {tid}")
     return 0
 
