@@ -28,6 +28,29 @@ def tiny_experiment(
     )
 
 
+def tiny_trial(iterations: int, workers: int = 1, **sections: dict):
+    """A validated TrialConfig small enough for CI (8 envs per worker, 30-slot episodes, 32-32
+    nets, a 160-sample batch); `sections` update its parts, e.g. `rollout={"worker_cpus": 0.6}`."""
+    from uavbs.config import TrialConfig
+
+    raw = {
+        "seed": 3,
+        "env": {"max_steps": 30},
+        "rollout": {"num_workers": workers, "num_envs_per_worker": 8},
+        "trpo": {
+            "iterations": iterations,
+            "batch_size": 160,
+            "hidden_sizes": [32, 32],
+            "value_minibatch": 64,
+        },
+        "evaluation": {"eval_every": 2, "episodes": 2},
+        "checkpoint": {"checkpoint_every": 2},
+    }
+    for key, part in sections.items():
+        raw[key] = raw.get(key, {}) | part
+    return TrialConfig.model_validate(raw)
+
+
 def bandit_batch(policy, n=2000, seed=0):
     """One-step episodes with reward −|a − 0.5|²: the optimum mean is 0.5 in every dim."""
     g = torch.Generator().manual_seed(seed)

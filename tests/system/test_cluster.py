@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from helpers import free_ports, stored_files, tiny_experiment
+from helpers import free_ports, stored_files, tiny_experiment, tiny_trial
 
 pytestmark = pytest.mark.ray
 
@@ -346,25 +346,13 @@ def _cluster(head_cpus: int, nodes: int):
 
 def _two_worker_trial(iterations: int):
     """A tiny trial of two 0.6-CPU workers and a 0.3-CPU learner: one worker per 1-CPU node."""
-    from uavbs.config import TrialConfig
-
-    return TrialConfig.model_validate(
-        {
-            "env": {"max_steps": 20},
-            "rollout": {
-                "num_workers": 2,
-                "num_envs_per_worker": 8,
-                "worker_cpus": 0.6,
-                "learner_cpus": 0.3,
-            },
-            "trpo": {
-                "iterations": iterations,
-                "batch_size": 160,
-                "hidden_sizes": [16, 16],
-                "value_minibatch": 40,
-            },
-            "evaluation": {"eval_every": 0, "episodes": 1},
-        }
+    return tiny_trial(
+        iterations,
+        workers=2,
+        env={"max_steps": 20},
+        rollout={"worker_cpus": 0.6, "learner_cpus": 0.3},
+        trpo={"hidden_sizes": [16, 16], "value_minibatch": 40},
+        evaluation={"eval_every": 0, "episodes": 1},
     )
 
 

@@ -9,6 +9,7 @@ import pytest
 import ray
 import torch
 from faults import CrashingWorker, EvalCrashingWorker, HangingWorker, NaNRewardWorker
+from helpers import tiny_trial
 
 from uavbs.config import TrialConfig
 from uavbs.system.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
@@ -34,21 +35,7 @@ def local_ray(tmp_path_factory):
 
 
 def _cfg(workers=1, iterations=4, **rollout):
-    return TrialConfig.model_validate(
-        {
-            "seed": 3,
-            "env": {"max_steps": 30},
-            "rollout": {"num_workers": workers, "num_envs_per_worker": 8, **rollout},
-            "trpo": {
-                "iterations": iterations,
-                "batch_size": 160,
-                "hidden_sizes": [32, 32],
-                "value_minibatch": 64,
-            },
-            "evaluation": {"eval_every": 2, "episodes": 2},
-            "checkpoint": {"checkpoint_every": 2},
-        }
-    )
+    return tiny_trial(iterations, workers, rollout=rollout)
 
 
 def _strip(rows):
