@@ -220,6 +220,8 @@ def learning_curves(
     iterations; the mean over its trials, the band their min–max), and the references of an
     `uavbs evaluate` summary (its rows that are not `trained …`) as labelled grey lines."""
     radios = list(dict.fromkeys(m.radio))
+    # an experiment's colour is the same in every panel
+    colour = {name: f"C{i}" for i, name in enumerate(dict.fromkeys(m.experiment))}
     fig, axes = plt.subplots(1, len(radios), figsize=(6.2 * len(radios), 4.2), squeeze=False)
     for ax, radio in zip(axes[0], radios, strict=True):
         for name, g in m[m.radio == radio].groupby("experiment", sort=False):
@@ -230,9 +232,11 @@ def learning_curves(
                 x,
                 per_trial.mean(axis=1),
                 lw=1.4,
+                color=colour[name],
                 label=f"{name} ({per_trial.shape[1]} seed{'s' * (per_trial.shape[1] > 1)})",
             )
-            ax.fill_between(x, per_trial.min(axis=1), per_trial.max(axis=1), alpha=0.2, lw=0)
+            lo, hi = per_trial.min(axis=1), per_trial.max(axis=1)
+            ax.fill_between(x, lo, hi, color=colour[name], alpha=0.2, lw=0)
         if references is not None:
             mine = references[references.radio == radio]
             refs = mine[~mine.policy.str.startswith("trained")]
