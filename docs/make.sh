@@ -8,6 +8,9 @@ uavbs report runs/reward runs/radio --finished-only --out docs/paper
 # the references, 20 held-out episodes in high-rise
 uavbs evaluate runs/reward runs/navigator-calibrated --trial seed=0_ --episodes 20 \
   --out docs/navigator/seed0-high-rise
+# the navigators trained with the cluster anywhere, over 10 placements training never saw
+uavbs evaluate runs/navigator-anywhere-mode --placements 10 --episodes 10 --seed 20000 \
+  --out docs/navigator/anywhere
 python - <<'PY'
 from pathlib import Path
 
