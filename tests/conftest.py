@@ -1,6 +1,8 @@
 """Test order: unit tests first, so that a failure shows in seconds; then the slow statistical
-ones; the tests that start Ray processes last. Under `-n 2 --dist loadscope` (the README's test
-command) the modules go to the two workers in this order, each module's tests to one worker."""
+ones; the tests that start Ray processes last. That is the order of a serial run. Under
+`-n 2 --dist loadscope` (the README's test command) pytest-xdist gives each module's tests to one
+worker and hands out the modules with the most tests first (its `--loadscope-reorder` default),
+whatever this hook's order; the Ray modules take most of the time whichever order they come in."""
 
 import pytest
 
