@@ -157,8 +157,14 @@ def test_interrupted_experiment_resumes_without_lost_or_duplicated_rows(tmp_path
     partial = pd.read_parquet(metrics)  # a crash leaves consistent files: whole chunks from 1
     for its in partial.groupby("trial_id").iteration.apply(sorted):
         assert its == list(range(1, len(its) + 1))
+    # resumed where the folder now is, as after carrying it to another machine: every row and
+    # checkpoint goes there (the restored trial configs name the old path)
+    moved = tmp_path / "elsewhere"
+    storage.rename(moved)
+    storage, metrics = moved, moved / "long" / "metrics"
     resumed = run_uavbs("train", cfg, "--storage", storage, "--resume")
     assert resumed.returncode == 0, resumed.stdout[-2000:] + resumed.stderr[-3000:]
+    assert not (tmp_path / "res").exists()
     assert "snapshotting has been triggered" not in resumed.stdout + resumed.stderr
     # Tune's own pruning, restored from a stale state, deleted missing folders with an ERROR
     assert "Error handling checkpoint" not in resumed.stdout + resumed.stderr

@@ -106,7 +106,6 @@ def trial_records(
                 "trial_id": tid,
                 "trial_json": cfg.model_dump_json(),
                 "columns": cols,
-                "storage": storage,
                 "experiment": exp.name,
             }
         )
@@ -150,7 +149,10 @@ def run_experiment(
     write_trials(storage, exp.name, trials)
     # uavbs checkpoints on purpose as often as its config says: Tune need not warn of it
     os.environ.setdefault("TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S", "0")
-    trainable = tune.with_resources(run_trial, trial_resources)  # each trial its own
+    # each trial its own resources; the storage of this run, also for trials a restore brings back
+    trainable = tune.with_resources(
+        tune.with_parameters(run_trial, storage=storage), trial_resources
+    )
     log = ProgressLog(exp, storage, trials)
     param_space = {"trial": tune.grid_search(configs)}
     if exists and resume and tune.Tuner.can_restore(tune_uri):

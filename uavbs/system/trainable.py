@@ -34,8 +34,11 @@ REPORTED = (
 )
 
 
-def run_trial(config: dict[str, Any]) -> None:
-    """The Tune function trainable: one RayTrial, its parquet writer and Tune reports."""
+def run_trial(config: dict[str, Any], storage: str) -> None:
+    """The Tune function trainable: one RayTrial, its parquet writer and Tune reports. `storage`
+    comes from this run (`tune.with_parameters`), not from the trial's config, which a restore
+    reads back from the experiment's state: a folder moved or copied to another machine resumes
+    where it now is."""
     import torch
     from ray.tune import Checkpoint
 
@@ -45,9 +48,7 @@ def run_trial(config: dict[str, Any]) -> None:
     torch.set_num_threads(1)
     config = config["trial"]  # the grid point Tune chose (see `run_experiment`)
     cfg = TrialConfig.model_validate_json(config["trial_json"])
-    writer = TrialWriter(
-        config["storage"], config["experiment"], config["trial_id"], config["columns"]
-    )
+    writer = TrialWriter(storage, config["experiment"], config["trial_id"], config["columns"])
     work = scratch_dir()  # this trial's local files; Tune copies each checkpoint to storage
     resume_from = None
     ckpt = tune.get_checkpoint()
@@ -81,7 +82,7 @@ def run_trial(config: dict[str, Any]) -> None:
             if out:
                 shutil.rmtree(out)  # Tune holds its copy in storage now
                 prune_checkpoints(
-                    config["storage"], config["experiment"], config["trial_id"], CHECKPOINTS_KEPT
+                    storage, config["experiment"], config["trial_id"], CHECKPOINTS_KEPT
                 )
     finally:
         trial.shutdown()
