@@ -253,6 +253,58 @@ def test_ctrl_c_stops_cleanly_and_says_how_to_resume(tmp_path):
     assert set(trials.status) <= {"INTERRUPTED", "PENDING"} and "INTERRUPTED" in set(trials.status)
 
 
+def test_a_stopped_grid_carried_to_another_folder_resumes_there_without_lost_rows(tmp_path):
+    from uavbs.system.carry import carry_experiment
+
+    cfg = tmp_path / "carry.yaml"
+    cfg.write_text(tiny_experiment("carry", 12, grid="  seed: [0, 1, 2]\n"))
+    storage = tmp_path / "machine-a"
+    proc = start_uavbs("train", cfg, "--storage", storage, start_new_session=True)
+    tune_dir = storage / "carry" / "tune"
+    deadline = time.time() + 300
+    while time.time() < deadline and not list(tune_dir.glob("t000*/checkpoint_000001")):
+        time.sleep(0.2)
+    assert proc.poll() is None, "the grid finished before it could be stopped"
+    os.killpg(proc.pid, signal.SIGINT)  # Ctrl+C: Tune writes its state as it stops
+    assert proc.wait(timeout=120) == 130
+    carried = carry_experiment(str(storage), "carry", str(tmp_path / "repo" / "carried"))
+    assert carried.trials and all(t.iteration >= 2 for t in carried.trials)
+    files = {p.relative_to(carried.folder).as_posix() for p in carried.folder.rglob("*")}
+    for t in carried.trials:  # one checkpoint per trial, the rows up to it, none of Tune's logs
+        assert (
+            len([f for f in files if f.startswith(f"tune/{t.trial_id}/") and f.endswith(".pt")])
+            == 1
+        )
+        assert f"metrics/{t.trial_id}-000001-{t.iteration:06d}.parquet" in files
+    assert not [f for f in files if f.endswith(("result.json", "progress.csv"))]
+    shutil.rmtree(storage)  # the first machine is gone
+    shutil.copytree(carried.folder, tmp_path / "machine-b" / "carry")
+    resumed = run_uavbs("train", cfg, "--storage", tmp_path / "machine-b", "--resume")
+    out = resumed.stdout + resumed.stderr
+    assert resumed.returncode == 0, out[-3000:]
+    assert not storage.exists() and "Remote file not found" not in out, out[-3000:]
+    m = pd.read_parquet(tmp_path / "machine-b" / "carry" / "metrics")
+    assert sorted(m.groupby("trial_id").iteration.apply(list).tolist()) == [list(range(1, 13))] * 3
+    assert (
+        pd.read_parquet(tmp_path / "machine-b" / "carry" / "trials.parquet").status == "TERMINATED"
+    ).all()
+
+
+def test_carry_refuses_a_folder_without_an_experiment_or_a_checkpoint(tmp_path):
+    from uavbs.system.carry import carry_experiment
+    from uavbs.system.results import ResultsError
+
+    with pytest.raises(ResultsError, match="not an experiment folder"):
+        carry_experiment(str(tmp_path), "nothing", str(tmp_path / "to"))
+    exp = tmp_path / "res" / "e"
+    (exp / "tune").mkdir(parents=True)
+    (exp / "config.yaml").write_text("name: e\n")
+    (exp / "trials.parquet").write_bytes(b"")
+    with pytest.raises(ResultsError, match="no Tune experiment state"):
+        carry_experiment(str(tmp_path / "res"), "e", str(tmp_path / "to"))
+    assert not (tmp_path / "to").exists()
+
+
 def test_record_results_tells_finished_from_interrupted_and_never_started():
     from types import SimpleNamespace
 

@@ -196,14 +196,23 @@ def run_experiment(
 @contextlib.contextmanager
 def _quiet_about_pending_trials() -> Iterator[None]:
     """Tune reads every trial's results on a restore and at the end of a run, and warns, as
-    "failed", of each trial that has not started yet (no results to read): they are not failures."""
+    "failed", of each trial that has not started yet (no results to read): they are not failures.
+    Nor is a restored trial without Tune's own logs (`uavbs carry` leaves them behind): they start
+    afresh."""
     log = logging.getLogger("ray.tune.analysis.experiment_analysis")
     level = log.level
     log.setLevel(logging.ERROR)
+    tune_logs = logging.getLogger("ray.tune.logger.logger")
+    tune_logs.addFilter(_no_tune_log_to_restore)
     try:
         yield
     finally:
         log.setLevel(level)
+        tune_logs.removeFilter(_no_tune_log_to_restore)
+
+
+def _no_tune_log_to_restore(record: logging.LogRecord) -> bool:
+    return not record.getMessage().startswith("Remote file not found")
 
 
 def record_results(results: Any, trials: dict[str, dict[str, Any]]) -> None:

@@ -37,7 +37,7 @@ METRICS, TRAJECTORIES, TRIALS, CONFIG = "metrics", "trajectories", "trials.parqu
 TUNE_DIR = "tune"  # Tune's state: a folder per trial, in it checkpoint_<n>/ folders
 TUNE_CHECKPOINT = re.compile(r"checkpoint_(\d{6})")  # a Tune checkpoint folder's name
 METRIC_FILE = re.compile(r"^(?P<trial>.+)-(?P<first>\d{6})-(?P<last>\d{6})\.parquet$")
-_EVAL = re.compile(
+EVAL_FILE = re.compile(
     r"^(?P<trial>.+)-(?P<first>\d{6})\.parquet$"
 )  # `first`: the evaluation's iteration
 
@@ -165,8 +165,8 @@ class TrialWriter:
 
     def truncate_after(self, iteration: int) -> None:
         """Delete this trial's files beyond `iteration` (a resume from that checkpoint)."""
-        for sub, pattern in ((METRICS, METRIC_FILE), (TRAJECTORIES, _EVAL)):
-            for info in _list(self.fs, f"{self.dir}/{sub}"):
+        for sub, pattern in ((METRICS, METRIC_FILE), (TRAJECTORIES, EVAL_FILE)):
+            for info in list_dir(self.fs, f"{self.dir}/{sub}"):
                 m = pattern.match(info.base_name)
                 if m and m["trial"] == self.trial_id and int(m["first"]) > iteration:
                     self.fs.delete_file(info.path)
@@ -195,7 +195,7 @@ def read_trials(storage: str, experiment: str) -> list[dict[str, Any]]:
     return pq.read_table(path, filesystem=fs).to_pylist()
 
 
-def _list(fs: pafs.FileSystem, path: str) -> list[pafs.FileInfo]:
+def list_dir(fs: pafs.FileSystem, path: str) -> list[pafs.FileInfo]:
     info = fs.get_file_info(path)
     if info.type != pafs.FileType.Directory:
         return []

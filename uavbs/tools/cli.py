@@ -1,5 +1,5 @@
-"""The `uavbs` command line: train, submit, status, logs, stop, fetch, export, report, evaluate,
-bench, oracle."""
+"""The `uavbs` command line: train, submit, status, logs, stop, fetch, export, carry, report,
+evaluate, bench, oracle."""
 
 from __future__ import annotations
 
@@ -192,6 +192,23 @@ def _cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_carry(args: argparse.Namespace) -> int:
+    from uavbs.system.carry import carry_experiment
+
+    done = carry_experiment(args.storage, args.experiment, args.to)
+    print(
+        f"carried {len(done.trials)} trials of '{args.experiment}' into {done.folder} "
+        f"({done.size_bytes / 1e6:.1f} MB)"
+    )
+    for t in sorted(done.trials):
+        print(f"  {t.trial_id}: from its checkpoint of iteration {t.iteration}")
+    print(
+        f"continue it elsewhere: cp -r {done.folder} <storage>/ && "
+        "uavbs train <config> [--set …] --storage <storage> --resume"
+    )
+    return 0
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from uavbs.tools.evaluate import evaluate, summary_table
 
@@ -304,6 +321,16 @@ def build_parser() -> argparse.ArgumentParser:
         "config) as its trials, e.g. reward.yaml's r1 trials as radio.yaml's high-rise ones",
     )
     x.set_defaults(func=_cmd_export)
+
+    c = sub.add_parser(
+        "carry",
+        help="a stopped experiment's latest checkpoints, metrics and Tune state in a small "
+        "folder to commit, which `train --resume` continues on another machine once copied out",
+    )
+    c.add_argument("experiment")
+    c.add_argument("--to", required=True, help="folder; the state lands in <to>/<experiment>")
+    c.add_argument("--storage", default=DEFAULT_STORAGE)
+    c.set_defaults(func=_cmd_carry)
 
     r = sub.add_parser(
         "report", help="the paper's figures, a summary and the claims table from parquet"
