@@ -233,49 +233,32 @@ def test_a_killed_learner_is_retried_by_tune_from_its_checkpoint_without_lost_ro
     assert "ActorDiedError" in trials.last_failure or "died" in trials.last_failure, trials
 
 
-def test_ctrl_c_stops_cleanly_and_says_how_to_resume(tmp_path):
-    cfg = tmp_path / "stop.yaml"
-    cfg.write_text(tiny_experiment("stop", 400, grid="  seed: [0, 1, 2]\n"))
-    storage = tmp_path / "res"
-    proc = start_uavbs("train", cfg, "--storage", storage, text=True)
-    lines = []
-    for line in proc.stdout:  # the first progress line: some trial is running (pytest-timeout
-        lines.append(line)  # ends a run that never prints one)
-        if "iteration" in line and "/400" in line:
-            break
-    assert any("/400" in line for line in lines), "".join(lines)[-3000:]
-    proc.send_signal(signal.SIGINT)
-    out = "".join(lines) + proc.communicate(timeout=120)[0]
-    assert proc.returncode == 130, out[-3000:]
-    assert "Traceback" not in out and f"--storage {storage} --resume" in out, out[-3000:]
-    assert "Failed to fetch metrics" not in out, out[-3000:]  # the trial not started yet
-    trials = pd.read_parquet(storage / "stop" / "trials.parquet")
-    assert set(trials.status) <= {"INTERRUPTED", "PENDING"} and "INTERRUPTED" in set(trials.status)
-
-
-def test_a_stopped_grid_carried_to_another_folder_resumes_there_without_lost_rows(tmp_path):
+def test_ctrl_c_stops_cleanly_and_the_state_carried_elsewhere_resumes_there(tmp_path):
     from uavbs.system.carry import carry_experiment
 
     cfg = tmp_path / "carry.yaml"
-    cfg.write_text(tiny_experiment("carry", 12, grid="  seed: [0, 1, 2]\n"))
+    cfg.write_text(tiny_experiment("carry", 16, grid="  seed: [0, 1, 2]\n"))
     storage = tmp_path / "machine-a"
-    proc = start_uavbs("train", cfg, "--storage", storage, start_new_session=True)
+    proc = start_uavbs("train", cfg, "--storage", storage, start_new_session=True, text=True)
     tune_dir = storage / "carry" / "tune"
     deadline = time.time() + 300
     while time.time() < deadline and not list(tune_dir.glob("t000*/checkpoint_000001")):
         time.sleep(0.2)
     assert proc.poll() is None, "the grid finished before it could be stopped"
-    os.killpg(proc.pid, signal.SIGINT)  # Ctrl+C: Tune writes its state as it stops
-    assert proc.wait(timeout=120) == 130
+    os.killpg(proc.pid, signal.SIGINT)  # Ctrl+C in its terminal: Tune writes its state as it stops
+    out = proc.communicate(timeout=120)[0]
+    assert proc.returncode == 130, out[-3000:]
+    assert "Traceback" not in out and f"--storage {storage} --resume" in out, out[-3000:]
+    assert "Failed to fetch metrics" not in out, out[-3000:]  # the trial not started yet
+    status = set(pd.read_parquet(storage / "carry" / "trials.parquet").status)
+    assert status <= {"INTERRUPTED", "PENDING"} and "INTERRUPTED" in status
+
     carried = carry_experiment(str(storage), "carry", str(tmp_path / "repo" / "carried"))
     assert carried.trials and all(t.iteration >= 2 for t in carried.trials)
     files = {p.relative_to(carried.folder).as_posix() for p in carried.folder.rglob("*")}
     for t in carried.trials:  # one checkpoint per trial, the rows up to it, none of Tune's logs
-        assert (
-            len([f for f in files if f.startswith(f"tune/{t.trial_id}/") and f.endswith(".pt")])
-            == 1
-        )
-        assert f"metrics/{t.trial_id}-000001-{t.iteration:06d}.parquet" in files
+        ours = [f for f in files if f.startswith(f"tune/{t.trial_id}/") and f.endswith(".pt")]
+        assert len(ours) == 1 and f"metrics/{t.trial_id}-000001-{t.iteration:06d}.parquet" in files
     assert not [f for f in files if f.endswith(("result.json", "progress.csv"))]
     shutil.rmtree(storage)  # the first machine is gone
     shutil.copytree(carried.folder, tmp_path / "machine-b" / "carry")
@@ -284,10 +267,9 @@ def test_a_stopped_grid_carried_to_another_folder_resumes_there_without_lost_row
     assert resumed.returncode == 0, out[-3000:]
     assert not storage.exists() and "Remote file not found" not in out, out[-3000:]
     m = pd.read_parquet(tmp_path / "machine-b" / "carry" / "metrics")
-    assert sorted(m.groupby("trial_id").iteration.apply(list).tolist()) == [list(range(1, 13))] * 3
-    assert (
-        pd.read_parquet(tmp_path / "machine-b" / "carry" / "trials.parquet").status == "TERMINATED"
-    ).all()
+    assert sorted(m.groupby("trial_id").iteration.apply(list).tolist()) == [list(range(1, 17))] * 3
+    trials = pd.read_parquet(tmp_path / "machine-b" / "carry" / "trials.parquet")
+    assert (trials.status == "TERMINATED").all()
 
 
 def test_carry_refuses_a_folder_without_an_experiment_or_a_checkpoint(tmp_path):
