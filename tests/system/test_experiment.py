@@ -285,6 +285,13 @@ def test_carry_refuses_a_folder_without_an_experiment_or_a_checkpoint(tmp_path):
     with pytest.raises(ResultsError, match="no Tune experiment state"):
         carry_experiment(str(tmp_path / "res"), "e", str(tmp_path / "to"))
     assert not (tmp_path / "to").exists()
+    with pytest.raises(ResultsError, match="own storage"):
+        carry_experiment(str(tmp_path / "res"), "e", str(tmp_path / "res"))
+    export = tmp_path / "runs" / "e"  # an export of the experiment is never replaced by a carry
+    (export / "policies").mkdir(parents=True)
+    with pytest.raises(ResultsError, match="other than a carry"):
+        carry_experiment(str(tmp_path / "res"), "e", str(tmp_path / "runs"))
+    assert [p.name for p in export.iterdir()] == ["policies"]
 
 
 def test_record_results_tells_finished_from_interrupted_and_never_started():

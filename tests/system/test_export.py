@@ -149,6 +149,8 @@ def test_export_refuses_another_config_and_a_missing_checkpoint_before_writing(t
         f.unlink()
     with pytest.raises(ResultsError, match="no checkpoint of the final iteration 6"):
         export_experiment(str(tmp_path / "c"), "exp", runs)
+    with pytest.raises(ResultsError, match="a storage folder or a carry"):
+        export_experiment(str(tmp_path / "a2"), "exp", str(tmp_path / "c"))
     assert sorted(p.relative_to(tmp_path) for p in (tmp_path / "runs").rglob("*")) == before
     _make(tmp_path / "d", seeds=(3,), unfinished=(3,))
     with pytest.raises(ResultsError, match="no trial has finished"):

@@ -73,13 +73,14 @@ def carry_experiment(storage: str, experiment: str, to: str) -> Carried:
     `uavbs train` or whose trials have no checkpoint yet."""
     fs, root = filesystem(storage)
     src = f"{root}/{experiment}"
+    dst = Path(to).absolute() / experiment
+    _check_destination(dst, src, fs)
     files, trials = _experiment_files(fs, src)
     tables = {}
     for t in trials:
         files |= _trial_files(fs, src, t)
         metrics = f"{METRICS}/{t.trial_id}-000001-{t.iteration:06d}.parquet"
         tables[metrics] = _metrics_until(fs, src, t.trial_id, t.iteration)
-    dst = Path(to).absolute() / experiment
     dst.parent.mkdir(parents=True, exist_ok=True)
     build = Path(tempfile.mkdtemp(prefix=f".{experiment}.carry-", dir=dst.parent))
     try:
@@ -95,6 +96,17 @@ def carry_experiment(storage: str, experiment: str, to: str) -> Carried:
         raise
     size = sum(p.stat().st_size for p in dst.rglob("*") if p.is_file())
     return Carried(dst, trials, size)
+
+
+def _check_destination(dst: Path, src: str, fs: pafs.FileSystem) -> None:
+    """`dst` may only be new or an earlier carry (an export or the storage itself is refused)."""
+    if isinstance(fs, pafs.LocalFileSystem) and Path(src).absolute() == dst:
+        raise ResultsError(f"{dst}: that is the experiment's own storage; carry it elsewhere")
+    if dst.exists() and not (dst / TUNE_DIR).is_dir():
+        raise ResultsError(
+            f"{dst}: holds something other than a carry of the experiment (an export?); "
+            "carry into another folder (nothing was written)"
+        )
 
 
 def _experiment_files(fs: pafs.FileSystem, src: str) -> tuple[dict[str, bytes], list[CarriedTrial]]:

@@ -129,6 +129,11 @@ def export_experiment(
         )
         renamed = _as_grid_points(records, done, target, as_config, src)
     dst = Path(to).absolute() / name
+    if (dst / TUNE_DIR).is_dir():
+        raise ResultsError(
+            f"{dst}: a storage folder or a carry (it has {TUNE_DIR}/), not an export folder; "
+            "export into another folder (nothing was written)"
+        )
     _check_same_experiment(dst / CONFIG, config_text)
     # read everything first: a missing file refuses the export before anything is written
     found = {}
