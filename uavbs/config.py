@@ -305,6 +305,11 @@ class TRPOConfig(_Frozen):
     )
     log_std_min: float = Field(-20.0, description="log-std clamp, low")
     log_std_max: float = Field(2.0, description="log-std clamp, high")
+    log_std_init: float = Field(
+        0.0,
+        description="the first policy's log σ in every action dimension (the log-std head's bias "
+        "or the free vector); 0 = σ 1, a wide start (sb3's `log_std_init`)",
+    )
     value_lr: float = Field(1e-3, gt=0, description="Adam learning rate of the value net")
     value_epochs: int = Field(5, ge=1, description="value-fit epochs per iteration")
     value_minibatch: int = Field(256, ge=1, description="value-fit minibatch")
@@ -342,6 +347,8 @@ class TRPOConfig(_Frozen):
     def _consistent(self) -> TRPOConfig:
         if self.log_std_min >= self.log_std_max:
             raise ValueError("log_std_min must be below log_std_max")
+        if not self.log_std_min <= self.log_std_init <= self.log_std_max:
+            raise ValueError("log_std_init must lie within [log_std_min, log_std_max]")
         if self.policy == "gru" and self.fvp != "double_backprop":
             raise ValueError(
                 "policy gru: the analytic FVP is for feed-forward trunks; set fvp: double_backprop"

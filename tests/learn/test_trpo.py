@@ -160,6 +160,21 @@ def test_orthogonal_init_has_the_baselines_gains():
     assert not torch.allclose(w @ w.T, (w @ w.T).diag().mean() * torch.eye(16), atol=1e-2)
 
 
+@pytest.mark.parametrize("head", ["state", "parameter"])
+def test_log_std_init_is_the_first_policys_log_sigma_and_refused_outside_the_clamp(head):
+    from pydantic import ValidationError
+
+    obs = torch.randn(64, 20)
+    for init in (0.0, -1.2):
+        cfg = TRPOConfig(hidden_sizes=(16, 8), log_std=head, log_std_init=init)
+        _, log_std = GaussianPolicy(20, 3, cfg)(obs)
+        # a state-dependent head adds its small random weights' share: within a few hundredths
+        torch.testing.assert_close(log_std, torch.full_like(log_std, init), atol=0.1, rtol=0)
+        assert abs(log_std.mean().item() - init) < 0.02
+    with pytest.raises(ValidationError, match="log_std_init"):
+        TRPOConfig(log_std_init=-21.0)
+
+
 @pytest.mark.parametrize("native", [False, True])
 def test_auto_precision_runs_exactly_the_precision_the_cpu_multiplies_natively(monkeypatch, native):
     """`auto` is bfloat16 with AMX / AVX-512 BF16 and float32 without: bit-equal to the explicit

@@ -85,6 +85,7 @@ class GaussianPolicy(nn.Module):
             if isinstance(head, nn.Linear) and not (cfg.init == "orthogonal" and head is self.mean):
                 nn.init.normal_(head.weight, std=0.01)
             nn.init.zeros_(head.bias)
+        nn.init.constant_(self.log_std.bias, cfg.log_std_init)
 
     def policy_input(self, obs: torch.Tensor) -> torch.Tensor:
         return obs if obs.shape[-1] == self.input_dim else obs[..., : self.input_dim]
