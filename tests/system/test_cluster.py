@@ -173,9 +173,15 @@ def _one_clear_line(r, *words):
 def test_client_commands_without_the_token_say_what_to_source(head, tmp_path):
     cfg = tmp_path / "tiny.yaml"
     cfg.write_text(TINY)
-    home = tmp_path / "home"  # no ~/.ray/auth_token either
+    home, temp = tmp_path / "home", tmp_path / "temp"  # no ~/.ray/auth_token either
     home.mkdir()
-    env = {**_base_env(), "HOME": str(home), "RAY_JOBS_ADDRESS": head["address"]}
+    temp.mkdir()
+    env = {
+        **_base_env(),
+        "HOME": str(home),
+        "RAY_JOBS_ADDRESS": head["address"],
+        "TMPDIR": str(temp),
+    }
     for args in (
         ["submit", str(cfg)],
         ["status"],
@@ -190,6 +196,7 @@ def test_client_commands_without_the_token_say_what_to_source(head, tmp_path):
     (dead,) = free_ports(1)
     nowhere = {**env, "RAY_JOBS_ADDRESS": f"http://127.0.0.1:{dead}"}
     _one_clear_line(_uavbs(["status"], nowhere), "cannot reach the Ray Jobs API")
+    assert not list(temp.iterdir())  # a refused submit leaves no job folder behind
 
 
 def test_a_token_where_ray_start_keeps_it_is_found_without_any_setting(head, tmp_path):

@@ -111,19 +111,19 @@ def _cmd_submit(args: argparse.Namespace) -> int:
 
     storage = resolve_storage(args.storage)
     forwarded = storage_environment(storage, dict(os.environ))  # the job's processes reach it too
-    work = tempfile.mkdtemp(prefix="uavbs-job-")
-    shutil.copy(args.config, os.path.join(work, "experiment.yaml"))
     cmd = ["uavbs", "train", "experiment.yaml", "--storage", storage]
     for item in args.set:
         cmd += ["--set", item]
     if args.resume:
         cmd.append("--resume")
-    job = jobs_client(args.address).submit_job(
-        entrypoint=shlex.join(cmd),
-        runtime_env={"working_dir": work, "env_vars": forwarded},
-        metadata={"experiment": exp.name, "storage": storage},
-    )
-    shutil.rmtree(work, ignore_errors=True)
+    # the job's working dir: the config alone (Ray uploads it); removed also when submitting fails
+    with tempfile.TemporaryDirectory(prefix="uavbs-job-") as work:
+        shutil.copy(args.config, os.path.join(work, "experiment.yaml"))
+        job = jobs_client(args.address).submit_job(
+            entrypoint=shlex.join(cmd),
+            runtime_env={"working_dir": work, "env_vars": forwarded},
+            metadata={"experiment": exp.name, "storage": storage},
+        )
     print(job)
     if forwarded:
         print(
