@@ -42,6 +42,7 @@ def head():
     lo = 20000 + secrets.randbelow(5000)
     hi = lo + 200
     env = {**_base_env(), "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN_PATH": str(token)}
+    env["TMPDIR"] = str(tmp)  # what a killed head's processes leave in the temp dir goes with it
     cmd = [
         str(BIN / "ray"),
         "start",
@@ -230,6 +231,7 @@ def _script_head(cdir: Path, ports: list[int], worker_ports: int) -> tuple[dict,
     env = {
         **_base_env(),
         "UAVBS_CLUSTER_DIR": str(cdir),
+        "TMPDIR": str(cdir),  # removed with cdir: nothing of a killed head stays in /tmp
         "RAY_PORT": str(ports[0]),
         "DASHBOARD_PORT": str(ports[1]),
     }
