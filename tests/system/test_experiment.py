@@ -262,6 +262,14 @@ def test_ctrl_c_stops_cleanly_and_the_state_carried_elsewhere_resumes_there(tmp_
     assert not [f for f in files if f.endswith(("result.json", "progress.csv"))]
     shutil.rmtree(storage)  # the first machine is gone
     shutil.copytree(carried.folder, tmp_path / "machine-b" / "carry")
+    # a checkpoint broken on the way is one clear error naming it, before anything starts
+    ckpt = next((tmp_path / "machine-b" / "carry" / "tune").rglob("*.pt"))
+    whole = ckpt.read_bytes()
+    ckpt.write_bytes(whole[: len(whole) // 2])
+    broken = run_uavbs("train", cfg, "--storage", tmp_path / "machine-b", "--resume")
+    assert broken.returncode == 2 and str(ckpt) in broken.stderr, broken.stderr[-3000:]
+    assert "Traceback" not in broken.stderr and "trials finished" not in broken.stdout
+    ckpt.write_bytes(whole)
     resumed = run_uavbs("train", cfg, "--storage", tmp_path / "machine-b", "--resume")
     out = resumed.stdout + resumed.stderr
     assert resumed.returncode == 0, out[-3000:]

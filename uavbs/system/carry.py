@@ -36,7 +36,7 @@ import pyarrow.dataset as ds
 import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 
-from uavbs.system.checkpoint import CHECKPOINT_FILE
+from uavbs.system.checkpoint import CHECKPOINT_FILE, CheckpointError, load_checkpoint
 from uavbs.system.results import (
     CONFIG,
     EVAL_FILE,
@@ -116,14 +116,14 @@ def _experiment_files(fs: pafs.FileSystem, src: str) -> tuple[dict[str, bytes], 
     for needed in (CONFIG, TRIALS):
         if fs.get_file_info(f"{src}/{needed}").type != pafs.FileType.File:
             raise ResultsError(f"{src}: no {needed}: not an experiment folder of uavbs train")
-    states = sorted(n for n in names if n.startswith(EXPERIMENT_STATE) and n.endswith(".json"))
-    if not states or TUNER not in names:
+    state = newest_state(names)
+    if state is None or TUNER not in names:
         raise ResultsError(f"{tune_src}: no Tune experiment state to resume from")
     files = {name: _read(fs, f"{src}/{name}") for name in (CONFIG, TRIALS)}
     searcher = sorted(n for n in names if n.startswith(SEARCHER_STATE))
-    for name in (states[-1], TUNER, *searcher[-1:]):
+    for name in (state, TUNER, *searcher[-1:]):
         files[f"{TUNE_DIR}/{name}"] = _read(fs, f"{tune_src}/{name}")
-    trials = resumed_checkpoints(json.loads(files[f"{TUNE_DIR}/{states[-1]}"]), fs, tune_src)
+    trials = resumed_checkpoints(json.loads(files[f"{TUNE_DIR}/{state}"]), fs, tune_src)
     if not trials:
         raise ResultsError(f"{tune_src}: no trial has a checkpoint yet: nothing to carry")
     return files, trials
@@ -143,6 +143,38 @@ def _trial_files(fs: pafs.FileSystem, src: str, t: CarriedTrial) -> dict[str, by
         if m and m["trial"] == t.trial_id and int(m["first"]) <= t.iteration:
             files[f"{TRAJECTORIES}/{info.base_name}"] = _read(fs, info.path)
     return files
+
+
+def newest_state(names: list[str]) -> str | None:
+    """The experiment state Tune restores: the newest `experiment_state-<time>.json`."""
+    states = sorted(n for n in names if n.startswith(EXPERIMENT_STATE) and n.endswith(".json"))
+    return states[-1] if states else None
+
+
+def check_resumable(storage: str, experiment: str) -> None:
+    """Every checkpoint a `--resume` of `experiment` continues from reads as a uavbs checkpoint:
+    a truncated, foreign or missing file is one `CheckpointError` naming it before any trial
+    starts (not a trial that fails, is retried and fails again)."""
+    fs, root = filesystem(storage)
+    tune_src = f"{root}/{experiment}/{TUNE_DIR}"
+    state = newest_state([i.base_name for i in list_dir(fs, tune_src)])
+    if state is None:
+        return  # Tune starts the grid afresh
+    with fs.open_input_stream(f"{tune_src}/{state}") as f:
+        trials = resumed_checkpoints(json.loads(f.read()), fs, tune_src)
+    with tempfile.TemporaryDirectory(prefix="uavbs-resume-") as tmp:
+        for t in trials:
+            src = f"{tune_src}/{t.trial_id}/{t.checkpoint}/checkpoint_{t.iteration:06d}.pt"
+            local = src if isinstance(fs, pafs.LocalFileSystem) else f"{tmp}/{t.trial_id}.pt"
+            if local != src:
+                Path(local).write_bytes(_read(fs, src))
+            try:
+                load_checkpoint(local)
+            except CheckpointError as err:
+                reason = str(err).removeprefix(f"{local}: ")
+                raise CheckpointError(
+                    f"{src}: {reason}; --resume continues from it (nothing was changed)"
+                ) from None
 
 
 def resumed_checkpoints(state: dict, fs: pafs.FileSystem, tune_src: str) -> list[CarriedTrial]:

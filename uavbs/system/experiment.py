@@ -26,6 +26,7 @@ from ray import tune
 
 from uavbs.config import ConfigError, ExperimentConfig, TrialConfig, differences, expand_grid
 from uavbs.learn.precision import auto_note, uses_auto
+from uavbs.system.carry import check_resumable
 from uavbs.system.progress import GridOrder, ProgressLog
 from uavbs.system.results import (
     CONFIG,
@@ -140,6 +141,8 @@ def run_experiment(
     experiment_uri = f"{storage.rstrip('/')}/{exp.name}"  # for Tune: a URI keeps its scheme
     tune_uri = f"{experiment_uri}/{TUNE_DIR}"
     resolved, previous = _check_resume(exp, source, storage, exists, resume)
+    if exists:
+        check_resumable(storage, exp.name)
     trials, configs = trial_records(exp, points, storage, previous)
     ensure_ray()  # only now: a refused storage or config has started nothing
     if any(uses_auto(cfg.trpo) for _, cfg in points):
