@@ -142,10 +142,12 @@ class EnvConfig(_Frozen):
         le=1,
         description="γ of the shaping term; must be trpo.gamma to keep the optimal policy",
     )
-    squash: Literal["none", "tanh"] = Field(
+    squash: Literal["none", "tanh", "radial"] = Field(
         "none",
-        description="tanh: the env executes tanh(u) of the raw action u (never outside the box, so no "
-        "action penalty); the policy's ratio and KL stay those of u, so TRPO is unchanged",
+        description="tanh: the env executes tanh(u) of the raw action u, per component (never outside "
+        "the affine map's box); radial: the velocity part (altitude: (u_x, u_y); cartesian: all of u) "
+        "scaled by tanh(|u|)/|u| into the unit disk or ball, the rest by tanh, so that no raw action "
+        "is ever penalised; the policy's ratio and KL stay those of u, so TRPO is unchanged",
     )
 
     @model_validator(mode="after")
@@ -154,6 +156,11 @@ class EnvConfig(_Frozen):
             raise ValueError(f"h_min ({self.h_min}) must be below h_max ({self.h_max})")
         if self.v_min >= self.v_max:
             raise ValueError(f"v_min ({self.v_min}) must be below v_max ({self.v_max})")
+        if self.squash == "radial" and self.action_map == "affine":
+            raise ValueError(
+                "squash radial is for the altitude and cartesian maps (their disk or ball); "
+                "the affine map's box takes squash tanh"
+            )
         L = self.area_half_width
         if self.cluster_radius >= L:
             raise ValueError(f"cluster_radius {self.cluster_radius} does not fit in [-{L}, {L}]^2")

@@ -346,6 +346,41 @@ def test_tanh_squash_executes_tanh_of_the_raw_action_without_penalty():
     assert got["speed_violation"].max() == 0 and got["angle_violation"].max() == 0
 
 
+@pytest.mark.parametrize("k", [2, 3])
+def test_radial_squash_keeps_the_velocity_inside_its_disk_or_ball_and_inverts(k):
+    from uavbs.sim.actions import radial_squash, radial_unsquash
+
+    u = np.random.default_rng(k).normal(scale=5.0, size=(3, 2000))
+    a = radial_squash(u, k)
+    norm_u, norm_a = np.linalg.norm(u[:k], axis=0), np.linalg.norm(a[:k], axis=0)
+    assert norm_a.max() < 1  # never outside, whatever the raw action
+    np.testing.assert_allclose(norm_a, np.tanh(norm_u), rtol=1e-8)  # tanh of the length ...
+    np.testing.assert_allclose(a[:k] * norm_u, u[:k] * norm_a, atol=1e-12)  # ... same direction
+    np.testing.assert_array_equal(a[k:], np.tanh(u[k:]))
+    small = 1e-4 * u
+    np.testing.assert_allclose(radial_squash(small, k), small, rtol=1e-5)  # identity at 0
+    np.testing.assert_array_equal(radial_squash(np.zeros((3, 1)), k), 0.0)
+    moderate = u / 5.0  # |v| ≲ 3: tanh is still invertible in float64
+    np.testing.assert_allclose(
+        radial_unsquash(radial_squash(moderate, k).T, k).T, moderate, atol=1e-6
+    )
+
+
+def test_radial_squash_flies_any_raw_action_unpenalised_and_full_speed_is_reachable():
+    from uavbs.config import TrialConfig
+
+    env = UAVBSVectorEnv(3, action_map="altitude", squash="radial", start=(0.0, 0.0, 95.0))
+    env.reset(seed=0)
+    raw = np.array([[30.0, 30.0, 30.0], [-0.3, 0.4, 0.0], [0.0, 0.0, 0.0]])
+    _, _, _, _, info = env.step(raw)
+    assert info["speed_violation"].max() == 0 and info["angle_violation"].max() == 0
+    # far out: v_max along (1, 1) horizontally; (−0.3, 0.4): tanh(0.5)·v_max; 0 hovers
+    np.testing.assert_allclose(np.hypot(info["x"][:2], info["y"][:2]), [100.0, 100 * np.tanh(0.5)])
+    assert info["x"][2] == info["y"][2] == 0.0
+    with pytest.raises(Exception, match="squash radial is for the altitude and cartesian maps"):
+        TrialConfig.model_validate({"env": {"squash": "radial"}})
+
+
 def test_distance_shaping_is_potential_based_and_leaves_the_env_reward_alone():
     kw = {"start": (0.0, 0.0, 100.0)}
     shaped, plain = UAVBSVectorEnv(2, shaping_weight=2.0, **kw), UAVBSVectorEnv(2, **kw)
@@ -366,8 +401,11 @@ def test_distance_shaping_is_potential_based_and_leaves_the_env_reward_alone():
         TrialConfig.model_validate({"env": {"shaping_weight": 1.0}, "trpo": {"gamma": 0.95}})
 
 
-@pytest.mark.parametrize("action_map", ["affine", "cartesian", "altitude"])
-@pytest.mark.parametrize("squash", ["none", "tanh"])
+@pytest.mark.parametrize(
+    ("action_map", "squash"),
+    [(m, s) for m in ("affine", "cartesian", "altitude") for s in ("none", "tanh")]
+    + [("cartesian", "radial"), ("altitude", "radial")],
+)
 def test_reference_policies_fly_the_same_in_every_action_parameterisation(action_map, squash):
     from uavbs.sim.policies import REFERENCES
     from uavbs.system.evaluation import evaluate_reference, summarise

@@ -64,6 +64,35 @@ def altitude(commanded: np.ndarray, cfg: EnvConfig, h: np.ndarray) -> Move:
     return executed, speed, np.maximum(norm - 1.0, 0.0), overshoot, displacement
 
 
+# Rows of the [3, B] action that `squash: radial` treats as one vector: the map's disk or ball
+RADIAL_ROWS = {"altitude": 2, "cartesian": 3}
+
+
+def radial_squash(u: np.ndarray, k: int) -> np.ndarray:
+    """`squash: radial` of raw actions u [3, B]: its first k rows as one vector v,
+        v ↦ min(tanh(|v|), 1 − 10⁻⁹)·v/|v|   (the identity to first order at 0),
+    and tanh of each other row. So the velocity of the altitude (k = 2) or cartesian (k = 3)
+    map never leaves its unit disk or ball, whatever u: tanh rounds to 1 in float64 from
+    |v| ≈ 19, and the cap keeps the map's |v| − 1 (its penalty) from rounding above 0."""
+    out = np.tanh(u)
+    norm = np.sqrt(np.einsum("ij,ij->j", u[:k], u[:k]))
+    scale = np.minimum(np.tanh(norm), 1 - 1e-9) / np.where(norm > 1e-12, norm, 1.0)
+    out[:k] = u[:k] * np.where(norm > 1e-12, scale, 1.0)
+    return out
+
+
+def radial_unsquash(a: np.ndarray, k: int) -> np.ndarray:
+    """The raw action whose `radial_squash` is a [B, 3] (rows as envs, as `velocity_to_action`
+    returns them): v ↦ atanh(|v|)·v/|v| on the first k columns, atanh on the others; |v| and the
+    others are clipped just inside 1 (the squash never reaches it)."""
+    out = np.arctanh(np.clip(a, -1 + 1e-7, 1 - 1e-7))
+    norm = np.linalg.norm(a[:, :k], axis=1, keepdims=True)
+    inside = np.minimum(norm, 1 - 1e-7)
+    scale = np.arctanh(inside) / np.where(norm > 1e-12, norm, 1.0)
+    out[:, :k] = a[:, :k] * np.where(norm > 1e-12, scale, 1.0)
+    return out
+
+
 MAPS: dict[str, Callable[[np.ndarray, EnvConfig, np.ndarray], Move]] = {
     "affine": affine,
     "cartesian": cartesian,
@@ -78,7 +107,7 @@ def velocity_to_action(
     in the env's parameterisation: `action_map` affine (spec §3: speed, azimuth φ = atan2(v_y, v_x),
     polar θ = acos(v_z / |v|)), cartesian (v / v_max) or altitude (v_xy / v_max and the altitude
     h + v_z·Δt in the band, which needs the UAV's altitudes `h` [B]), then atanh of it under
-    `squash: tanh`."""
+    `squash: tanh` (`radial_unsquash` under `radial`)."""
     if cfg.action_map == "affine":
         action = _affine_action(velocity, cfg)
     else:
@@ -92,6 +121,8 @@ def velocity_to_action(
         action[:, 2] = 2 * (target - cfg.h_min) / (cfg.h_max - cfg.h_min) - 1
     if cfg.squash == "tanh":
         action = np.arctanh(np.clip(action, -1 + 1e-7, 1 - 1e-7))
+    elif cfg.squash == "radial":
+        action = radial_unsquash(action, RADIAL_ROWS[cfg.action_map])
     return action
 
 

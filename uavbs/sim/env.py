@@ -23,7 +23,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from uavbs.config import EnvConfig, env_config
-from uavbs.sim.actions import MAPS
+from uavbs.sim.actions import MAPS, RADIAL_ROWS, radial_squash
 from uavbs.sim.belief import BeliefFilter
 from uavbs.sim.fading import fading_db
 from uavbs.sim.radio import (
@@ -156,7 +156,7 @@ class UAVBSVectorEnv(VectorEnv):
         self.single_observation_space = gym.spaces.Box(
             -np.inf, np.inf, (observation_size(cfg),), np.float32
         )
-        bound = np.inf if cfg.squash == "tanh" else 1.0  # tanh takes any raw action
+        bound = np.inf if cfg.squash != "none" else 1.0  # a squash takes any raw action
         self.single_action_space = gym.spaces.Box(-bound, bound, (3,), np.float32)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
@@ -364,6 +364,8 @@ class UAVBSVectorEnv(VectorEnv):
         commanded = np.ascontiguousarray(action.T)
         if cfg.squash == "tanh":
             commanded = np.tanh(commanded)
+        elif cfg.squash == "radial":
+            commanded = radial_squash(commanded, RADIAL_ROWS[cfg.action_map])
         executed, speed, speed_violation, angle_violation, target = self._map_action(
             commanded, cfg, self.state.uav[:, 2]
         )
