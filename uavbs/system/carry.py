@@ -31,6 +31,7 @@ import tempfile
 from pathlib import Path
 from typing import NamedTuple
 
+import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.dataset as ds
 import pyarrow.fs as pafs
@@ -205,7 +206,7 @@ def resumed_checkpoints(state: dict, fs: pafs.FileSystem, tune_src: str) -> list
     return out
 
 
-def _metrics_until(fs: pafs.FileSystem, src: str, tid: str, iteration: int):
+def _metrics_until(fs: pafs.FileSystem, src: str, tid: str, iteration: int) -> pa.Table:
     """The trial's metric rows 1…`iteration`, in order, checked to be each there once."""
     files = [
         i.path
