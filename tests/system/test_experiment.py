@@ -270,7 +270,9 @@ def test_ctrl_c_stops_cleanly_and_the_state_carried_elsewhere_resumes_there(tmp_
     assert broken.returncode == 2 and str(ckpt) in broken.stderr, broken.stderr[-3000:]
     assert "Traceback" not in broken.stderr and "trials finished" not in broken.stdout
     ckpt.write_bytes(whole)
-    resumed = run_uavbs("train", cfg, "--storage", tmp_path / "machine-b", "--resume")
+    # the carried config.yaml is the run's resolved config: it resumes as the original file does
+    carried_cfg = tmp_path / "machine-b" / "carry" / "config.yaml"
+    resumed = run_uavbs("train", carried_cfg, "--storage", tmp_path / "machine-b", "--resume")
     out = resumed.stdout + resumed.stderr
     assert resumed.returncode == 0, out[-3000:]
     assert not storage.exists() and "Remote file not found" not in out, out[-3000:]

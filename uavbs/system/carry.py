@@ -5,7 +5,10 @@ finish on the machine that started it.
 `uavbs train` continues once it is copied out of the repository:
 
     cp -r <to>/<experiment> <storage2>/
-    uavbs train CONFIG [--set …] --storage <storage2> --resume
+    uavbs train <storage2>/<experiment>/config.yaml --storage <storage2> --resume
+
+(its `config.yaml` is the resolved config the run started with, `--set` overrides included, so
+it resumes as the original command with `--resume` does).
 
 It holds:
     config.yaml, trials.parquet             as in storage

@@ -203,8 +203,8 @@ def _cmd_carry(args: argparse.Namespace) -> int:
     for t in sorted(done.trials):
         print(f"  {t.trial_id}: from its checkpoint of iteration {t.iteration}")
     print(
-        f"continue it elsewhere: cp -r {done.folder} <storage>/ && "
-        "uavbs train <config> [--set …] --storage <storage> --resume"
+        f"continue it elsewhere: cp -r {done.folder} <storage>/ && uavbs train "
+        f"<storage>/{args.experiment}/config.yaml --storage <storage> --resume"
     )
     return 0
 
