@@ -34,17 +34,13 @@ import tempfile
 from pathlib import Path
 from typing import NamedTuple
 
-import pyarrow as pa
-import pyarrow.compute as pc
-import pyarrow.dataset as ds
 import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 
-from uavbs.system.checkpoint import CHECKPOINT_FILE, CheckpointError, load_checkpoint
+from uavbs.system.checkpoint import CHECKPOINT_FILE, CheckpointError, load_stored_checkpoint
 from uavbs.system.results import (
     CONFIG,
     EVAL_FILE,
-    METRIC_FILE,
     METRICS,
     TRAJECTORIES,
     TRIALS,
@@ -52,6 +48,8 @@ from uavbs.system.results import (
     ResultsError,
     filesystem,
     list_dir,
+    read_bytes,
+    read_trial_metrics,
 )
 
 # Tune's files of the experiment (the newest of each timestamped kind is carried)
@@ -81,10 +79,11 @@ def carry_experiment(storage: str, experiment: str, to: str) -> Carried:
     _check_destination(dst, src, fs)
     files, trials = _experiment_files(fs, src)
     tables = {}
+    evaluations = list_dir(fs, f"{src}/{TRAJECTORIES}")
     for t in trials:
-        files |= _trial_files(fs, src, t)
+        files |= _trial_files(fs, src, t, evaluations)
         metrics = f"{METRICS}/{t.trial_id}-000001-{t.iteration:06d}.parquet"
-        tables[metrics] = _metrics_until(fs, src, t.trial_id, t.iteration)
+        tables[metrics] = read_trial_metrics(fs, src, t.trial_id, t.iteration)
     dst.parent.mkdir(parents=True, exist_ok=True)
     build = Path(tempfile.mkdtemp(prefix=f".{experiment}.carry-", dir=dst.parent))
     try:
@@ -123,29 +122,34 @@ def _experiment_files(fs: pafs.FileSystem, src: str) -> tuple[dict[str, bytes], 
     state = newest_state(names)
     if state is None or TUNER not in names:
         raise ResultsError(f"{tune_src}: no Tune experiment state to resume from")
-    files = {name: _read(fs, f"{src}/{name}") for name in (CONFIG, TRIALS)}
+    files = {name: read_bytes(fs, f"{src}/{name}") for name in (CONFIG, TRIALS)}
     searcher = sorted(n for n in names if n.startswith(SEARCHER_STATE))
     for name in (state, TUNER, *searcher[-1:]):
-        files[f"{TUNE_DIR}/{name}"] = _read(fs, f"{tune_src}/{name}")
+        files[f"{TUNE_DIR}/{name}"] = read_bytes(fs, f"{tune_src}/{name}")
     trials = resumed_checkpoints(json.loads(files[f"{TUNE_DIR}/{state}"]), fs, tune_src)
     if not trials:
         raise ResultsError(f"{tune_src}: no trial has a checkpoint yet: nothing to carry")
     return files, trials
 
 
-def _trial_files(fs: pafs.FileSystem, src: str, t: CarriedTrial) -> dict[str, bytes]:
-    """A trial's Tune params, its resumed checkpoint and its evaluations up to it."""
+def _trial_files(
+    fs: pafs.FileSystem, src: str, t: CarriedTrial, evaluations: list[pafs.FileInfo]
+) -> dict[str, bytes]:
+    """A trial's Tune params, its resumed checkpoint and its evaluations (of the experiment's
+    `evaluations`) up to it."""
     trial_dir = f"{src}/{TUNE_DIR}/{t.trial_id}"
     files = {}
     for info in list_dir(fs, trial_dir):
         if info.base_name in TRIAL_PARAMS:
-            files[f"{TUNE_DIR}/{t.trial_id}/{info.base_name}"] = _read(fs, info.path)
+            files[f"{TUNE_DIR}/{t.trial_id}/{info.base_name}"] = read_bytes(fs, info.path)
     for info in list_dir(fs, f"{trial_dir}/{t.checkpoint}"):
-        files[f"{TUNE_DIR}/{t.trial_id}/{t.checkpoint}/{info.base_name}"] = _read(fs, info.path)
-    for info in list_dir(fs, f"{src}/{TRAJECTORIES}"):
+        files[f"{TUNE_DIR}/{t.trial_id}/{t.checkpoint}/{info.base_name}"] = read_bytes(
+            fs, info.path
+        )
+    for info in evaluations:
         m = EVAL_FILE.match(info.base_name)
         if m and m["trial"] == t.trial_id and int(m["first"]) <= t.iteration:
-            files[f"{TRAJECTORIES}/{info.base_name}"] = _read(fs, info.path)
+            files[f"{TRAJECTORIES}/{info.base_name}"] = read_bytes(fs, info.path)
     return files
 
 
@@ -164,21 +168,15 @@ def check_resumable(storage: str, experiment: str) -> None:
     state = newest_state([i.base_name for i in list_dir(fs, tune_src)])
     if state is None:
         return  # Tune starts the grid afresh
-    with fs.open_input_stream(f"{tune_src}/{state}") as f:
-        trials = resumed_checkpoints(json.loads(f.read()), fs, tune_src)
-    with tempfile.TemporaryDirectory(prefix="uavbs-resume-") as tmp:
-        for t in trials:
-            src = f"{tune_src}/{t.trial_id}/{t.checkpoint}/checkpoint_{t.iteration:06d}.pt"
-            local = src if isinstance(fs, pafs.LocalFileSystem) else f"{tmp}/{t.trial_id}.pt"
-            if local != src:
-                Path(local).write_bytes(_read(fs, src))
-            try:
-                load_checkpoint(local)
-            except CheckpointError as err:
-                reason = str(err).removeprefix(f"{local}: ")
-                raise CheckpointError(
-                    f"{src}: {reason}; --resume continues from it (nothing was changed)"
-                ) from None
+    trials = resumed_checkpoints(json.loads(read_bytes(fs, f"{tune_src}/{state}")), fs, tune_src)
+    for t in trials:
+        path = f"{tune_src}/{t.trial_id}/{t.checkpoint}/checkpoint_{t.iteration:06d}.pt"
+        try:
+            load_stored_checkpoint(fs, path)
+        except CheckpointError as err:
+            raise CheckpointError(
+                f"{err}; --resume continues from it (nothing was changed)"
+            ) from None
 
 
 def resumed_checkpoints(state: dict, fs: pafs.FileSystem, tune_src: str) -> list[CarriedTrial]:
@@ -209,27 +207,6 @@ def resumed_checkpoints(state: dict, fs: pafs.FileSystem, tune_src: str) -> list
     return out
 
 
-def _metrics_until(fs: pafs.FileSystem, src: str, tid: str, iteration: int) -> pa.Table:
-    """The trial's metric rows 1…`iteration`, in order, checked to be each there once."""
-    files = [
-        i.path
-        for i in list_dir(fs, f"{src}/{METRICS}")
-        if (m := METRIC_FILE.match(i.base_name))
-        and m["trial"] == tid
-        and int(m["first"]) <= iteration
-    ]
-    if not files:
-        raise ResultsError(f"{src}/{METRICS}: no metrics of trial {tid}")
-    table = ds.dataset(files, filesystem=fs, format="parquet").to_table()
-    table = table.filter(pc.field("iteration") <= iteration).sort_by("iteration")
-    if table["iteration"].to_pylist() != list(range(1, iteration + 1)):
-        raise ResultsError(
-            f"{src}/{METRICS}: trial {tid}'s rows are not iterations 1…{iteration} once each "
-            "(its checkpoint's iteration)"
-        )
-    return table
-
-
 def _replace(build: Path, dst: Path) -> None:
     """`build` takes the place of `dst` (an earlier carry, removed only after the swap)."""
     old = None
@@ -239,8 +216,3 @@ def _replace(build: Path, dst: Path) -> None:
     build.rename(dst)
     if old is not None:
         shutil.rmtree(old)
-
-
-def _read(fs: pafs.FileSystem, path: str) -> bytes:
-    with fs.open_input_stream(path) as f:
-        return f.read()

@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import os
 import re
+import tempfile
 from pathlib import Path
 from typing import Any
 
+import pyarrow.fs as pafs
 import torch
 
 from uavbs.system.results import atomic_path
@@ -81,6 +83,21 @@ def _check(p: Path, state: Any, expect_workers: int | None = None) -> dict[str, 
 def load_checkpoint(path: str | os.PathLike, expect_workers: int | None = None) -> dict[str, Any]:
     p = Path(path)
     return _check(p, _read(p), expect_workers)
+
+
+def load_stored_checkpoint(fs: pafs.FileSystem, path: str) -> dict[str, Any]:
+    """`load_checkpoint` of a file in storage, a local folder or a bucket (fetched to a temporary
+    file first); its errors name `path`."""
+    if isinstance(fs, pafs.LocalFileSystem):
+        return load_checkpoint(path)
+    with tempfile.TemporaryDirectory(prefix="uavbs-checkpoint-") as tmp:
+        local = Path(tmp) / Path(path).name
+        with fs.open_input_stream(path) as f:
+            local.write_bytes(f.read())
+        try:
+            return load_checkpoint(local)
+        except CheckpointError as err:
+            raise CheckpointError(f"{path}: {str(err).removeprefix(f'{local}: ')}") from None
 
 
 POLICY_KEYS = ("iteration", "env_steps", "config", "policy")

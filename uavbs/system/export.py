@@ -25,13 +25,11 @@ from __future__ import annotations
 
 import json
 import re
-import tempfile
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.dataset as ds
 import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 import yaml
@@ -43,10 +41,9 @@ from uavbs.config import (
     expand_grid,
     load_experiment,
 )
-from uavbs.system.checkpoint import CHECKPOINT_FILE, load_checkpoint, save_policy
+from uavbs.system.checkpoint import CHECKPOINT_FILE, load_stored_checkpoint, save_policy
 from uavbs.system.results import (
     CONFIG,
-    METRIC_FILE,
     METRICS,
     TRAJECTORIES,
     TRIALS,
@@ -54,6 +51,7 @@ from uavbs.system.results import (
     TUNE_DIR,
     ResultsError,
     filesystem,
+    read_trial_metrics,
     read_trials,
     write_atomic,
     write_trials,
@@ -234,21 +232,8 @@ def _check_same_experiment(path: Path, config_text: str) -> None:
 
 def _read_trial(fs: pafs.FileSystem, src: str, tid: str) -> tuple[pa.Table, pa.Table | None, dict]:
     """(compact metrics in iteration order, the final evaluation or None, the final checkpoint)."""
-    files = sorted(
-        i.path
-        for i in fs.get_file_info(pafs.FileSelector(f"{src}/{METRICS}", allow_not_found=True))
-        if (m := METRIC_FILE.match(i.base_name)) and m["trial"] == tid
-    )
-    if not files:
-        raise ResultsError(f"{src}/{METRICS}: no metrics of trial {tid}")
-    table = ds.dataset(files, filesystem=fs, format="parquet").to_table()
-    table = compact_metrics(table.sort_by("iteration"))
-    its = table["iteration"].to_pylist()
-    if its != list(range(1, len(its) + 1)):
-        raise ResultsError(
-            f"{src}/{METRICS}: trial {tid}'s iterations are not 1…{len(its)} once each"
-        )
-    last = its[-1]
+    table = compact_metrics(read_trial_metrics(fs, src, tid))
+    last = table["iteration"][-1].as_py()
     eval_path = f"{src}/{TRAJECTORIES}/{tid}-{last:06d}.parquet"
     final_eval = (
         pq.read_table(eval_path, filesystem=fs)
@@ -267,11 +252,7 @@ def _final_checkpoint(fs: pafs.FileSystem, src: str, tid: str, last: int) -> dic
         m = CHECKPOINT_FILE.match(info.base_name)
         parent = info.path.rsplit("/", 2)[-2]
         if m and int(m[1]) == last and TUNE_CHECKPOINT.fullmatch(parent):
-            with tempfile.TemporaryDirectory(prefix="uavbs-export-") as tmp:
-                local = Path(tmp) / info.base_name
-                with fs.open_input_stream(info.path) as f:
-                    local.write_bytes(f.read())
-                state = load_checkpoint(local)
+            state = load_stored_checkpoint(fs, info.path)
             if json.loads(state["config"])["trpo"]["iterations"] != last:
                 raise ResultsError(f"{info.path}: not the trial's final checkpoint")
             return state

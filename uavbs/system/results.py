@@ -195,6 +195,41 @@ def read_trials(storage: str, experiment: str) -> list[dict[str, Any]]:
     return pq.read_table(path, filesystem=fs).to_pylist()
 
 
+def read_bytes(fs: pafs.FileSystem, path: str) -> bytes:
+    with fs.open_input_stream(path) as f:
+        return f.read()
+
+
+def read_trial_metrics(
+    fs: pafs.FileSystem, exp_dir: str, trial_id: str, until: int | None = None
+) -> pa.Table:
+    """A trial's metric rows in iteration order, checked to be iterations 1…N once each: N is
+    `until` (the rows after it are left out, as a resume from its checkpoint drops them) or as
+    many as there are."""
+    import pyarrow.compute as pc
+    import pyarrow.dataset as ds
+
+    files = sorted(
+        i.path
+        for i in list_dir(fs, f"{exp_dir}/{METRICS}")
+        if (m := METRIC_FILE.match(i.base_name))
+        and m["trial"] == trial_id
+        and (until is None or int(m["first"]) <= until)
+    )
+    if not files:
+        raise ResultsError(f"{exp_dir}/{METRICS}: no metrics of trial {trial_id}")
+    table = ds.dataset(files, filesystem=fs, format="parquet").to_table()
+    if until is not None:
+        table = table.filter(pc.field("iteration") <= until)
+    table = table.sort_by("iteration")
+    n = table.num_rows if until is None else until
+    if table["iteration"].to_pylist() != list(range(1, n + 1)):
+        raise ResultsError(
+            f"{exp_dir}/{METRICS}: trial {trial_id}'s rows are not iterations 1…{n} once each"
+        )
+    return table
+
+
 def list_dir(fs: pafs.FileSystem, path: str) -> list[pafs.FileInfo]:
     info = fs.get_file_info(path)
     if info.type != pafs.FileType.Directory:
