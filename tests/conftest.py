@@ -1,14 +1,14 @@
-"""Test order: unit tests first, so that a failure shows in seconds; the tests that start Ray
-processes last. Under the README's test command (`-n 4 --dist loadgroup`) pytest-xdist hands out
-one test at a time to whichever of its 4 workers is free, in this order, except for the tests
-marked `xdist_group`, which share a module's Ray (or Ray head) and run in one worker together.
-Four workers on 2 cores overlap the Ray tests' waits (start-ups, shutdowns, polling)."""
+"""Test order: unit tests first, so that a failure shows in seconds; then the slow statistical
+ones; the tests that start Ray processes last. That is the order of a serial run. Under
+`-n 2 --dist loadscope` (the README's test command) pytest-xdist gives each module's tests to one
+worker and hands out the modules with the most tests first (its `--loadscope-reorder` default),
+whatever this hook's order; the Ray modules take most of the time whichever order they come in."""
 
 import pytest
 
 
 def _cost(item: pytest.Item) -> int:
-    return 1 if item.get_closest_marker("ray") else 0
+    return 2 if item.get_closest_marker("ray") else 1 if item.get_closest_marker("slow") else 0
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

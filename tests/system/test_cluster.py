@@ -19,8 +19,6 @@ import pytest
 from helpers import free_ports, stored_files, tiny_experiment, tiny_trial
 
 pytestmark = pytest.mark.ray
-# the tests of the module-scoped `head` run in one pytest-xdist worker, so that it starts once
-ONE_HEAD = pytest.mark.xdist_group("jobs-head")
 
 BIN = Path(sys.executable).parent
 TINY = tiny_experiment("tinyjob", 3, eval_every=0)
@@ -129,7 +127,6 @@ def _wait_for(job: str, env: dict, timeout: float = 400) -> tuple[str, str]:
     return status, _uavbs(["logs", job], env).stdout
 
 
-@ONE_HEAD
 def test_submit_status_logs_and_fetch(head, tmp_path):
     cfg = tmp_path / "tiny.yaml"
     cfg.write_text(TINY)
@@ -153,7 +150,6 @@ def test_submit_status_logs_and_fetch(head, tmp_path):
     assert job in listing
 
 
-@ONE_HEAD
 def test_logs_follow_ends_with_the_jobs_outcome(head, tmp_path):
     cfg = tmp_path / "tiny.yaml"
     cfg.write_text(TINY)
@@ -175,7 +171,6 @@ def _one_clear_line(r, *words):
         assert w in lines[0], lines[0]
 
 
-@ONE_HEAD
 def test_client_commands_without_the_token_say_what_to_source(head, tmp_path):
     cfg = tmp_path / "tiny.yaml"
     cfg.write_text(TINY)
@@ -205,7 +200,6 @@ def test_client_commands_without_the_token_say_what_to_source(head, tmp_path):
     assert not list(temp.iterdir())  # a refused submit leaves no job folder behind
 
 
-@ONE_HEAD
 def test_a_token_where_ray_start_keeps_it_is_found_without_any_setting(head, tmp_path):
     # `ray start --head` keeps its generated token in ~/.ray/auth_token and sets nothing in the
     # user's shell: the jobs commands must find it there, as Ray's own clients do
@@ -261,7 +255,6 @@ def _script(name: str, env: dict, *flags: str) -> None:
     assert r.returncode == 0, r.stdout + r.stderr
 
 
-@ONE_HEAD
 def test_stop_head_stops_only_the_head_it_started(head, tmp_path):
     cdir = Path(tempfile.mkdtemp(prefix="uc", dir="/tmp"))
     # worker ports apart from the fixture head's 20000-25200

@@ -16,8 +16,7 @@ from uavbs.system.checkpoint import CheckpointError, latest_checkpoint, load_che
 from uavbs.system.local_trial import NonFiniteUpdateError
 from uavbs.system.ray_trial import RayTrial, TrialCallbacks
 
-# one worker runs the module, on the one Ray its fixture starts in that process
-pytestmark = [pytest.mark.ray, pytest.mark.xdist_group("local-ray")]
+pytestmark = pytest.mark.ray
 
 
 @pytest.fixture(scope="module", autouse=True)
