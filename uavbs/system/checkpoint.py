@@ -17,7 +17,7 @@ from typing import Any
 import pyarrow.fs as pafs
 import torch
 
-from uavbs.system.results import atomic_path
+from uavbs.system.results import atomic_path, read_bytes
 
 CHECKPOINT_FILE = re.compile(r"^checkpoint_(\d{6})\.pt$")
 # Checkpoints a trial keeps, the newest: in a checkpoint folder (`save_checkpoint`) and among
@@ -92,8 +92,7 @@ def load_stored_checkpoint(fs: pafs.FileSystem, path: str) -> dict[str, Any]:
         return load_checkpoint(path)
     with tempfile.TemporaryDirectory(prefix="uavbs-checkpoint-") as tmp:
         local = Path(tmp) / Path(path).name
-        with fs.open_input_stream(path) as f:
-            local.write_bytes(f.read())
+        local.write_bytes(read_bytes(fs, path))
         try:
             return load_checkpoint(local)
         except CheckpointError as err:

@@ -32,6 +32,7 @@ from uavbs.system.results import (
     CONFIG,
     TUNE_DIR,
     filesystem,
+    read_bytes,
     read_trials,
     resolve_storage,
     write_atomic,
@@ -254,8 +255,7 @@ def _check_resume(
     resolved = yaml.safe_dump({"name": dumped.pop("name"), **dumped}, sort_keys=False)
     if not exists:
         return resolved, {}
-    with fs.open_input_stream(f"{exp_dir}/{CONFIG}") as f:
-        stored_text = f.read().decode()
+    stored_text = read_bytes(fs, f"{exp_dir}/{CONFIG}").decode()
     # compared as validated configs, not as text: a field that a newer uavbs added, at its
     # default, is the same experiment
     try:

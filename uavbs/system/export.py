@@ -51,6 +51,7 @@ from uavbs.system.results import (
     TUNE_DIR,
     ResultsError,
     filesystem,
+    read_bytes,
     read_trial_metrics,
     read_trials,
     write_atomic,
@@ -115,8 +116,7 @@ def export_experiment(
     done = [tid for tid, r in records.items() if r.get("status") == "TERMINATED"]
     if not done:
         raise ResultsError(f"{src}: no trial has finished all its iterations (TERMINATED) yet")
-    with fs.open_input_stream(f"{src}/{CONFIG}") as f:
-        config_text = f.read().decode()
+    config_text = read_bytes(fs, f"{src}/{CONFIG}").decode()
     name, renamed, old_grid = experiment, {tid: (tid, {}) for tid in done}, []
     if as_config is not None:
         old_grid = list(yaml.safe_load(config_text).get("grid") or {})

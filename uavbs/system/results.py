@@ -275,8 +275,6 @@ def fetch_experiment(storage: str, experiment: str, to: str) -> int:
             or any(part.startswith(".") for part in rel.split("/"))
         ):
             continue
-        with fs.open_input_stream(info.path) as f:
-            data = f.read()
-        write_atomic(local, f"{dst}/{rel}", data)
+        write_atomic(local, f"{dst}/{rel}", read_bytes(fs, info.path))
         count += 1
     return count
