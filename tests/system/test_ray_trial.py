@@ -25,6 +25,7 @@ def local_ray(tmp_path_factory):
     os.environ["UAVBS_FAULT_DIR"] = str(fault_dir)
     ray.cloudpickle.register_pickle_by_value(faults)  # Ray's workers cannot import tests/
     ray.init(
+        address="local",  # never attach to a head another test module started on this machine
         num_cpus=2,
         include_dashboard=False,
         log_to_driver=False,

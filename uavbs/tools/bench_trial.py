@@ -43,7 +43,7 @@ def bench_trial(iterations: int = 3) -> list[dict[str, object]]:
         local.iterate()
         summarise(f"in-process, {workers} sampler(s)", [local.iterate() for _ in range(iterations)])
         if not ray.is_initialized():
-            ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+            ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
         trial = RayTrial(
             cfg.model_copy(update={"trpo": cfg.trpo.model_copy(update={"iterations": 10**6})})
         )
