@@ -150,6 +150,15 @@ class EnvConfig(_Frozen):
         "is ever penalised; the policy's ratio and KL stay those of u, so TRPO is unchanged",
     )
 
+    action_offset: Literal["none", "belief-mode"] = Field(
+        "none",
+        description="belief-mode: the policy's action is a residual on the Bayes filter policy's "
+        "(full speed towards the belief's most likely cell, climbing to h_max): the env flies the "
+        "sum of the two after `squash`, its velocity projected into the map's disk or ball and the "
+        "rest clipped into [-1, 1], so a zero action flies the filter policy (needs observe_belief, "
+        "the altitude or cartesian map and a squash)",
+    )
+
     @model_validator(mode="after")
     def _consistent(self) -> EnvConfig:
         if self.h_min >= self.h_max:
@@ -184,6 +193,17 @@ class EnvConfig(_Frozen):
     def _observation_consistent(self) -> EnvConfig:
         if self.belief_mode and not self.observe_belief:
             raise ValueError("belief_mode: the belief's mode needs observe_belief: true")
+        if self.action_offset != "none":
+            if not self.observe_belief:
+                raise ValueError(
+                    f"action_offset: {self.action_offset} reads the belief filter (observe_belief: true)"
+                )
+            if self.action_map == "affine" or self.squash == "none":
+                raise ValueError(
+                    f"action_offset: {self.action_offset} adds a bounded residual in the altitude or "
+                    "cartesian map's disk or ball (action_map altitude or cartesian, squash tanh or "
+                    f"radial), not action_map {self.action_map} with squash {self.squash}"
+                )
         if self.critic_position and self.observe_position:
             raise ValueError(
                 "critic_position: the policy already sees the position (observe_position)"
@@ -218,6 +238,7 @@ OBSERVER_FIELDS = (
     "belief_calibration_steps",
     "action_map",
     "squash",
+    "action_offset",
     "shaping_weight",
     "shaping_gamma",
     "belief_cell",

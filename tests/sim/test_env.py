@@ -464,3 +464,69 @@ def test_odometry_is_the_displacement_since_the_start_the_altitude_and_the_wall_
     np.testing.assert_allclose(
         moved[:, 10:15], [[0, 0, 0, 0, 0], [0.05, -0.05, -1, 0, 0]], atol=1e-6
     )
+
+
+@pytest.mark.parametrize("k", [2, 3])
+def test_a_residual_is_added_then_projected_into_the_maps_disk_or_ball(k):
+    from uavbs.sim.actions import add_residual
+
+    rng = np.random.default_rng(k)
+    offset, residual = rng.uniform(-1, 1, (3, 500)), rng.uniform(-1, 1, (3, 500))
+    got = add_residual(offset.copy(), residual, k)
+    for j in range(500):  # one column at a time, as written in the docstring
+        c = offset[:, j] + residual[:, j]
+        want = np.concatenate([c[:k] / max(np.linalg.norm(c[:k]), 1.0), np.clip(c[k:], -1, 1)])
+        np.testing.assert_allclose(got[:, j], want, rtol=1e-12, atol=1e-15)
+    assert (np.linalg.norm(got[:k], axis=0) <= 1 + 1e-12).all()
+    np.testing.assert_array_equal(add_residual(offset.copy(), -offset, k), 0.0)  # −offset hovers
+
+
+@pytest.mark.parametrize(("action_map", "squash"), [("altitude", "radial"), ("cartesian", "tanh")])
+def test_a_zero_residual_on_the_belief_mode_flies_the_filter_policy(action_map, squash):
+    from uavbs.sim.policies import BeliefPolicy
+    from uavbs.system.evaluation import evaluate_reference, summarise
+    from uavbs.system.sampler import run_episodes
+
+    common = dict(action_map=action_map, squash=squash, observe_belief=True)
+    filter_cfg = EnvConfig(**common)
+    residual_env = UAVBSVectorEnv(4, config=EnvConfig(**common, action_offset="belief-mode"))
+    zero = run_episodes(residual_env, 3, lambda obs: np.zeros((len(obs), 3))).to_pandas()
+    ref = evaluate_reference(BeliefPolicy.name, filter_cfg, 4, 3).to_pandas()
+    got, want = summarise(zero), summarise(ref)
+    assert got["final_distance"] == pytest.approx(want["final_distance"], abs=1.0)
+    assert got["delta_r"] == pytest.approx(want["delta_r"], abs=1e-3)
+    np.testing.assert_allclose(zero.x.to_numpy(), ref.x.to_numpy(), atol=1.0)
+    # and the references under a residual config still fly their own absolute actions
+    offset_ref = evaluate_reference(BeliefPolicy.name, residual_env.cfg, 4, 3).to_pandas()
+    np.testing.assert_array_equal(offset_ref.x.to_numpy(), ref.x.to_numpy())
+
+
+def test_a_residual_that_cancels_the_filter_action_hovers():
+    cfg = EnvConfig(
+        action_map="cartesian", squash="tanh", observe_belief=True, action_offset="belief-mode"
+    )
+    env = UAVBSVectorEnv(3, config=cfg)
+    env.reset(seed=5)
+    before = env.state.uav.copy()
+    cancel = np.arctanh(np.clip(-env._filter_action().T, -1 + 1e-12, 1 - 1e-12))
+    env.step(cancel)
+    np.testing.assert_allclose(env.state.uav, before, atol=1e-4)
+
+
+@pytest.mark.parametrize(
+    ("env", "match"),
+    [
+        ({"action_offset": "belief-mode"}, "reads the belief filter"),
+        (
+            {"action_offset": "belief-mode", "observe_belief": True, "squash": "tanh"},
+            "not action_map affine with squash tanh",
+        ),
+        (
+            {"action_offset": "belief-mode", "observe_belief": True, "action_map": "altitude"},
+            "not action_map altitude with squash none",
+        ),
+    ],
+)
+def test_an_action_offset_without_its_belief_map_or_squash_is_refused(env, match):
+    with pytest.raises(ValueError, match=match):
+        EnvConfig(**env)

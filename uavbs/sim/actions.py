@@ -103,11 +103,24 @@ MAPS: dict[str, Callable[[np.ndarray, EnvConfig, np.ndarray], Move]] = {
 def velocity_to_action(
     velocity: np.ndarray, cfg: EnvConfig, h: np.ndarray | None = None
 ) -> np.ndarray:
-    """The action that executes `velocity` [B, 3] (m/s), its speed clipped into [v_min, v_max],
-    in the env's parameterisation: `action_map` affine (spec §3: speed, azimuth φ = atan2(v_y, v_x),
-    polar θ = acos(v_z / |v|)), cartesian (v / v_max) or altitude (v_xy / v_max and the altitude
-    h + v_z·Δt in the band, which needs the UAV's altitudes `h` [B]), then atanh of it under
-    `squash: tanh` (`radial_unsquash` under `radial`)."""
+    """The action that executes `velocity` [B, 3] (m/s): `velocity_to_commanded`, then atanh of
+    it under `squash: tanh` (`radial_unsquash` under `radial`)."""
+    action = velocity_to_commanded(velocity, cfg, h)
+    if cfg.squash == "tanh":
+        action = np.arctanh(np.clip(action, -1 + 1e-7, 1 - 1e-7))
+    elif cfg.squash == "radial":
+        action = radial_unsquash(action, RADIAL_ROWS[cfg.action_map])
+    return action
+
+
+def velocity_to_commanded(
+    velocity: np.ndarray, cfg: EnvConfig, h: np.ndarray | None = None
+) -> np.ndarray:
+    """The commanded action (what the map takes, after any squash) [B, 3] that executes
+    `velocity` [B, 3] (m/s), its speed clipped into [v_min, v_max]: `action_map` affine (spec §3:
+    speed, azimuth φ = atan2(v_y, v_x), polar θ = acos(v_z / |v|)), cartesian (v / v_max) or
+    altitude (v_xy / v_max and the altitude h + v_z·Δt in the band, which needs the UAV's
+    altitudes `h` [B])."""
     if cfg.action_map == "affine":
         action = _affine_action(velocity, cfg)
     else:
@@ -119,11 +132,30 @@ def velocity_to_action(
         step = action[:, 2] * cfg.v_max * cfg.dt  # the vertical move within the speed limit
         target = np.clip(h + step, cfg.h_min, cfg.h_max)
         action[:, 2] = 2 * (target - cfg.h_min) / (cfg.h_max - cfg.h_min) - 1
-    if cfg.squash == "tanh":
-        action = np.arctanh(np.clip(action, -1 + 1e-7, 1 - 1e-7))
-    elif cfg.squash == "radial":
-        action = radial_unsquash(action, RADIAL_ROWS[cfg.action_map])
     return action
+
+
+def toward(offset: np.ndarray, h: np.ndarray, cfg: EnvConfig) -> np.ndarray:
+    """The Bayes filter policy's velocity [B, 3] (m/s): towards the horizontal `offset` [B, 2] (m)
+    at min(v_max, |offset|/Δt), so that it stops on the point, and climbing to h_max from the
+    altitudes `h` [B]."""
+    dist = np.hypot(offset[:, 0], offset[:, 1])
+    scale = np.minimum(cfg.v_max, dist / cfg.dt) / np.maximum(dist, 1e-9)
+    climb = (cfg.h_max - h[:, None]) / cfg.dt
+    return np.concatenate([offset * scale[:, None], climb], 1)
+
+
+def add_residual(offset: np.ndarray, residual: np.ndarray, k: int) -> np.ndarray:
+    """`action_offset`: the commanded action [3, B] of a base action `offset` [3, B] plus the
+    policy's squashed `residual` [3, B]: with c = offset + residual, its first k rows (the disk
+    or ball of the altitude (k = 2) or cartesian (k = 3) map) as one vector projected into the
+    unit ball, c_v ↦ c_v / max(|c_v|, 1), and the other rows clipped into [-1, 1]; so the map
+    never penalises it, and a residual −offset hovers."""
+    c = offset + residual
+    norm = np.sqrt(np.einsum("ij,ij->j", c[:k], c[:k]))
+    c[:k] /= np.maximum(norm, 1.0)
+    np.clip(c[k:], -1.0, 1.0, out=c[k:])
+    return c
 
 
 def _affine_action(velocity: np.ndarray, cfg: EnvConfig) -> np.ndarray:

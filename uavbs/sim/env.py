@@ -23,7 +23,14 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from uavbs.config import EnvConfig, env_config
-from uavbs.sim.actions import MAPS, RADIAL_ROWS, radial_squash
+from uavbs.sim.actions import (
+    MAPS,
+    RADIAL_ROWS,
+    add_residual,
+    radial_squash,
+    toward,
+    velocity_to_commanded,
+)
 from uavbs.sim.belief import BeliefFilter
 from uavbs.sim.fading import fading_db
 from uavbs.sim.radio import (
@@ -366,6 +373,8 @@ class UAVBSVectorEnv(VectorEnv):
             commanded = np.tanh(commanded)
         elif cfg.squash == "radial":
             commanded = radial_squash(commanded, RADIAL_ROWS[cfg.action_map])
+        if cfg.action_offset == "belief-mode":
+            commanded = add_residual(self._filter_action(), commanded, RADIAL_ROWS[cfg.action_map])
         executed, speed, speed_violation, angle_violation, target = self._map_action(
             commanded, cfg, self.state.uav[:, 2]
         )
@@ -379,6 +388,14 @@ class UAVBSVectorEnv(VectorEnv):
         return Flight(
             uav, executed, speed, speed_violation, angle_violation, boundary_violation, wall
         )
+
+    def _filter_action(self) -> np.ndarray:
+        """[3, B]: the commanded action of the Bayes filter policy on this env's own belief
+        (`uavbs.sim.policies.BeliefPolicy` when the profiles agree): to the most likely cell."""
+        uav, f = self.state.uav, self.belief
+        target = f.mode() - (uav[:, :2] - f.start)  # relative to the UAV
+        velocity = toward(target, uav[:, 2], self.cfg)
+        return np.ascontiguousarray(velocity_to_commanded(velocity, self.cfg, uav[:, 2]).T)
 
     def _links(
         self, uav_h: np.ndarray, uav_offset: np.ndarray, users: UserOffsets, channel: ChannelDraws

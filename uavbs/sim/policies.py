@@ -18,7 +18,7 @@ from typing import Protocol
 import numpy as np
 
 from uavbs.config import EnvConfig
-from uavbs.sim.actions import velocity_to_action
+from uavbs.sim.actions import toward, velocity_to_action
 from uavbs.sim.belief import BeliefFilter
 from uavbs.sim.env import UAVBSVectorEnv
 from uavbs.sim.reference import heuristic_height
@@ -143,11 +143,7 @@ class BeliefPolicy:
         f = self.filter
         f.update(slice(None), uav, mean_newest_rss(obs, cfg), env.state.wall)
         target = f.mode() - (uav[:, :2] - f.start)  # relative to the UAV
-        dist = np.hypot(target[:, 0], target[:, 1])
-        scale = np.minimum(cfg.v_max, dist / cfg.dt) / np.maximum(dist, 1e-9)
-        climb = (cfg.h_max - uav[:, 2:3]) / cfg.dt
-        velocity = np.concatenate([target * scale[:, None], climb], 1)
-        return velocity_to_action(velocity, cfg, uav[:, 2])
+        return velocity_to_action(toward(target, uav[:, 2], cfg), cfg, uav[:, 2])
 
 
 class CalibratedBeliefPolicy(BeliefPolicy):

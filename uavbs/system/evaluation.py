@@ -38,7 +38,8 @@ def evaluate_reference(name: str, env_cfg: EnvConfig, episodes: int, seed: int) 
     """`episodes` episodes of the reference policy `name` (`uavbs.sim.policies.REFERENCES`)."""
     if name not in REFERENCES:
         raise ValueError(f"reference policy: unknown {name!r}; valid: {', '.join(REFERENCES)}")
-    env = UAVBSVectorEnv(episodes, config=env_cfg)
+    # a reference flies absolute actions, never a residual on another policy's
+    env = UAVBSVectorEnv(episodes, config=env_cfg.model_copy(update={"action_offset": "none"}))
     policy = REFERENCES[name]()
     policy.reset(episodes)
     return run_episodes(env, seed, lambda obs: policy.act(obs, env))
