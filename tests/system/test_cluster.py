@@ -271,10 +271,16 @@ def test_stop_head_stops_only_the_head_it_started(head, tmp_path):
 
 
 def test_a_lost_head_leaves_the_results_in_s3_and_a_new_head_resumes_the_grid(s3, tmp_path):
-    iters = 150  # long enough to be cut short by the head's loss
+    # long enough to be cut short by the head's loss at the first checkpoint (iteration 10);
+    # few checkpoints, since each is a write to the bucket
+    iters, every = 40, 10
     cdir = Path(tempfile.mkdtemp(prefix="uc", dir="/tmp"))
     cfg = tmp_path / "headloss.yaml"
-    cfg.write_text(tiny_experiment("headloss", iters, eval_every=0, grid="  seed: [0]\n"))
+    cfg.write_text(
+        tiny_experiment(
+            "headloss", iters, eval_every=0, grid="  seed: [0]\n", checkpoint_every=every
+        )
+    )
     storage = f"s3://{s3.bucket}/headloss"
     tune = f"{s3.bucket}/headloss/headloss/tune"
     local = tmp_path / "local"
