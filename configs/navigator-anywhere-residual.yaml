@@ -4,7 +4,8 @@
 # action, projected into the speed disk. A zero action is the filter policy, so training starts
 # where the filter is and learns what it does not: where to hover, at what height, and when to
 # leave the mode. The first σ is smaller than the other navigators' (e^-1 against 1), so the first
-# rollouts stay near the filter policy.
+# rollouts stay near the filter policy. In 300-iteration high-rise pilots the learned residual
+# scored 0.876-0.889 held out, below the zero residual's 0.901 (docs/navigator.md).
 # Cluster anywhere, the critic also sees the centre; both radios, 3 seeds, 600 iterations
 # (6 M steps per trial). Evaluate it over placements training never used:
 # uavbs evaluate <storage>/navigator-anywhere-residual --placements 10 --episodes 10 --seed 20000
