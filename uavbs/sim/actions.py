@@ -150,7 +150,7 @@ def add_residual(offset: np.ndarray, residual: np.ndarray, k: int) -> np.ndarray
     policy's squashed `residual` [3, B]: with c = offset + residual, its first k rows (the disk
     or ball of the altitude (k = 2) or cartesian (k = 3) map) as one vector projected into the
     unit ball, c_v ↦ c_v / max(|c_v|, 1), and the other rows clipped into [-1, 1]; so the map
-    never penalises it, and a residual −offset hovers."""
+    never penalises it, and a residual −offset commands 0 (no horizontal move)."""
     c = offset + residual
     norm = np.sqrt(np.einsum("ij,ij->j", c[:k], c[:k]))
     c[:k] /= np.maximum(norm, 1.0)
