@@ -478,7 +478,9 @@ def test_a_residual_is_added_then_projected_into_the_maps_disk_or_ball(k):
         want = np.concatenate([c[:k] / max(np.linalg.norm(c[:k]), 1.0), np.clip(c[k:], -1, 1)])
         np.testing.assert_allclose(got[:, j], want, rtol=1e-12, atol=1e-15)
     assert (np.linalg.norm(got[:k], axis=0) <= 1 + 1e-12).all()
-    np.testing.assert_array_equal(add_residual(offset.copy(), -offset, k), 0.0)  # −offset commands 0
+    np.testing.assert_array_equal(
+        add_residual(offset.copy(), -offset, k), 0.0
+    )  # −offset commands 0
 
 
 @pytest.mark.parametrize(("action_map", "squash"), [("altitude", "radial"), ("cartesian", "tanh")])
