@@ -4,6 +4,9 @@ A checkpoint is one file `checkpoint_<iteration>.pt` holding tensors and plain v
 only (nets, optimiser, RNG states, env streams, counters). It is written to a temporary
 name in the same folder and renamed, so a crash never leaves a half checkpoint, and the
 previous one stays until the new one is complete.
+
+torch is imported where a file is written or read: the jobs commands (`uavbs status`, `logs`,
+`submit`) import this module for `CheckpointError` and need no torch.
 """
 
 from __future__ import annotations
@@ -15,7 +18,6 @@ from pathlib import Path
 from typing import Any
 
 import pyarrow.fs as pafs
-import torch
 
 from uavbs.system.results import atomic_path, read_bytes
 
@@ -32,6 +34,8 @@ class CheckpointError(ValueError):
 
 
 def save_checkpoint(directory: str | os.PathLike, iteration: int, state: dict[str, Any]) -> str:
+    import torch
+
     d = Path(directory)
     final = d / f"checkpoint_{iteration:06d}.pt"
     with atomic_path(final) as tmp, open(tmp, "wb") as f:
@@ -56,6 +60,8 @@ def latest_checkpoint(directory: str | os.PathLike) -> str | None:
 
 
 def _read(p: Path) -> Any:
+    import torch
+
     if not p.is_file():
         raise CheckpointError(f"{p}: no such checkpoint file")
     try:
@@ -105,6 +111,8 @@ POLICY_KEYS = ("iteration", "env_steps", "config", "policy")
 def save_policy(path: str | os.PathLike, state: dict[str, Any]) -> None:
     """A trained policy alone (what `uavbs export` keeps): a full checkpoint's iteration, env
     steps, trial config and policy weights, written atomically (~0.5 MB for the paper's nets)."""
+    import torch
+
     policy = {k: state[k] for k in POLICY_KEYS[:-1]} | {"policy": state["learner"]["policy"]}
     policy["belief_profile"] = state.get("belief_profile", "")
     with atomic_path(path) as tmp:
