@@ -408,6 +408,14 @@ class RolloutConfig(_Frozen):
         0.5, gt=0, description="Ray CPUs reserved for the learner (and trial driver)"
     )
 
+    @property
+    def learner_actor_cpus(self) -> float:
+        """The learner actor's share of `learner_cpus`, less the trial driver's `DRIVER_CPUS`."""
+        return max(self.learner_cpus - DRIVER_CPUS, DRIVER_CPUS)
+
+
+DRIVER_CPUS = 0.01  # Ray CPUs of a trial's driver loop (Tune's trainable), out of learner_cpus
+
 
 class EvalConfig(_Frozen):
     """Deterministic evaluation episodes (spec §6)."""

@@ -6,15 +6,20 @@ elsewhere oneDNN emulates it and a bfloat16 matmul is several times slower than 
 
 from __future__ import annotations
 
-import torch
+from typing import TYPE_CHECKING
 
 from uavbs.config import TRPOConfig
+
+if TYPE_CHECKING:  # torch is imported where it is used: the driver of a grid needs none
+    import torch
 
 MatmulChoice = str  # "float32" | "bfloat16" | "auto" (validated by TRPOConfig)
 
 
 def native_bfloat16() -> bool:
     """True where this CPU has AMX tiles or AVX-512 BF16 (torch's own cpuinfo probe)."""
+    import torch
+
     cpu = torch.cpu
     probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
     return any(bool(getattr(cpu, name, lambda: False)()) for name in probes)
@@ -31,6 +36,8 @@ def resolve_matmul(choice: MatmulChoice, native: bool | None = None) -> str:
 
 def low_dtype(resolved: str) -> torch.dtype | None:
     """The dtype of the low-precision matmuls, None for plain float32."""
+    import torch
+
     return torch.bfloat16 if resolved == "bfloat16" else None
 
 

@@ -23,8 +23,16 @@ import ray
 import yaml
 from pydantic import ValidationError
 from ray import tune
+from ray.tune.logger import CSVLoggerCallback, JsonLoggerCallback
 
-from uavbs.config import ConfigError, ExperimentConfig, TrialConfig, differences, expand_grid
+from uavbs.config import (
+    DRIVER_CPUS,
+    ConfigError,
+    ExperimentConfig,
+    TrialConfig,
+    differences,
+    expand_grid,
+)
 from uavbs.learn.precision import auto_note, uses_auto
 from uavbs.system.carry import check_resumable
 from uavbs.system.progress import GridOrder, ProgressLog
@@ -121,10 +129,8 @@ def _dirname(trial: Any) -> str:
 def _resources(cfg: TrialConfig) -> tune.PlacementGroupFactory:
     """Bundle 0 runs the trial driver (Tune's trainable), bundle 1 the learner, then one per worker;
     in all `learner_cpus + num_workers·worker_cpus` CPUs (1 by default)."""
-    from uavbs.system.ray_trial import DRIVER_CPUS, learner_actor_cpus
-
     r = cfg.rollout
-    bundles = [{"CPU": DRIVER_CPUS}, {"CPU": learner_actor_cpus(cfg)}] + [
+    bundles = [{"CPU": DRIVER_CPUS}, {"CPU": r.learner_actor_cpus}] + [
         {"CPU": r.worker_cpus}
     ] * max(1, r.num_workers)
     return tune.PlacementGroupFactory(bundles)
@@ -153,11 +159,15 @@ def run_experiment(
     write_trials(storage, exp.name, trials)
     # uavbs checkpoints on purpose as often as its config says: Tune need not warn of it
     os.environ.setdefault("TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S", "0")
+    # Tune's JSON and CSV logs, not its TensorBoard one (set it to 0 to have that too): its
+    # tensorboardX imports torch into this driver, ~2 s and ~300 MB, for what the metrics hold
+    os.environ.setdefault("TUNE_DISABLE_AUTO_CALLBACK_LOGGERS", "1")
     # each trial its own resources; the storage of this run, also for trials a restore brings back
     trainable = tune.with_resources(
         tune.with_parameters(run_trial, storage=storage), trial_resources
     )
     log = ProgressLog(exp, storage, trials)
+    callbacks = [log, JsonLoggerCallback(), CSVLoggerCallback()]
     param_space = {"trial": tune.grid_search(configs)}
     if exists and resume and tune.Tuner.can_restore(tune_uri):
         with _quiet_about_pending_trials():
@@ -170,7 +180,7 @@ def run_experiment(
             )
         # Tuner.restore keeps the pickled configs of the original run: attach this run's log,
         # and grid order also to experiments started before GridOrder.
-        tuner._local_tuner.get_run_config().callbacks = [log]
+        tuner._local_tuner.get_run_config().callbacks = callbacks
         tuner._local_tuner._tune_config.scheduler = GridOrder()
     else:
         tuner = tune.Tuner(
@@ -185,7 +195,7 @@ def run_experiment(
                 name=TUNE_DIR,
                 storage_path=experiment_uri,
                 verbose=0,
-                callbacks=[log],
+                callbacks=callbacks,
                 failure_config=tune.FailureConfig(max_failures=exp.trial_retries),
                 checkpoint_config=tune.CheckpointConfig(num_to_keep=None),  # uavbs prunes
             ),

@@ -28,14 +28,9 @@ from uavbs.system.checkpoint import CheckpointError, load_checkpoint, save_check
 from uavbs.system.local_trial import NonFiniteGuard, iteration_row, split_batch
 from uavbs.system.sampler import Sampler, worker_seed
 
-DRIVER_CPUS = 0.01  # the trial's driver loop; taken out of the learner's `learner_cpus`
 # A restarted worker has this long at least to answer (a new process importing torch on a busy
 # machine), however short `rollout.sample_timeout_s` is
 RESTART_TIMEOUT_S = 120.0
-
-
-def learner_actor_cpus(cfg: TrialConfig) -> float:
-    return max(cfg.rollout.learner_cpus - DRIVER_CPUS, DRIVER_CPUS)
 
 
 class RolloutWorker:
@@ -180,7 +175,7 @@ class RayTrial:
         ):
             slot.boot_id, slot.node_id = boot, node
         dims = ray.get(self.slots[0].actor.dims.remote())  # observation, action, policy input
-        self.learner = ray.remote(num_cpus=learner_actor_cpus(cfg))(LearnerActor).remote(
+        self.learner = ray.remote(num_cpus=cfg.rollout.learner_actor_cpus)(LearnerActor).remote(
             cfg_json, *dims
         )
         self.learner_node = ray.get(self.learner.node_id.remote())
