@@ -128,7 +128,7 @@ def velocity_to_commanded(
         action = velocity * (np.minimum(speed, cfg.v_max) / np.maximum(speed, 1e-12) / cfg.v_max)
     if cfg.action_map == "altitude":
         if h is None:
-            raise ValueError("velocity_to_action: action_map 'altitude' needs the altitudes h")
+            raise ValueError("velocity_to_commanded: action_map 'altitude' needs the altitudes h")
         step = action[:, 2] * cfg.v_max * cfg.dt  # the vertical move within the speed limit
         target = np.clip(h + step, cfg.h_min, cfg.h_max)
         action[:, 2] = 2 * (target - cfg.h_min) / (cfg.h_max - cfg.h_min) - 1

@@ -231,12 +231,16 @@ class BeliefFilter:
         here = uav[:, :2] - self.start
         parts = [mean - here, spread]
         if mode:
-            parts.append(self.mode() - here)
+            parts.append(self.mode_offset(uav))
         return (np.concatenate(parts, 1) / self.cfg.area_half_width).astype(np.float32)
 
     def mode(self) -> np.ndarray:
         """[B, 2]: the most likely cell's offset from the start (the first of equals)."""
         return self.cells[:, self.log_post.argmax(1)].T
+
+    def mode_offset(self, uav: np.ndarray) -> np.ndarray:
+        """[B, 2] (m): the most likely cell relative to the UAV at uav [B, 3] (by its odometry)."""
+        return self.mode() - (uav[:, :2] - self.start)
 
     def state_dict(self) -> dict[str, np.ndarray]:
         return {"log_post": self.log_post, "start": self.start}

@@ -392,9 +392,8 @@ class UAVBSVectorEnv(VectorEnv):
     def _filter_action(self) -> np.ndarray:
         """[3, B]: the commanded action of the Bayes filter policy on this env's own belief
         (`uavbs.sim.policies.BeliefPolicy` when the profiles agree): to the most likely cell."""
-        uav, f = self.state.uav, self.belief
-        target = f.mode() - (uav[:, :2] - f.start)  # relative to the UAV
-        velocity = toward(target, uav[:, 2], self.cfg)
+        uav = self.state.uav
+        velocity = toward(self.belief.mode_offset(uav), uav[:, 2], self.cfg)
         return np.ascontiguousarray(velocity_to_commanded(velocity, self.cfg, uav[:, 2]).T)
 
     def _links(

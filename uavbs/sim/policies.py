@@ -142,8 +142,7 @@ class BeliefPolicy:
             self.filter.reset(np.arange(self.num_envs), uav)
         f = self.filter
         f.update(slice(None), uav, mean_newest_rss(obs, cfg), env.state.wall)
-        target = f.mode() - (uav[:, :2] - f.start)  # relative to the UAV
-        return velocity_to_action(toward(target, uav[:, 2], cfg), cfg, uav[:, 2])
+        return velocity_to_action(toward(f.mode_offset(uav), uav[:, 2], cfg), cfg, uav[:, 2])
 
 
 class CalibratedBeliefPolicy(BeliefPolicy):
