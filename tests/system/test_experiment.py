@@ -1,5 +1,6 @@
 """Grids through `uavbs train` on an embedded Ray: parquet results, refusal to clobber, resume."""
 
+import contextlib
 import os
 import shutil
 import signal
@@ -152,8 +153,7 @@ def test_interrupted_experiment_resumes_without_lost_or_duplicated_rows(tmp_path
         time.sleep(0.2)
     assert two_checkpoints(), "no trial reached its second checkpoint within 300 s"
     assert proc.poll() is None, "the grid finished before it could be interrupted"
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
+    _pull_the_plug(proc)
     partial = pd.read_parquet(metrics)  # a crash leaves consistent files: whole chunks from 1
     for its in partial.groupby("trial_id").iteration.apply(sorted):
         assert its == list(range(1, len(its) + 1))
@@ -194,6 +194,33 @@ def _descendants(pid: int) -> list[int]:
             out.append(child)
             todo.append(child)
     return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def _pull_the_plug(proc: subprocess.Popen) -> None:
+    """SIGKILL a run and every process below it at once, as a power cut would, and return when all
+    are gone. Killing the driver's process group alone let a trial actor outside that group live
+    on for seconds and write into the folder after the test had moved it."""
+    tree: set[int] = set()
+    while new := {proc.pid, *_descendants(proc.pid)} - tree:  # frozen first: none forks again
+        for pid in new:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGSTOP)
+        tree |= new
+    for pid in tree:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+    proc.wait()
+    deadline = time.time() + 60
+    while time.time() < deadline and any(_alive(pid) for pid in tree):
+        time.sleep(0.1)
+    assert not any(_alive(pid) for pid in tree), "processes of the killed run outlived SIGKILL"
 
 
 def _cmdline(pid: int) -> str:
