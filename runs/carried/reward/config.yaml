@@ -43,6 +43,7 @@ env:
   shaping_weight: 0.0
   shaping_gamma: 0.99
   squash: none
+  action_offset: none
 trpo:
   iterations: 4000
   batch_size: 10000
