@@ -24,9 +24,11 @@ where=(--node-ip-address "${NODE_IP:-127.0.0.1}")
 [ "${NODE_IP:-}" = auto ] && where=()
 cpus=(--num-cpus "${NUM_CPUS-2}")
 [ -z "${NUM_CPUS-2}" ] && cpus=()
-setsid --wait ray start --head "${where[@]}" --port "${RAY_PORT:-6379}" "${cpus[@]}" \
+# shellcheck source=cluster/ray-start.sh
+. "$(dirname "$0")/ray-start.sh"
+ray_start "$temp" --head "${where[@]}" --port "${RAY_PORT:-6379}" "${cpus[@]}" \
   --dashboard-host "${DASHBOARD_HOST:-127.0.0.1}" --dashboard-port "${DASHBOARD_PORT:-8265}" \
-  --temp-dir "$temp" --disable-usage-stats "$@" < /dev/null
+  --disable-usage-stats "$@"
 gcs=$(pgrep -f -- "gcs_server --log_dir=$temp/" | head -n 1)
 ps -o pgid= -p "$gcs" | tr -d ' ' > "$dir/head.pgid"
 cat > "$dir/client.env" <<ENV

@@ -26,8 +26,10 @@ where=()  # Ray picks the address that reaches the head, unless told
 [ -n "${NODE_IP:-}" ] && where=(--node-ip-address "$NODE_IP")
 cpus=()
 [ -n "${NUM_CPUS:-}" ] && cpus=(--num-cpus "$NUM_CPUS")
-setsid --wait ray start --address "$RAY_HEAD_IP:${RAY_PORT:-6379}" "${where[@]}" "${cpus[@]}" \
-  --temp-dir "$temp" --disable-usage-stats "$@" < /dev/null
+# shellcheck source=cluster/ray-start.sh
+. "$(dirname "$0")/ray-start.sh"
+ray_start "$temp" --address "$RAY_HEAD_IP:${RAY_PORT:-6379}" "${where[@]}" "${cpus[@]}" \
+  --disable-usage-stats "$@"
 raylet=$(pgrep -f -- "raylet --raylet_socket_name=$temp/" | head -n 1)
 ps -o pgid= -p "$raylet" | tr -d ' ' > "$dir/node.pgid"
 echo "node joined $RAY_HEAD_IP:${RAY_PORT:-6379} (process group $(cat "$dir/node.pgid"))"

@@ -245,21 +245,13 @@ def _script_head(cdir: Path, ports: list[int], worker_ports: int) -> tuple[dict,
 
 
 def _script(name: str, env: dict, *flags: str) -> None:
-    def run(script: str, *args: str) -> subprocess.CompletedProcess:
-        return subprocess.run(
-            ["bash", str(REPO / "cluster" / script), *args],
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=180,
-        )
-
-    r = run(name, *flags)
-    if name == "start-head.sh" and "timed out during startup" in r.stdout + r.stderr:
-        # Ray gives a new raylet a fixed 30 s to register with its GCS, which a loaded 2-core
-        # CI machine can miss once; clear what that attempt left and start the head again
-        run("stop-head.sh")
-        r = run(name, *flags)
+    r = subprocess.run(
+        ["bash", str(REPO / "cluster" / name), *flags],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=240,  # start-head.sh may start Ray twice (tests/system/test_cluster_scripts.py)
+    )
     assert r.returncode == 0, r.stdout + r.stderr
 
 
