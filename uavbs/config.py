@@ -95,6 +95,12 @@ class EnvConfig(_Frozen):
         "by the area's half width, after its mean and spread; early on the posterior is a ring round "
         "the start whose mean is the start itself, and the mode picks a side (needs observe_belief)",
     )
+    belief_heading: bool = Field(
+        False,
+        description="append the heading to the belief filter's most likely cell, its offset d from "
+        "the UAV as d / max(|d|, v_max·dt): a unit vector beyond one slot's reach, shrinking to 0 at "
+        "the mode, so that v_max times it is the filter policy's velocity (needs observe_belief)",
+    )
     belief_cell: float = Field(
         100.0,
         gt=0,
@@ -193,6 +199,8 @@ class EnvConfig(_Frozen):
     def _observation_consistent(self) -> EnvConfig:
         if self.belief_mode and not self.observe_belief:
             raise ValueError("belief_mode: the belief's mode needs observe_belief: true")
+        if self.belief_heading and not self.observe_belief:
+            raise ValueError("belief_heading: the heading to the mode needs observe_belief: true")
         if self.action_offset != "none":
             if not self.observe_belief:
                 raise ValueError(
@@ -234,6 +242,7 @@ OBSERVER_FIELDS = (
     "critic_center",
     "observe_belief",
     "belief_mode",
+    "belief_heading",
     "belief_profile",
     "belief_calibration_steps",
     "action_map",

@@ -116,6 +116,29 @@ def test_the_mode_picks_a_side_of_the_ring_the_mean_sits_in_the_middle_of():
         EnvConfig(belief_mode=True)
 
 
+def test_the_heading_to_the_mode_is_a_unit_vector_beyond_a_cell_and_linear_within():
+    from uavbs.sim.actions import toward
+    from uavbs.sim.belief import mode_heading
+
+    d = np.array([[300.0, -400.0], [0.0, 100.0], [30.0, 40.0], [0.0, 0.0], [-1e4, 0.0]])
+    want = [[0.6, -0.8], [0.0, 1.0], [0.3, 0.4], [0.0, 0.0], [-1.0, 0.0]]  # |d| 500, 100, 50, 0
+    np.testing.assert_allclose(mode_heading(d, 100.0), want)
+    np.testing.assert_allclose(mode_heading(d, 250.0)[:3], [[0.6, -0.8], [0.0, 0.4], [0.12, 0.16]])
+    kw = dict(history=2, observe_belief=True, belief_mode=True, belief_heading=True)
+    env = UAVBSVectorEnv(3, **kw, cluster_center=(1500.0, 1500.0), v_max=50.0, dt=2.0)
+    assert env.policy_observation_size == 2 * 10 + 3 + 3 + 2 + 2
+    obs, _ = env.reset(seed=5)
+    for _ in range(5):
+        obs, *_ = env.step(np.tile([0.3, 0.2, 0.0], (3, 1)))
+    offset = env.belief.mode_offset(env.state.uav)  # after the mode (x, y) comes its heading
+    np.testing.assert_allclose(obs[:, 26:28], offset / env.cfg.area_half_width, atol=1e-6)
+    np.testing.assert_allclose(obs[:, 28:30], mode_heading(offset, 100.0), atol=1e-6)
+    velocity = toward(offset, env.state.uav[:, 2], env.cfg)[:, :2]  # the filter policy's
+    np.testing.assert_allclose(obs[:, 28:30], velocity / 50.0, atol=1e-6)
+    with pytest.raises(ValueError, match="belief_heading"):
+        EnvConfig(belief_heading=True)
+
+
 @pytest.mark.parametrize("profile", ["model-based", "calibrated"])
 def test_the_filter_navigator_finds_the_cluster_from_rss_in_high_rise(profile):
     from uavbs.system.evaluation import evaluate_reference, summarise

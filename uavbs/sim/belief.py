@@ -163,6 +163,15 @@ def profile_for(cfg: EnvConfig, max_radius: float) -> RssProfile:
     return _PROFILES[key]
 
 
+def mode_heading(offset: np.ndarray, reach: float) -> np.ndarray:
+    """[B, 2]: the heading to the mode at offset d [B, 2] (m) from the UAV, with reach = v_max·Δt,
+        d / max(|d|, reach),
+    a unit vector beyond one slot's reach that shrinks linearly to 0 at the mode: v_max times it
+    is the filter policy's horizontal velocity (`actions.toward`), a map a policy net learns
+    without the gain 1/reach."""
+    return offset / np.maximum(np.hypot(offset[:, 0], offset[:, 1]), reach)[:, None]
+
+
 @dataclass
 class BeliefFilter:
     """The grid posterior of `num_envs` episodes over the cluster centre's offset from the start."""
@@ -221,10 +230,11 @@ class BeliefFilter:
             lp[beyond] = IMPOSSIBLE
         self.log_post[ids] = lp
 
-    def summary(self, uav: np.ndarray, mode: bool = False) -> np.ndarray:
+    def summary(self, uav: np.ndarray, mode: bool = False, heading: bool = False) -> np.ndarray:
         """[B, 3]: the posterior mean of the centre relative to the UAV (x, y) and the posterior's
-        spread √(var_x + var_y); with `mode`, [B, 5]: then the most likely cell relative to the
-        UAV (x, y); all divided by the area's half width."""
+        spread √(var_x + var_y), divided by the area's half width; with `mode`, then the most
+        likely cell relative to the UAV (x, y) on the same scale; with `heading`, then
+        `mode_heading` (x, y)."""
         m = np.exp(self.log_post) @ self._moments  # [B, 5]: mass, first and second moments
         mean, second = m[:, 1:3] / m[:, :1], m[:, 3:5] / m[:, :1]  # offsets from the start
         spread = np.sqrt(np.maximum(second - mean**2, 0).sum(1, keepdims=True))
@@ -232,7 +242,12 @@ class BeliefFilter:
         parts = [mean - here, spread]
         if mode:
             parts.append(self.mode_offset(uav))
-        return (np.concatenate(parts, 1) / self.cfg.area_half_width).astype(np.float32)
+        out = np.concatenate(parts, 1) / self.cfg.area_half_width
+        if heading:
+            out = np.concatenate(
+                [out, mode_heading(self.mode_offset(uav), self.cfg.v_max * self.cfg.dt)], 1
+            )
+        return out.astype(np.float32)
 
     def mode(self) -> np.ndarray:
         """[B, 2]: the most likely cell's offset from the start (the first of equals)."""

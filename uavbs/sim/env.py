@@ -117,12 +117,12 @@ class Slot(NamedTuple):
 
 def policy_observation_size(cfg: EnvConfig) -> int:
     """What the policy sees: the RSS history, the last action (n > 1), the belief filter's
-    summary (3, and its mode: 2), the odometry (5) and the position (each if observed)."""
+    summary (3, its mode: 2, the heading to the mode: 2), the odometry (5) and the position (each if observed)."""
     n, k = cfg.history, cfg.num_users
     return (
         n * k
         + 3 * ((n > 1) + cfg.observe_belief + cfg.observe_position)
-        + 2 * cfg.belief_mode
+        + 2 * (cfg.belief_mode + cfg.belief_heading)
         + 5 * cfg.observe_odometry
     )
 
@@ -499,7 +499,7 @@ class UAVBSVectorEnv(VectorEnv):
         if cfg.history > 1:
             parts.append(s.last_action)
         if self.belief is not None:
-            parts.append(self.belief.summary(s.uav, mode=cfg.belief_mode))
+            parts.append(self.belief.summary(s.uav, cfg.belief_mode, cfg.belief_heading))
         if cfg.observe_odometry:
             parts.append(self._odometry())
         if cfg.observe_position or cfg.critic_position:
