@@ -116,7 +116,7 @@ def test_the_mode_picks_a_side_of_the_ring_the_mean_sits_in_the_middle_of():
         EnvConfig(belief_mode=True)
 
 
-def test_the_heading_to_the_mode_is_a_unit_vector_beyond_a_cell_and_linear_within():
+def test_the_heading_to_the_mode_is_a_unit_vector_beyond_a_slots_reach_and_linear_within():
     from uavbs.sim.actions import toward
     from uavbs.sim.belief import mode_heading
 

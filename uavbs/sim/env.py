@@ -117,7 +117,8 @@ class Slot(NamedTuple):
 
 def policy_observation_size(cfg: EnvConfig) -> int:
     """What the policy sees: the RSS history, the last action (n > 1), the belief filter's
-    summary (3, its mode: 2, the heading to the mode: 2), the odometry (5) and the position (each if observed)."""
+    summary (3; its mode: 2; the heading to the mode: 2), the odometry (5) and the position
+    (each if observed)."""
     n, k = cfg.history, cfg.num_users
     return (
         n * k
