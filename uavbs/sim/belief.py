@@ -240,13 +240,12 @@ class BeliefFilter:
         spread = np.sqrt(np.maximum(second - mean**2, 0).sum(1, keepdims=True))
         here = uav[:, :2] - self.start
         parts = [mean - here, spread]
+        offset = self.mode_offset(uav) if mode or heading else None  # one argmax for both
         if mode:
-            parts.append(self.mode_offset(uav))
+            parts.append(offset)
         out = np.concatenate(parts, 1) / self.cfg.area_half_width
         if heading:
-            out = np.concatenate(
-                [out, mode_heading(self.mode_offset(uav), self.cfg.v_max * self.cfg.dt)], 1
-            )
+            out = np.concatenate([out, mode_heading(offset, self.cfg.v_max * self.cfg.dt)], 1)
         return out.astype(np.float32)
 
     def mode(self) -> np.ndarray:
