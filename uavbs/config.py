@@ -101,6 +101,13 @@ class EnvConfig(_Frozen):
         "the UAV as d / max(|d|, v_max·dt): a unit vector beyond one slot's reach, shrinking to 0 at "
         "the mode, so that v_max times it is the filter policy's velocity (needs observe_belief)",
     )
+    belief_heading_scale: Literal["velocity", "action"] = Field(
+        "velocity",
+        description="how belief_heading is scaled: velocity, the heading u itself; action, the raw "
+        "action whose squash commands u (atanh(min(|u|, tanh 3))·u/|u| under squash radial, "
+        "atanh(clip(u, ±tanh 3)) under tanh, u under none), so that a policy copying it with gain 1 "
+        "flies the filter policy to 99.5% of v_max and hovers on the mode (needs belief_heading)",
+    )
     belief_cell: float = Field(
         100.0,
         gt=0,
@@ -201,6 +208,11 @@ class EnvConfig(_Frozen):
             raise ValueError("belief_mode: the belief's mode needs observe_belief: true")
         if self.belief_heading and not self.observe_belief:
             raise ValueError("belief_heading: the heading to the mode needs observe_belief: true")
+        if self.belief_heading_scale != "velocity" and not self.belief_heading:
+            raise ValueError(
+                f"belief_heading_scale: {self.belief_heading_scale} scales the heading to the mode, "
+                "which needs belief_heading: true"
+            )
         if self.action_offset != "none":
             if not self.observe_belief:
                 raise ValueError(
@@ -243,6 +255,7 @@ OBSERVER_FIELDS = (
     "observe_belief",
     "belief_mode",
     "belief_heading",
+    "belief_heading_scale",
     "belief_profile",
     "belief_calibration_steps",
     "action_map",

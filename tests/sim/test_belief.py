@@ -3,6 +3,8 @@ the geofence, the env's belief observation and the filter navigator's behaviour.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -137,6 +139,45 @@ def test_the_heading_to_the_mode_is_a_unit_vector_beyond_a_slots_reach_and_linea
     np.testing.assert_allclose(obs[:, 28:30], velocity / 50.0, atol=1e-6)
     with pytest.raises(ValueError, match="belief_heading"):
         EnvConfig(belief_heading=True)
+
+
+@pytest.mark.parametrize("squash", ["radial", "tanh", "none"])
+def test_the_heading_as_an_action_is_what_the_squash_turns_into_the_heading(squash):
+    from uavbs.sim.actions import radial_squash, unsquash_heading
+    from uavbs.sim.belief import mode_heading
+
+    u = np.array([[0.6, -0.8], [0.0, 0.5], [0.0, 0.0], [0.03, 0.04], [-0.3, 0.2]])
+    raw = unsquash_heading(u, squash)
+    full = np.vstack([raw.T, np.zeros(len(u))])  # [3, B] with a zero altitude action
+    back = {"radial": lambda a: radial_squash(a, 2), "tanh": np.tanh, "none": lambda a: a}[squash]
+    cap = math.tanh(3.0)
+    want = (
+        u * np.minimum(1.0, cap / np.maximum(np.hypot(*u.T), 1e-12))[:, None]
+        if squash == "radial"
+        else u
+    )
+    if squash == "tanh":
+        want = np.clip(u, -cap, cap)
+    np.testing.assert_allclose(back(full)[:2].T, want, atol=1e-12)
+    if squash == "radial":  # closed form: atanh of the length along the heading, capped at 3
+        np.testing.assert_allclose(raw[0], [0.6 * 3.0, -0.8 * 3.0])
+        np.testing.assert_allclose(raw[1], [0.0, math.atanh(0.5)])
+    kw = dict(history=2, observe_belief=True, belief_mode=True, belief_heading=True)
+    env = UAVBSVectorEnv(
+        3,
+        **kw,
+        belief_heading_scale="action",
+        squash=squash,
+        action_map="altitude",
+        cluster_center=(1500.0, 1500.0),
+    )
+    obs, _ = env.reset(seed=5)
+    for _ in range(3):
+        obs, *_ = env.step(np.tile([0.3, 0.2, 0.0], (3, 1)))
+    heading = mode_heading(env.belief.mode_offset(env.state.uav), 100.0)
+    np.testing.assert_allclose(obs[:, 28:30], unsquash_heading(heading, squash), atol=1e-5)
+    with pytest.raises(ValueError, match="belief_heading_scale"):
+        EnvConfig(observe_belief=True, belief_heading_scale="action")
 
 
 @pytest.mark.parametrize("profile", ["model-based", "calibrated"])

@@ -93,6 +93,26 @@ def radial_unsquash(a: np.ndarray, k: int) -> np.ndarray:
     return out
 
 
+# |raw heading| ≤ 3: tanh(3) = 0.995 of v_max, inputs of order 1 for the policy net
+RAW_HEADING_LIMIT = 3.0
+
+
+def unsquash_heading(u: np.ndarray, squash: str, limit: float = RAW_HEADING_LIMIT) -> np.ndarray:
+    """[B, 2]: the raw horizontal action whose `squash` commands the heading u [B, 2] (|u| ≤ 1),
+        radial: atanh(min(|u|, tanh L))·u/|u|,   tanh: atanh(clip(u, ±tanh L)),   none: u,
+    with L = `limit`; so a policy that copies it flies v_max·u (to tanh L of v_max), stopping on
+    the mode included, where the heading itself needs the gain atanh(|u|)/|u| of a net."""
+    if squash == "none":
+        return u
+    cap = math.tanh(limit)
+    if squash == "tanh":
+        return np.arctanh(np.clip(u, -cap, cap))
+    norm = np.hypot(u[:, 0], u[:, 1])[:, None]
+    return u * np.where(
+        norm > 1e-12, np.arctanh(np.minimum(norm, cap)) / np.maximum(norm, 1e-12), 1.0
+    )
+
+
 MAPS: dict[str, Callable[[np.ndarray, EnvConfig, np.ndarray], Move]] = {
     "affine": affine,
     "cartesian": cartesian,

@@ -22,6 +22,7 @@ import numpy as np
 from scipy.special import digamma, polygamma
 
 from uavbs.config import EnvConfig, profile_world
+from uavbs.sim.actions import unsquash_heading
 from uavbs.sim.radio import (
     OBS_OFFSET_DB,
     OBS_SCALE_DB,
@@ -234,7 +235,8 @@ class BeliefFilter:
         """[B, 3]: the posterior mean of the centre relative to the UAV (x, y) and the posterior's
         spread √(var_x + var_y), divided by the area's half width; with `mode`, then the most
         likely cell relative to the UAV (x, y) on the same scale; with `heading`, then
-        `mode_heading` (x, y)."""
+        `mode_heading` (x, y), as the raw action that commands it under `belief_heading_scale:
+        action` (`actions.unsquash_heading`)."""
         m = np.exp(self.log_post) @ self._moments  # [B, 5]: mass, first and second moments
         mean, second = m[:, 1:3] / m[:, :1], m[:, 3:5] / m[:, :1]  # offsets from the start
         spread = np.sqrt(np.maximum(second - mean**2, 0).sum(1, keepdims=True))
@@ -245,7 +247,10 @@ class BeliefFilter:
             parts.append(offset)
         out = np.concatenate(parts, 1) / self.cfg.area_half_width
         if heading:
-            out = np.concatenate([out, mode_heading(offset, self.cfg.v_max * self.cfg.dt)], 1)
+            u = mode_heading(offset, self.cfg.v_max * self.cfg.dt)
+            if self.cfg.belief_heading_scale == "action":
+                u = unsquash_heading(u, self.cfg.squash)
+            out = np.concatenate([out, u], 1)
         return out.astype(np.float32)
 
     def mode(self) -> np.ndarray:
