@@ -1,5 +1,6 @@
 """The batched UAV-BS env: API, dynamics, telemetry, seeding and the statistics it produces."""
 
+import functools
 import math
 
 import gymnasium as gym
@@ -401,6 +402,18 @@ def test_distance_shaping_is_potential_based_and_leaves_the_env_reward_alone():
         TrialConfig.model_validate({"env": {"shaping_weight": 1.0}, "trpo": {"gamma": 0.95}})
 
 
+@functools.cache
+def _default_map_summaries() -> dict[str, dict]:
+    """Each reference policy's summary under the default (paper's) action map, computed once."""
+    from uavbs.sim.policies import REFERENCES
+    from uavbs.system.evaluation import evaluate_reference, summarise
+
+    return {
+        name: summarise(evaluate_reference(name, EnvConfig(), 4, 3).to_pandas())
+        for name in REFERENCES
+    }
+
+
 @pytest.mark.parametrize(
     ("action_map", "squash"),
     [(m, s) for m in ("affine", "cartesian", "altitude") for s in ("none", "tanh")]
@@ -410,10 +423,7 @@ def test_reference_policies_fly_the_same_in_every_action_parameterisation(action
     from uavbs.sim.policies import REFERENCES
     from uavbs.system.evaluation import evaluate_reference, summarise
 
-    base = {
-        name: summarise(evaluate_reference(name, EnvConfig(), 4, 3).to_pandas())
-        for name in REFERENCES
-    }
+    base = _default_map_summaries()
     cfg = EnvConfig(action_map=action_map, squash=squash)
     for name in REFERENCES:
         got = summarise(evaluate_reference(name, cfg, 4, 3).to_pandas())
