@@ -253,6 +253,44 @@ def test_the_profile_is_computed_once_for_fields_that_do_not_change_the_rss(monk
     assert len(calls) == 2  # the radio does change it
 
 
+def test_a_measured_profile_is_kept_on_disk_and_read_back_bit_for_bit(monkeypatch, tmp_path):
+    from uavbs.sim import calibration
+
+    monkeypatch.setenv("UAVBS_CACHE_DIR", str(tmp_path))
+    cfg = EnvConfig(belief_profile="calibrated", belief_calibration_steps=20_000)
+    path = calibration.profile_path(cfg, 6000.0)
+    assert path.parent == tmp_path / "profiles" and not path.exists()
+    measured = calibration.calibrated_profile(cfg, 6000.0)
+    assert path.is_file() and [p.name for p in path.parent.iterdir()] == [path.name]  # no temp
+    path.write_bytes(b"half a file")  # unreadable: measured again, and kept again
+    with pytest.warns(UserWarning, match="unreadable"):
+        again = calibration.calibrated_profile(cfg, 6000.0)
+    assert again.digest() == measured.digest()
+
+    def no_campaign(*args):
+        raise AssertionError("measured again although the profile is kept")
+
+    monkeypatch.setattr(calibration, "campaign", no_campaign)
+    kept = calibration.calibrated_profile(cfg, 6000.0)
+    for a, b in zip(kept, measured, strict=True):
+        assert a.dtype == b.dtype
+        np.testing.assert_array_equal(a, b)
+    # a field that does not change the RSS names the same file; another world, another count of
+    # steps or other code another one
+    assert calibration.profile_path(cfg.model_copy(update={"start": (0, 0, 100.0)}), 6000.0) == path
+    others = [
+        calibration.profile_path(cfg.model_copy(update={"radio": "suburban"}), 6000.0),
+        calibration.profile_path(
+            cfg.model_copy(update={"belief_calibration_steps": 30_000}), 6000.0
+        ),
+    ]
+    monkeypatch.setattr(calibration, "_code_digest", lambda: "edited")
+    others.append(calibration.profile_path(cfg, 6000.0))
+    assert len({path, *others}) == 4
+    monkeypatch.setenv("UAVBS_CACHE_DIR", "")
+    assert calibration.profile_path(cfg, 6000.0) is None
+
+
 def test_the_filter_learns_of_a_wall_only_when_it_stops_a_move():
     # a start exactly on the boundary ruled out 75% of the cells at t = 0, as if the UAV knew
     # its position; a start 10 m inside ruled out none

@@ -9,6 +9,15 @@ the cluster centre. So the filter knows only what an operator could measure in t
 
 from __future__ import annotations
 
+import contextlib
+import functools
+import hashlib
+import json
+import os
+import warnings
+import zipfile
+from pathlib import Path
+
 import numpy as np
 
 from uavbs.config import EnvConfig, profile_world
@@ -18,6 +27,7 @@ CALIBRATION_SEED = 7_777_777  # the campaign's own draws, apart from every train
 CALIBRATION_ENVS = 500
 NEIGHBOURS = 400  # samples behind each (r, h) estimate: the nearest in r at that height
 HOVER = 10  # slots at each measurement point
+CACHE_ENV = "UAVBS_CACHE_DIR"  # where measured profiles are kept (set empty: nowhere)
 
 
 def campaign_center(cfg: EnvConfig) -> tuple[float, float]:
@@ -101,5 +111,64 @@ def fit_profile(
 
 
 def calibrated_profile(cfg: EnvConfig, max_radius: float) -> RssProfile:
-    """The profile of `cfg.belief_calibration_steps` slots of the campaign."""
-    return fit_profile(*campaign(cfg, cfg.belief_calibration_steps), cfg, max_radius)
+    """The profile of `cfg.belief_calibration_steps` slots of the campaign, measured once per
+    machine: kept at `profile_path` and read back, bit for bit, while the world, the steps and
+    the code are the same (an unreadable file is measured again)."""
+    path = profile_path(cfg, max_radius)
+    if path is not None and path.is_file():
+        try:
+            with np.load(path) as kept:
+                return RssProfile(*(kept[k] for k in RssProfile._fields))
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
+            warnings.warn(f"{path}: unreadable ({err}); measuring the profile again", stacklevel=2)
+    profile = fit_profile(*campaign(cfg, cfg.belief_calibration_steps), cfg, max_radius)
+    if path is not None:
+        _keep(path, profile)
+    return profile
+
+
+def cache_dir() -> Path | None:
+    """Where measured profiles are kept: $UAVBS_CACHE_DIR, else $XDG_CACHE_HOME/uavbs, else
+    ~/.cache/uavbs; None (keep none) if UAVBS_CACHE_DIR is set empty."""
+    root = os.environ.get(CACHE_ENV)
+    if root is None:
+        root = os.path.join(os.environ.get("XDG_CACHE_HOME") or "~/.cache", "uavbs")
+    return Path(root).expanduser() if root else None
+
+
+def profile_path(cfg: EnvConfig, max_radius: float) -> Path | None:
+    """The file of the profile `calibrated_profile` measures for `cfg`: named by a hash of the
+    world (`profile_world`), the steps, the radius, numpy's version and the code it ran."""
+    root = cache_dir()
+    if root is None:
+        return None
+    key = [profile_world(cfg).model_dump_json(), cfg.belief_calibration_steps, max_radius]
+    key += [np.__version__, _code_digest()]
+    name = hashlib.sha256(json.dumps(key).encode()).hexdigest()[:32]
+    return root / "profiles" / f"{name}.npz"
+
+
+@functools.cache
+def _code_digest() -> str:
+    """A hash of the sources a campaign's numbers come from (this package's sim modules and the
+    config), so that an edit to any of them measures afresh."""
+    h = hashlib.sha256()
+    here = Path(__file__).parent
+    for src in sorted([*here.glob("*.py"), here.parent / "config.py"]):
+        h.update(src.name.encode() + b"\0" + src.read_bytes())
+    return h.hexdigest()
+
+
+def _keep(path: Path, profile: RssProfile) -> None:
+    """Write `profile` to `path` through a temporary name (a reader never sees half a file); a
+    folder that cannot be written costs only the cache."""
+    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(tmp, "wb") as f:
+            np.savez(f, **profile._asdict())
+        os.replace(tmp, path)
+    except OSError as err:
+        warnings.warn(f"{path}: not kept ({err}); the next process measures it again", stacklevel=3)
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
