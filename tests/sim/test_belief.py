@@ -151,13 +151,11 @@ def test_the_heading_as_an_action_is_what_the_squash_turns_into_the_heading(squa
     full = np.vstack([raw.T, np.zeros(len(u))])  # [3, B] with a zero altitude action
     back = {"radial": lambda a: radial_squash(a, 2), "tanh": np.tanh, "none": lambda a: a}[squash]
     cap = math.tanh(3.0)
-    want = (
-        u * np.minimum(1.0, cap / np.maximum(np.hypot(*u.T), 1e-12))[:, None]
-        if squash == "radial"
-        else u
-    )
-    if squash == "tanh":
-        want = np.clip(u, -cap, cap)
+    want = {
+        "radial": u * np.minimum(1.0, cap / np.maximum(np.hypot(*u.T), 1e-12))[:, None],
+        "tanh": np.clip(u, -cap, cap),
+        "none": u,
+    }[squash]
     np.testing.assert_allclose(back(full)[:2].T, want, atol=1e-12)
     if squash == "radial":  # closed form: atanh of the length along the heading, capped at 3
         np.testing.assert_allclose(raw[0], [0.6 * 3.0, -0.8 * 3.0])

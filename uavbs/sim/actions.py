@@ -108,9 +108,7 @@ def unsquash_heading(u: np.ndarray, squash: str, limit: float = RAW_HEADING_LIMI
     if squash == "tanh":
         return np.arctanh(np.clip(u, -cap, cap))
     norm = np.hypot(u[:, 0], u[:, 1])[:, None]
-    return u * np.where(
-        norm > 1e-12, np.arctanh(np.minimum(norm, cap)) / np.maximum(norm, 1e-12), 1.0
-    )
+    return radial_unsquash(u * np.minimum(1.0, cap / np.maximum(norm, 1e-12)), 2)
 
 
 MAPS: dict[str, Callable[[np.ndarray, EnvConfig, np.ndarray], Move]] = {
