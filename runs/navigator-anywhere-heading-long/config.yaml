@@ -33,6 +33,7 @@ env:
   observe_belief: true
   belief_mode: true
   belief_heading: true
+  belief_heading_scale: velocity
   belief_cell: 100.0
   belief_profile: calibrated
   belief_calibration_steps: 2000000
