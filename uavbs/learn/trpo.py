@@ -12,6 +12,7 @@ from typing import Any
 import torch
 
 from uavbs.config import TRPOConfig
+from uavbs.learn.adam import FusedAdam
 from uavbs.learn.batch import Batch
 from uavbs.learn.fisher import (
     FVP,
@@ -87,7 +88,7 @@ class TRPOLearner:
             torch.manual_seed(seed)  # global generator is left as it was
             self.policy = make_policy(obs_dim, act_dim, cfg, policy_dim)
             self.value = ValueNet(obs_dim, cfg)
-        self.value_opt = torch.optim.Adam(self.value.parameters(), lr=cfg.value_lr, fused=True)
+        self.value_opt = FusedAdam(list(self.value.parameters()), lr=cfg.value_lr)
         self.generator = torch.Generator().manual_seed(
             seed + 1
         )  # the policy step's (FVP subsample)

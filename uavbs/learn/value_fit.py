@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import torch
 
+from uavbs.learn.adam import FusedAdam
 from uavbs.learn.nets import ValueNet, trunk_activation
 
 
@@ -57,7 +58,7 @@ def mlp_regression_grads(
 
 def fit_value(
     value: ValueNet,
-    optimizer: torch.optim.Optimizer,
+    optimizer: FusedAdam,
     obs: torch.Tensor,
     targets: torch.Tensor,
     epochs: int,
