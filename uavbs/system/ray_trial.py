@@ -94,13 +94,20 @@ class RolloutWorker:
 
 
 class LearnerActor:
-    """Holds both nets and the optimiser; turns record batches into a TRPO update."""
+    """Holds both nets and the optimiser; turns record batches into a TRPO update. Built in two
+    steps, so that its process starts (and imports torch) while the workers start: the nets'
+    sizes come from a worker's env (`build`)."""
 
-    def __init__(self, cfg_json: str, obs_dim: int, act_dim: int, policy_dim: int):
+    def __init__(self, cfg_json: str):
         torch.set_num_threads(1)
-        cfg = TrialConfig.model_validate_json(cfg_json)
+        self.cfg = TrialConfig.model_validate_json(cfg_json)
+
+    def build(self, obs_dim: int, act_dim: int, policy_dim: int) -> str:
+        """The nets for these input and output sizes; returns the node it runs on."""
+        cfg = self.cfg
         self.learner = TRPOLearner(obs_dim, act_dim, cfg.trpo, cfg.seed, policy_dim)
         self._weights_ref: list[ray.ObjectRef] = [ray.put(self.learner.policy_state())]
+        return self.node_id()
 
     def node_id(self) -> str:
         return ray.get_runtime_context().get_node_id()
@@ -167,18 +174,21 @@ class RayTrial:
             max_task_retries=0,
         )(worker_cls)
         self.slots = [_Slot(remote_worker.remote(cfg_json, w)) for w in range(n)]
-        for slot, boot, node in zip(
-            self.slots,
-            ray.get([s.actor.boot.remote() for s in self.slots]),
-            ray.get([s.actor.node_id.remote() for s in self.slots]),
-            strict=True,
-        ):
-            slot.boot_id, slot.node_id = boot, node
-        dims = ray.get(self.slots[0].actor.dims.remote())  # observation, action, policy input
-        self.learner = ray.remote(num_cpus=cfg.rollout.learner_actor_cpus)(LearnerActor).remote(
-            cfg_json, *dims
-        )
-        self.learner_node = ray.get(self.learner.node_id.remote())
+        remote_learner = ray.remote(num_cpus=cfg.rollout.learner_actor_cpus)(LearnerActor)
+        self.learner = remote_learner.remote(cfg_json)  # starts beside the workers
+        try:
+            for slot, boot, node in zip(
+                self.slots,
+                ray.get([s.actor.boot.remote() for s in self.slots]),
+                ray.get([s.actor.node_id.remote() for s in self.slots]),
+                strict=True,
+            ):
+                slot.boot_id, slot.node_id = boot, node
+            dims = ray.get(self.slots[0].actor.dims.remote())  # observation, action, policy input
+            self.learner_node = ray.get(self.learner.build.remote(*dims))
+        except BaseException:
+            self.shutdown()  # a worker that cannot start leaves no learner behind
+            raise
         self.steps = split_batch(cfg.trpo.batch_size, n, cfg.rollout.num_envs_per_worker)
         self.iteration = 0
         self.env_steps = 0
