@@ -4,6 +4,7 @@ nodes, a worker's node is lost, and a node started by the launcher configs' own 
 mid-grid; a head from cluster/start-head.sh lost and replaced."""
 
 import contextlib
+import json
 import os
 import secrets
 import shutil
@@ -12,6 +13,8 @@ import subprocess
 import sys
 import tempfile
 import time
+import urllib.error
+import urllib.request
 from pathlib import Path
 
 import pandas as pd
@@ -22,6 +25,7 @@ pytestmark = pytest.mark.ray
 
 BIN = Path(sys.executable).parent
 TINY = tiny_experiment("tinyjob", 3, eval_every=0)
+ENDED = ("SUCCEEDED", "FAILED", "STOPPED")  # the Jobs API's final states
 
 
 def _base_env():
@@ -86,15 +90,7 @@ def head():
     )
     address = f"http://127.0.0.1:{dash}"
     client_env = {**env, "RAY_JOBS_ADDRESS": address}
-    deadline = time.time() + 120
-    while time.time() < deadline:  # the jobs API answers once the dashboard is up
-        r = subprocess.run(
-            [str(BIN / "uavbs"), "status"], env=client_env, capture_output=True, text=True
-        )
-        if r.returncode == 0:
-            break
-        time.sleep(1)
-    else:
+    if not _jobs_api_up(client_env):  # the jobs API answers once the dashboard is up
         raise RuntimeError("ray head did not come up:\n" + (tmp / "head.log").read_text()[-3000:])
     yield {"address": address, "env": client_env, "tmp": tmp}
     os.killpg(proc.pid, signal.SIGTERM)
@@ -116,15 +112,44 @@ def _uavbs(args, env, timeout=120):
     )
 
 
+def _jobs_api(env: dict, path: str) -> dict | None:
+    """GET `path` from the Jobs API of `env`'s head with `env`'s token, in this process (a
+    `uavbs status` per poll would start a Python with Ray every time, on the CPUs the job runs
+    on); None if the head does not answer. A refused token fails the test at once."""
+    token = Path(env["RAY_AUTH_TOKEN_PATH"]).read_text().strip()
+    request = urllib.request.Request(
+        env["RAY_JOBS_ADDRESS"] + path, headers={"authorization": f"Bearer {token}"}
+    )
+    try:
+        with urllib.request.urlopen(request, timeout=10) as answer:
+            return json.load(answer)
+    except urllib.error.HTTPError as err:
+        assert err.code not in (401, 403), f"the Jobs API refused the token: HTTP {err.code}"
+        return None
+    except (OSError, ValueError):  # not up yet, or gone
+        return None
+
+
+def _jobs_api_up(env: dict, timeout: float = 120) -> bool:
+    """Whether `env`'s head answers its Jobs API within `timeout` s (the dashboard comes up a
+    little after `ray start` returns)."""
+    deadline = time.time() + timeout
+    while _jobs_api(env, "/api/version") is None:
+        if time.time() > deadline:
+            return False
+        time.sleep(0.5)
+    return True
+
+
 def _wait_for(job: str, env: dict, timeout: float = 400) -> tuple[str, str]:
     """(`uavbs status JOB`, `uavbs logs JOB`) once the job has ended, or at the timeout."""
-    deadline, status = time.time() + timeout, ""
-    while time.time() < deadline:
-        status = _uavbs(["status", job], env).stdout
-        if any(s in status for s in ("SUCCEEDED", "FAILED", "STOPPED")):
-            break
-        time.sleep(2)
-    return status, _uavbs(["logs", job], env).stdout
+    deadline = time.time() + timeout
+    while (
+        time.time() < deadline
+        and (_jobs_api(env, f"/api/jobs/{job}") or {}).get("status") not in ENDED
+    ):
+        time.sleep(1)
+    return _uavbs(["status", job], env).stdout, _uavbs(["logs", job], env).stdout
 
 
 def test_submit_status_logs_and_fetch(head, tmp_path):
@@ -502,9 +527,7 @@ def test_a_node_joined_by_the_launchers_command_is_lost_mid_grid_and_the_grid_fi
             "--num-cpus=1",
         )
         _run_line(node_line, node_env, *node_flags)
-        deadline = time.time() + 60
-        while _uavbs(["status"], client).returncode != 0 and time.time() < deadline:
-            time.sleep(1)  # the dashboard comes up a little after `ray start` returns
+        assert _jobs_api_up(client, timeout=60), "the head's Jobs API did not answer in 60 s"
         sub = _uavbs(["submit", str(cfg), "--storage", str(storage)], client)
         assert sub.returncode == 0, sub.stderr
         job = sub.stdout.strip().splitlines()[-1]
