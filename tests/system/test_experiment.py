@@ -139,8 +139,8 @@ def test_scratch_dirs_of_dead_trial_processes_are_removed(monkeypatch, tmp_path)
 
 
 def test_interrupted_experiment_resumes_without_lost_or_duplicated_rows(tmp_path):
-    cfg = tmp_path / "long.yaml"
-    cfg.write_text(tiny_experiment("long", 12, grid=GRID))
+    cfg = tmp_path / "long.yaml"  # 3 trials of 1 CPU on 2: one is pending when the plug is pulled
+    cfg.write_text(tiny_experiment("long", 12, grid="  seed: [0, 1, 2]\n"))
     storage = tmp_path / "res"
     proc = start_uavbs("train", cfg, "--storage", storage, start_new_session=True)
     metrics, tune_dir = storage / "long" / "metrics", storage / "long" / "tune"
@@ -174,7 +174,7 @@ def test_interrupted_experiment_resumes_without_lost_or_duplicated_rows(tmp_path
     m = pd.read_parquet(metrics)
     counts = m.groupby(["trial_id", "iteration"]).size()
     assert (counts == 1).all(), counts[counts != 1]
-    assert sorted(m.groupby("trial_id").iteration.apply(list).tolist()) == [list(range(1, 13))] * 4
+    assert sorted(m.groupby("trial_id").iteration.apply(list).tolist()) == [list(range(1, 13))] * 3
     trials = pd.read_parquet(storage / "long" / "trials.parquet")
     assert (trials.train_time_s > 0).all() and (trials.status == "TERMINATED").all()
 
