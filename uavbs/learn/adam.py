@@ -1,10 +1,10 @@
 """Adam for the value fit: torch's fused CPU kernel, called directly.
 
 `torch.optim.Adam(fused=True)` runs the same kernel, but building it imports torch._dynamo
-(~1 s of every learner's start) and each of its steps pays ~75 µs of Python around a kernel of
-~25 µs at the value net's sizes. This class calls `torch._fused_adam_` as that optimiser does, so its
-numbers equal it bit for bit, and its `state_dict` has that optimiser's layout (a checkpoint of
-either loads into the other).
+(~1 s of every learner's start), and each of its steps wraps the kernel in ~75 µs of Python.
+This class calls `torch._fused_adam_` as that optimiser does, so its numbers equal it bit for
+bit, and its `state_dict` has that optimiser's layout (a checkpoint of either loads into the
+other).
 """
 
 from __future__ import annotations
@@ -35,9 +35,8 @@ class FusedAdam:
         self.exp_avg_sq = [
             torch.zeros_like(p, memory_format=torch.preserve_format) for p in self.params
         ]
-        self.steps = [
-            torch.tensor(0.0) for _ in self.params
-        ]  # float32 scalars, as torch keeps them
+        # float32 scalars, as torch keeps them
+        self.steps = [torch.tensor(0.0) for _ in self.params]
 
     def step(self) -> None:
         with torch.no_grad():
