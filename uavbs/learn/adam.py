@@ -29,14 +29,9 @@ class FusedAdam:
     ):
         self.params = list(params)
         self.lr, self.betas, self.eps = float(lr), (float(betas[0]), float(betas[1])), float(eps)
-        self.exp_avg = [
-            torch.zeros_like(p, memory_format=torch.preserve_format) for p in self.params
-        ]
-        self.exp_avg_sq = [
-            torch.zeros_like(p, memory_format=torch.preserve_format) for p in self.params
-        ]
-        # float32 scalars, as torch keeps them
-        self.steps = [torch.tensor(0.0) for _ in self.params]
+        self.exp_avg = [torch.zeros_like(p) for p in self.params]
+        self.exp_avg_sq = [torch.zeros_like(p) for p in self.params]
+        self.steps = [torch.tensor(0.0) for _ in self.params]  # float32, as torch keeps them
 
     def step(self) -> None:
         with torch.no_grad():
@@ -100,13 +95,9 @@ class FusedAdam:
         state = sd.get("state", {})
         for i, p in enumerate(self.params):
             s = state.get(i)
-            if s is None:  # never stepped
-                self.steps[i], self.exp_avg[i], self.exp_avg_sq[i] = (
-                    torch.tensor(0.0),
-                    torch.zeros_like(p),
-                    torch.zeros_like(p),
-                )
-                continue
+            if s is None:  # never stepped: the fresh state, as in __init__
+                zero = torch.zeros_like(p)
+                s = {"step": torch.tensor(0.0), "exp_avg": zero, "exp_avg_sq": zero}
             if s["exp_avg"].shape != p.shape or s["exp_avg_sq"].shape != p.shape:
                 raise ValueError(
                     f"optimiser state: parameter {i} has moments of shape "
