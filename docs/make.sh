@@ -11,6 +11,9 @@ uavbs evaluate runs/reward runs/navigator-calibrated --trial seed=0_ --episodes 
 # the navigators trained with the cluster anywhere, over 10 placements training never saw
 uavbs evaluate runs/navigator-anywhere-mode --placements 10 --episodes 10 --seed 20000 \
   --out docs/navigator/anywhere
+# the heading navigators at 20 M steps, on the same placements
+uavbs evaluate runs/navigator-anywhere-heading-long --placements 10 --episodes 10 --seed 20000 \
+  --out docs/navigator/anywhere-heading
 python - <<'PY'
 from pathlib import Path
 
