@@ -105,7 +105,7 @@ class EnvConfig(_Frozen):
         "velocity",
         description="how belief_heading is scaled: velocity, the heading u itself; action, the raw "
         "action whose squash commands u (atanh(min(|u|, tanh 3))·u/|u| under squash radial, "
-        "atanh(clip(u, ±tanh 3)) under tanh, u under none), so that a policy copying it with gain 1 "
+        "atanh(clip(u, ±tanh 3)) under tanh, u under none or clip), so that a policy copying it with gain 1 "
         "flies the filter policy to 99.5% of v_max and hovers on the mode (needs belief_heading)",
     )
     belief_cell: float = Field(
@@ -155,12 +155,14 @@ class EnvConfig(_Frozen):
         le=1,
         description="γ of the shaping term; must be trpo.gamma to keep the optimal policy",
     )
-    squash: Literal["none", "tanh", "radial"] = Field(
+    squash: Literal["none", "tanh", "radial", "clip"] = Field(
         "none",
         description="tanh: the env executes tanh(u) of the raw action u, per component (never outside "
         "the affine map's box); radial: the velocity part (altitude: (u_x, u_y); cartesian: all of u) "
-        "scaled by tanh(|u|)/|u| into the unit disk or ball, the rest by tanh, so that no raw action "
-        "is ever penalised; the policy's ratio and KL stay those of u, so TRPO is unchanged",
+        "scaled by tanh(|u|)/|u| into the unit disk or ball, the rest by tanh; clip: the velocity "
+        "part projected into the disk or ball (speed linear in |u| up to v_max at |u| = 1), the rest "
+        "clipped into [-1, 1]; so that no raw action is ever penalised; the policy's ratio and KL stay "
+        "those of u, so TRPO is unchanged",
     )
 
     action_offset: Literal["none", "belief-mode"] = Field(
@@ -178,9 +180,9 @@ class EnvConfig(_Frozen):
             raise ValueError(f"h_min ({self.h_min}) must be below h_max ({self.h_max})")
         if self.v_min >= self.v_max:
             raise ValueError(f"v_min ({self.v_min}) must be below v_max ({self.v_max})")
-        if self.squash == "radial" and self.action_map == "affine":
+        if self.squash in ("radial", "clip") and self.action_map == "affine":
             raise ValueError(
-                "squash radial is for the altitude and cartesian maps (their disk or ball); "
+                f"squash {self.squash} is for the altitude and cartesian maps (their disk or ball); "
                 "the affine map's box takes squash tanh"
             )
         L = self.area_half_width
@@ -221,8 +223,8 @@ class EnvConfig(_Frozen):
             if self.action_map == "affine" or self.squash == "none":
                 raise ValueError(
                     f"action_offset: {self.action_offset} adds a bounded residual in the altitude or "
-                    "cartesian map's disk or ball (action_map altitude or cartesian, squash tanh or "
-                    f"radial), not action_map {self.action_map} with squash {self.squash}"
+                    "cartesian map's disk or ball (action_map altitude or cartesian, squash tanh, "
+                    f"radial or clip), not action_map {self.action_map} with squash {self.squash}"
                 )
         if self.critic_position and self.observe_position:
             raise ValueError(

@@ -141,20 +141,26 @@ def test_the_heading_to_the_mode_is_a_unit_vector_beyond_a_slots_reach_and_linea
         EnvConfig(belief_heading=True)
 
 
-@pytest.mark.parametrize("squash", ["radial", "tanh", "none"])
+@pytest.mark.parametrize("squash", ["radial", "tanh", "none", "clip"])
 def test_the_heading_as_an_action_is_what_the_squash_turns_into_the_heading(squash):
-    from uavbs.sim.actions import radial_squash, unsquash_heading
+    from uavbs.sim.actions import clip_squash, radial_squash, unsquash_heading
     from uavbs.sim.belief import mode_heading
 
     u = np.array([[0.6, -0.8], [0.0, 0.5], [0.0, 0.0], [0.03, 0.04], [-0.3, 0.2]])
     raw = unsquash_heading(u, squash)
     full = np.vstack([raw.T, np.zeros(len(u))])  # [3, B] with a zero altitude action
-    back = {"radial": lambda a: radial_squash(a, 2), "tanh": np.tanh, "none": lambda a: a}[squash]
+    back = {
+        "radial": lambda a: radial_squash(a, 2),
+        "tanh": np.tanh,
+        "none": lambda a: a,
+        "clip": lambda a: clip_squash(a, 2),
+    }[squash]
     cap = math.tanh(3.0)
     want = {
         "radial": u * np.minimum(1.0, cap / np.maximum(np.hypot(*u.T), 1e-12))[:, None],
         "tanh": np.clip(u, -cap, cap),
         "none": u,
+        "clip": u * np.minimum(1.0, (1 - 1e-9) / np.maximum(np.hypot(*u.T), 1e-12))[:, None],
     }[squash]
     np.testing.assert_allclose(back(full)[:2].T, want, atol=1e-12)
     if squash == "radial":  # closed form: atanh of the length along the heading, capped at 3

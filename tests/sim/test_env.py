@@ -382,6 +382,37 @@ def test_radial_squash_flies_any_raw_action_unpenalised_and_full_speed_is_reacha
         TrialConfig.model_validate({"env": {"squash": "radial"}})
 
 
+@pytest.mark.parametrize("k", [2, 3])
+def test_clip_squash_projects_the_velocity_into_its_disk_or_ball_and_clips_the_rest(k):
+    from uavbs.sim.actions import clip_squash
+
+    u = np.random.default_rng(k).normal(scale=2.0, size=(3, 2000))
+    a = clip_squash(u, k)
+    norm_u, norm_a = np.linalg.norm(u[:k], axis=0), np.linalg.norm(a[:k], axis=0)
+    assert norm_a.max() < 1  # never outside, so never penalised
+    inside = norm_u < 1 - 1e-9
+    np.testing.assert_array_equal(a[:k, inside], u[:k, inside])  # the identity inside ...
+    np.testing.assert_allclose(norm_a[~inside], 1 - 1e-9)  # ... the rim beyond it ...
+    np.testing.assert_allclose(a[:k] * norm_u, u[:k] * norm_a, atol=1e-12)  # ... same direction
+    np.testing.assert_array_equal(a[k:], np.clip(u[k:], -1, 1))
+    np.testing.assert_array_equal(clip_squash(np.zeros((3, 1)), k), 0.0)
+
+
+def test_clip_squash_flies_full_speed_from_the_unit_length_on_and_linear_below_it():
+    from uavbs.config import TrialConfig
+
+    env = UAVBSVectorEnv(4, action_map="altitude", squash="clip", start=(0.0, 0.0, 95.0))
+    env.reset(seed=0)
+    raw = np.array([[30.0, 30.0, 30.0], [0.6, 0.8, 0.0], [-0.3, 0.4, 0.0], [0.0, 0.0, -5.0]])
+    _, _, _, _, info = env.step(raw)
+    assert info["speed_violation"].max() == 0 and info["angle_violation"].max() == 0
+    # v_max along (1, 1) and along (0.6, 0.8); (−0.3, 0.4): 0.5·v_max; 0 hovers and descends
+    np.testing.assert_allclose(np.hypot(info["x"][:3], info["y"][:3]), [100.0, 100.0, 50.0])
+    assert info["x"][3] == info["y"][3] == 0.0 and info["h"][3] < 95.0
+    with pytest.raises(Exception, match="squash clip is for the altitude and cartesian maps"):
+        TrialConfig.model_validate({"env": {"squash": "clip"}})
+
+
 def test_distance_shaping_is_potential_based_and_leaves_the_env_reward_alone():
     kw = {"start": (0.0, 0.0, 100.0)}
     shaped, plain = UAVBSVectorEnv(2, shaping_weight=2.0, **kw), UAVBSVectorEnv(2, **kw)
@@ -417,7 +448,7 @@ def _default_map_summaries() -> dict[str, dict]:
 @pytest.mark.parametrize(
     ("action_map", "squash"),
     [(m, s) for m in ("affine", "cartesian", "altitude") for s in ("none", "tanh")]
-    + [("cartesian", "radial"), ("altitude", "radial")],
+    + [(m, s) for m in ("cartesian", "altitude") for s in ("radial", "clip")],
 )
 def test_reference_policies_fly_the_same_in_every_action_parameterisation(action_map, squash):
     from uavbs.sim.policies import REFERENCES
@@ -493,7 +524,9 @@ def test_a_residual_is_added_then_projected_into_the_maps_disk_or_ball(k):
     )  # −offset commands 0
 
 
-@pytest.mark.parametrize(("action_map", "squash"), [("altitude", "radial"), ("cartesian", "tanh")])
+@pytest.mark.parametrize(
+    ("action_map", "squash"), [("altitude", "radial"), ("cartesian", "tanh"), ("altitude", "clip")]
+)
 def test_a_zero_residual_on_the_belief_mode_flies_the_filter_policy(action_map, squash):
     from uavbs.sim.policies import BeliefPolicy
     from uavbs.system.evaluation import evaluate_reference, summarise

@@ -64,8 +64,11 @@ def altitude(commanded: np.ndarray, cfg: EnvConfig, h: np.ndarray) -> Move:
     return executed, speed, np.maximum(norm - 1.0, 0.0), overshoot, displacement
 
 
-# Rows of the [3, B] action that `squash: radial` treats as one vector: the map's disk or ball
+# Rows of the [3, B] action that `squash: radial` or `clip` treats as one vector: the map's disk
+# or ball
 RADIAL_ROWS = {"altitude": 2, "cartesian": 3}
+# |v| of `clip_squash` at most: the maps' penalty |v| − 1 never rounds above 0
+INSIDE = 1 - 1e-9
 
 
 def radial_squash(u: np.ndarray, k: int) -> np.ndarray:
@@ -78,6 +81,19 @@ def radial_squash(u: np.ndarray, k: int) -> np.ndarray:
     norm = np.sqrt(np.einsum("ij,ij->j", u[:k], u[:k]))
     scale = np.minimum(np.tanh(norm), 1 - 1e-9) / np.where(norm > 1e-12, norm, 1.0)
     out[:k] = u[:k] * np.where(norm > 1e-12, scale, 1.0)
+    return out
+
+
+def clip_squash(u: np.ndarray, k: int) -> np.ndarray:
+    """`squash: clip` of raw actions u [3, B]: its first k rows as one vector v projected into the
+    unit disk or ball,
+        v ↦ v·min(1, (1 − 10⁻⁹)/|v|)   (the identity inside it),
+    and each other row clipped into [−1, 1]. So speed is linear in |v| up to v_max, reached at
+    |v| = 1 and kept beyond, unpenalised: noise about a mean outside the disk changes only the
+    heading."""
+    out = np.clip(u, -1.0, 1.0)
+    norm = np.sqrt(np.einsum("ij,ij->j", u[:k], u[:k]))
+    out[:k] = u[:k] * np.minimum(1.0, INSIDE / np.maximum(norm, 1e-300))
     return out
 
 
@@ -99,10 +115,10 @@ RAW_HEADING_LIMIT = 3.0
 
 def unsquash_heading(u: np.ndarray, squash: str, limit: float = RAW_HEADING_LIMIT) -> np.ndarray:
     """[B, 2]: the raw horizontal action whose `squash` commands the heading u [B, 2] (|u| ≤ 1),
-        radial: atanh(min(|u|, tanh L))·u/|u|,   tanh: atanh(clip(u, ±tanh L)),   none: u,
+        radial: atanh(min(|u|, tanh L))·u/|u|,   tanh: atanh(clip(u, ±tanh L)),   none, clip: u,
     with L = `limit`; so a policy that copies it flies v_max·u (to tanh L of v_max), stopping on
     the mode included, where the heading itself needs the gain atanh(|u|)/|u| of a net."""
-    if squash == "none":
+    if squash in ("none", "clip"):
         return u
     cap = math.tanh(limit)
     if squash == "tanh":
@@ -122,7 +138,8 @@ def velocity_to_action(
     velocity: np.ndarray, cfg: EnvConfig, h: np.ndarray | None = None
 ) -> np.ndarray:
     """The action that executes `velocity` [B, 3] (m/s): `velocity_to_commanded`, then atanh of
-    it under `squash: tanh` (`radial_unsquash` under `radial`)."""
+    it under `squash: tanh` (`radial_unsquash` under `radial`; `clip` leaves it, being the
+    identity inside the disk or ball)."""
     action = velocity_to_commanded(velocity, cfg, h)
     if cfg.squash == "tanh":
         action = np.arctanh(np.clip(action, -1 + 1e-7, 1 - 1e-7))

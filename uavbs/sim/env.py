@@ -27,6 +27,7 @@ from uavbs.sim.actions import (
     MAPS,
     RADIAL_ROWS,
     add_residual,
+    clip_squash,
     radial_squash,
     toward,
     velocity_to_commanded,
@@ -374,6 +375,8 @@ class UAVBSVectorEnv(VectorEnv):
             commanded = np.tanh(commanded)
         elif cfg.squash == "radial":
             commanded = radial_squash(commanded, RADIAL_ROWS[cfg.action_map])
+        elif cfg.squash == "clip":
+            commanded = clip_squash(commanded, RADIAL_ROWS[cfg.action_map])
         if cfg.action_offset == "belief-mode":
             commanded = add_residual(self._filter_action(), commanded, RADIAL_ROWS[cfg.action_map])
         executed, speed, speed_violation, angle_violation, target = self._map_action(
