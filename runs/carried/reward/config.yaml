@@ -34,6 +34,8 @@ env:
   observe_odometry: false
   observe_belief: false
   belief_mode: false
+  belief_heading: false
+  belief_heading_scale: velocity
   belief_cell: 100.0
   belief_profile: model
   belief_calibration_steps: 2000000
