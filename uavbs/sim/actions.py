@@ -67,7 +67,7 @@ def altitude(commanded: np.ndarray, cfg: EnvConfig, h: np.ndarray) -> Move:
 # Rows of the [3, B] action that `squash: radial` or `clip` treats as one vector: the map's disk
 # or ball
 RADIAL_ROWS = {"altitude": 2, "cartesian": 3}
-# |v| of `clip_squash` at most: the maps' penalty |v| − 1 never rounds above 0
+# |v| of `radial_squash` and `clip_squash` at most: the maps' penalty |v| − 1 never rounds above 0
 INSIDE = 1 - 1e-9
 
 
@@ -79,7 +79,7 @@ def radial_squash(u: np.ndarray, k: int) -> np.ndarray:
     |v| ≈ 19, and the cap keeps the map's |v| − 1 (its penalty) from rounding above 0."""
     out = np.tanh(u)
     norm = np.sqrt(np.einsum("ij,ij->j", u[:k], u[:k]))
-    scale = np.minimum(np.tanh(norm), 1 - 1e-9) / np.where(norm > 1e-12, norm, 1.0)
+    scale = np.minimum(np.tanh(norm), INSIDE) / np.where(norm > 1e-12, norm, 1.0)
     out[:k] = u[:k] * np.where(norm > 1e-12, scale, 1.0)
     return out
 
