@@ -1,4 +1,3 @@
-name: heading-clip-long
 seed: 0
 env:
   area_half_width: 2000.0
@@ -96,10 +95,14 @@ evaluation:
   seed: 10000
 checkpoint:
   checkpoint_every: 25
+name: navigator-anywhere-clip
 grid:
   seed:
   - 0
+  - 1
+  - 2
   env.radio:
   - high-rise
+  - suburban
 max_concurrent_trials: 0
 trial_retries: 2
