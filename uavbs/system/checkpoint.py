@@ -14,6 +14,7 @@ from __future__ import annotations
 import os
 import re
 import tempfile
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -65,11 +66,21 @@ def _read(p: Path) -> Any:
     if not p.is_file():
         raise CheckpointError(f"{p}: no such checkpoint file")
     try:
-        return torch.load(p, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch's notes on a foreign pickle come before our error
+            warnings.simplefilter("ignore", UserWarning)
+            return torch.load(p, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises several kinds for a truncated or foreign file
-        raise CheckpointError(
-            f"{p}: not a readable uavbs checkpoint ({type(err).__name__}: {err})"
-        ) from None
+        raise CheckpointError(f"{p}: not a readable uavbs checkpoint ({_reason(err)})") from None
+
+
+def _reason(err: Exception) -> str:
+    """One line of why `torch.load` failed: the weights-only unpickler's own verdict (e.g.
+    "Unsupported global: …"), without torch's advice to allow-list what the file holds."""
+    text = str(err)
+    _, marker, detail = text.partition("WeightsUnpickler error:")
+    lines = [ln.strip() for ln in (detail if marker else text).splitlines() if ln.strip()]
+    first = lines[0].split(" Please ")[0] if lines else "no message"
+    return f"{type(err).__name__}: {first}"
 
 
 def _check(p: Path, state: Any, expect_workers: int | None = None) -> dict[str, Any]:
