@@ -123,3 +123,24 @@ def test_debug_shows_the_traceback_of_a_refusal(tmp_path, capsys):
     assert "no such folder" in capsys.readouterr().err
     with pytest.raises(FileNotFoundError, match="no such folder"):
         main(["--debug", "report", str(tmp_path / "none")])
+
+
+@pytest.mark.parametrize(
+    "argv, flag",
+    [
+        (["evaluate", "x", "--episodes", "0"], "--episodes"),
+        (["evaluate", "x", "--placements=-1"], "--placements"),
+        (["report", "x", "--smooth", "0"], "--smooth"),
+        (["report", "x", "--reference-episodes", "two"], "--reference-episodes"),
+        (["bench", "env", "--repeats", "0"], "--repeats"),
+        (["oracle", "--samples", "-5"], "--samples"),
+    ],
+)
+def test_a_count_below_its_least_is_refused_by_the_parser_naming_the_flag(argv, flag, capsys):
+    from uavbs.tools.cli import main
+
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert f"argument {flag}: expected a whole number" in err and "Traceback" not in err

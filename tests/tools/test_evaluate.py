@@ -71,6 +71,8 @@ def test_evaluate_refuses_bad_input_with_the_field(tmp_path):
         evaluate(str(exp), str(tmp_path / "o"), iteration=3)
     with pytest.raises(FileNotFoundError, match="no tune/"):
         evaluate(str(tmp_path / "nowhere"), str(tmp_path / "o"))
+    with pytest.raises(ConfigError, match="--episodes"):
+        evaluate(str(exp), str(tmp_path / "o"), episodes=0)
     for bad, field in [
         ("env.nope=1", "env.nope"),
         ("trpo.gamma=0.5", "trpo.gamma"),

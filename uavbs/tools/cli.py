@@ -251,6 +251,13 @@ def _count(text: str) -> int:
     return int(text)
 
 
+def _positive(text: str) -> int:
+    """A whole number ≥ 1 (argparse's type)."""
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number ≥ 1, got {text!r}")
+    return int(text)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="uavbs", description=__doc__)
     parser.add_argument(
@@ -339,13 +346,15 @@ def build_parser() -> argparse.ArgumentParser:
         "results", nargs="+", help="experiment folder(s) (with metrics/) or storage folder(s)"
     )
     r.add_argument("--out", default="report", help="output folder (default: report)")
-    r.add_argument("--smooth", type=int, default=5, help="rolling mean over this many iterations")
     r.add_argument(
-        "--oracle-draws", type=int, default=3, help="user placements for the oracle reference"
+        "--smooth", type=_positive, default=5, help="rolling mean over this many iterations"
+    )
+    r.add_argument(
+        "--oracle-draws", type=_positive, default=3, help="user placements for the oracle reference"
     )
     r.add_argument(
         "--reference-episodes",
-        type=int,
+        type=_positive,
         default=20,
         help="episodes of each reference policy (hover, fly-to, RSS rule) per group",
     )
@@ -367,7 +376,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument(
         "--iteration", type=int, help="the checkpoint of this iteration (default: the latest)"
     )
-    e.add_argument("--episodes", type=int, default=20, help="mean-action episodes per policy")
+    e.add_argument("--episodes", type=_positive, default=20, help="mean-action episodes per policy")
     e.add_argument("--seed", type=int, default=10_000, help="seed of the first episode's env")
     e.add_argument(
         "--start", metavar="X,Y,H", help="start every episode here (m) instead of at random"
@@ -395,17 +404,17 @@ def build_parser() -> argparse.ArgumentParser:
         "what", choices=["env", "trpo", "trial", "grid", "learning"], help="what to benchmark"
     )
     b.add_argument(
-        "--repeats", type=int, default=5, help="env: episodes timed per batch size (median)"
+        "--repeats", type=_positive, default=5, help="env: episodes timed per batch size (median)"
     )
     b.add_argument(
         "--iterations",
-        type=int,
+        type=_positive,
         help="trpo (default 5) / trial (default 3): timed iterations after a warm-up",
     )
     b.add_argument(
-        "--threads", type=int, default=1, help="trpo: torch threads for both implementations"
+        "--threads", type=_positive, default=1, help="trpo: torch threads for both implementations"
     )
-    b.add_argument("--seeds", type=int, default=3, help="learning: seeds per curve")
+    b.add_argument("--seeds", type=_positive, default=3, help="learning: seeds per curve")
     b.add_argument("--out", default="docs", help="learning: where the CSV and PNG go")
     b.add_argument(
         "--only",
@@ -414,8 +423,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     b.set_defaults(func=_cmd_bench)
     o = sub.add_parser("oracle", help="oracle vs heuristic hover for the four radios")
-    o.add_argument("--draws", type=int, default=5, help="user placements per radio")
-    o.add_argument("--samples", type=int, default=256, help="Monte-Carlo draws per point")
+    o.add_argument("--draws", type=_positive, default=5, help="user placements per radio")
+    o.add_argument("--samples", type=_positive, default=256, help="Monte-Carlo draws per point")
     o.set_defaults(func=_cmd_oracle)
     return parser
 

@@ -176,6 +176,8 @@ def evaluate(
     (`draw_placements`), `episodes` episodes at each from its own seed, a summary row per policy
     and placement, and one per policy over all (`placement` "all": the mean, and the worst
     quadrant of the square's mean Δr)."""
+    if episodes < 1:
+        raise ConfigError(f"--episodes: at least 1 episode per policy (got {episodes})")
     paths = [path] if isinstance(path, str) else list(path)
     where, env_overrides = parse_start(start), parse_env_overrides(overrides)
     files = [
