@@ -144,3 +144,18 @@ def test_a_count_below_its_least_is_refused_by_the_parser_naming_the_flag(argv, 
     assert stop.value.code == 2
     err = capsys.readouterr().err
     assert f"argument {flag}: expected a whole number" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize(
+    "command", [["report", "x"], ["evaluate", "x"], ["export", "x", "--storage", "s"]]
+)
+def test_an_output_folder_that_is_a_file_is_refused_before_any_work(command, tmp_path, capsys):
+    from uavbs.tools.cli import main
+
+    taken = tmp_path / "taken"
+    taken.write_text("kept")
+    flag = "--to" if command[0] == "export" else "--out"
+    with pytest.raises(SystemExit):
+        main([*command, flag, str(taken)])
+    assert f"argument {flag}: '{taken}' is a file, not a folder" in capsys.readouterr().err
+    assert taken.read_text() == "kept"

@@ -73,6 +73,10 @@ def test_evaluate_refuses_bad_input_with_the_field(tmp_path):
         evaluate(str(tmp_path / "nowhere"), str(tmp_path / "o"))
     with pytest.raises(ConfigError, match="--episodes"):
         evaluate(str(exp), str(tmp_path / "o"), episodes=0)
+    (tmp_path / "file").write_text("kept")
+    with pytest.raises(ConfigError, match="a file, not a folder"):
+        evaluate(str(exp), str(tmp_path / "file"))
+    assert (tmp_path / "file").read_text() == "kept"
     for bad, field in [
         ("env.nope=1", "env.nope"),
         ("trpo.gamma=0.5", "trpo.gamma"),

@@ -251,6 +251,14 @@ def _count(text: str) -> int:
     return int(text)
 
 
+def _folder(text: str) -> str:
+    """A local output folder, new or existing, but not a file (argparse's type): refused before
+    any work rather than after it."""
+    if os.path.exists(text) and not os.path.isdir(text):
+        raise argparse.ArgumentTypeError(f"{text!r} is a file, not a folder")
+    return text
+
+
 def _positive(text: str) -> int:
     """A whole number ≥ 1 (argparse's type)."""
     if not text.isdigit() or int(text) < 1:
@@ -307,7 +315,10 @@ def build_parser() -> argparse.ArgumentParser:
     f = sub.add_parser("fetch", help="copy an experiment's parquet from storage to a local folder")
     f.add_argument("experiment")
     f.add_argument(
-        "--to", required=True, help="local folder; the experiment lands in <to>/<experiment>"
+        "--to",
+        required=True,
+        type=_folder,
+        help="local folder; the experiment lands in <to>/<experiment>",
     )
     f.add_argument("--storage", default=DEFAULT_STORAGE)
     f.set_defaults(func=_cmd_fetch)
@@ -318,7 +329,9 @@ def build_parser() -> argparse.ArgumentParser:
         "evaluation and policy), pooled with earlier exports of it",
     )
     x.add_argument("experiment")
-    x.add_argument("--to", required=True, help="folder; the trials land in <to>/<experiment>")
+    x.add_argument(
+        "--to", required=True, type=_folder, help="folder; the trials land in <to>/<experiment>"
+    )
     x.add_argument("--storage", default=DEFAULT_STORAGE)
     x.add_argument(
         "--as",
@@ -335,7 +348,9 @@ def build_parser() -> argparse.ArgumentParser:
         "folder to commit, which `train --resume` continues on another machine once copied out",
     )
     c.add_argument("experiment")
-    c.add_argument("--to", required=True, help="folder; the state lands in <to>/<experiment>")
+    c.add_argument(
+        "--to", required=True, type=_folder, help="folder; the state lands in <to>/<experiment>"
+    )
     c.add_argument("--storage", default=DEFAULT_STORAGE)
     c.set_defaults(func=_cmd_carry)
 
@@ -345,7 +360,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "results", nargs="+", help="experiment folder(s) (with metrics/) or storage folder(s)"
     )
-    r.add_argument("--out", default="report", help="output folder (default: report)")
+    r.add_argument("--out", default="report", type=_folder, help="output folder (default: report)")
     r.add_argument(
         "--smooth", type=_positive, default=5, help="rolling mean over this many iterations"
     )
@@ -367,7 +382,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("evaluate", help="a trained policy's episodes beside the reference policies")
     e.add_argument("results", nargs="+", help="experiment folders (with tune/) or checkpoint files")
-    e.add_argument("--out", default="evaluation", help="output folder (default: evaluation)")
+    e.add_argument(
+        "--out", default="evaluation", type=_folder, help="output folder (default: evaluation)"
+    )
     e.add_argument(
         "--trial",
         action="append",
@@ -415,7 +432,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--threads", type=_positive, default=1, help="trpo: torch threads for both implementations"
     )
     b.add_argument("--seeds", type=_positive, default=3, help="learning: seeds per curve")
-    b.add_argument("--out", default="docs", help="learning: where the CSV and PNG go")
+    b.add_argument("--out", default="docs", type=_folder, help="learning: where the CSV and PNG go")
     b.add_argument(
         "--only",
         help="learning: run just this uavbs variant (or sb3-contrib), merged into learning.csv; "

@@ -178,6 +178,8 @@ def evaluate(
     quadrant of the square's mean Δr)."""
     if episodes < 1:
         raise ConfigError(f"--episodes: at least 1 episode per policy (got {episodes})")
+    if Path(out).exists() and not Path(out).is_dir():
+        raise ConfigError(f"--out {out}: a file, not a folder")
     paths = [path] if isinstance(path, str) else list(path)
     where, env_overrides = parse_start(start), parse_env_overrides(overrides)
     files = [
