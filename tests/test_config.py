@@ -159,3 +159,15 @@ def test_an_output_folder_that_is_a_file_is_refused_before_any_work(command, tmp
         main([*command, flag, str(taken)])
     assert f"argument {flag}: '{taken}' is a file, not a folder" in capsys.readouterr().err
     assert taken.read_text() == "kept"
+
+
+def test_a_stored_table_that_is_not_parquet_is_one_error_naming_it(tmp_path, capsys):
+    from uavbs.tools.cli import main
+
+    exp = tmp_path / "exp"
+    (exp / "metrics").mkdir(parents=True)
+    bad = exp / "metrics" / "t000_seed=0-000001-000002.parquet"
+    bad.write_bytes(b"overwritten by something else entirely")
+    assert main(["report", str(exp), "--out", str(tmp_path / "rep")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: report: ") and str(bad) in err and "Traceback" not in err

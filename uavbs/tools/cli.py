@@ -461,10 +461,19 @@ def main(argv: list[str] | None = None) -> int:
     except (JobsClientError, ResultsError) as err:
         return _refused(args, err, f"error: {args.command}: {err}", 2)
     except (ConnectionError, RuntimeError, ValueError) as err:
+        if _unreadable_parquet(err):
+            return _refused(args, err, f"error: {args.command}: {err}", 2)
         if args.command not in ("submit", "status", "logs", "stop"):
             raise
         # the Jobs API answers refusals (e.g. a missing or wrong auth token) with these
         return _refused(args, err, f"error: {args.command}: {type(err).__name__}: {err}", 1)
+
+
+def _unreadable_parquet(err: BaseException) -> bool:
+    """A stored table that is not parquet (truncated, overwritten): Arrow's error names the file.
+    Only a process that imported pyarrow can have met one."""
+    arrow = sys.modules.get("pyarrow")
+    return arrow is not None and isinstance(err, arrow.ArrowInvalid) and "Parquet" in str(err)
 
 
 def _refused(args: argparse.Namespace, err: BaseException, line: str, code: int) -> int:
