@@ -3,8 +3,8 @@
 # identity), so a policy flies v_max along the filter's heading with a bounded mean rather than
 # one pushed far into a tanh; see docs/navigator.md ("The clip squash"). Cluster anywhere, both
 # radios, 3 seeds, 2000 iterations (20 M steps) per trial: ~65 min for a trial, ~70 min for a pair
-# side by side (median time_iteration 1.95 s and 2.1 s), on a 2-core AMD EPYC without AMX. Run a
-# seed and radio at a time, e.g.
+# side by side (median time_iteration 1.95 s and 2.1 s) on one 2-core AMD EPYC without AMX, ~40 min
+# for a pair (1.17 s) on another (family 26, model 2). Run a seed and radio at a time, e.g.
 # uavbs train configs/navigator-anywhere-clip.yaml --set 'grid.seed=[1]' \
 #   --set 'grid.env.radio=[high-rise]' --storage ~/uavbs-runs
 # and evaluate over placements training never used:
