@@ -14,6 +14,9 @@ uavbs evaluate runs/navigator-anywhere-mode --placements 10 --episodes 10 --seed
 # the heading navigators at 20 M steps, on the same placements
 uavbs evaluate runs/navigator-anywhere-heading-long --placements 10 --episodes 10 --seed 20000 \
   --out docs/navigator/anywhere-heading
+# the clip navigators at 20 M steps, on the same placements
+uavbs evaluate runs/navigator-anywhere-clip --placements 10 --episodes 10 --seed 20000 \
+  --out docs/navigator/anywhere-clip
 python - <<'PY'
 from pathlib import Path
 
