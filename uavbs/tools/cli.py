@@ -7,6 +7,7 @@ import argparse
 import os
 import re
 import sys
+from collections.abc import Callable
 
 from uavbs.config import ConfigError
 from uavbs.system.checkpoint import CheckpointError
@@ -244,11 +245,18 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
-def _count(text: str) -> int:
-    """A whole number ≥ 0 (argparse's type)."""
-    if not text.isdigit():
-        raise argparse.ArgumentTypeError(f"expected a whole number ≥ 0, got {text!r}")
-    return int(text)
+def _whole(least: int) -> Callable[[str], int]:
+    """argparse's type for a whole number ≥ `least`."""
+
+    def parse(text: str) -> int:
+        if not text.isdigit() or int(text) < least:
+            raise argparse.ArgumentTypeError(f"expected a whole number ≥ {least}, got {text!r}")
+        return int(text)
+
+    return parse
+
+
+_count, _positive = _whole(0), _whole(1)
 
 
 def _folder(text: str) -> str:
@@ -257,13 +265,6 @@ def _folder(text: str) -> str:
     if os.path.exists(text) and not os.path.isdir(text):
         raise argparse.ArgumentTypeError(f"{text!r} is a file, not a folder")
     return text
-
-
-def _positive(text: str) -> int:
-    """A whole number ≥ 1 (argparse's type)."""
-    if not text.isdigit() or int(text) < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number ≥ 1, got {text!r}")
-    return int(text)
 
 
 def build_parser() -> argparse.ArgumentParser:
