@@ -17,6 +17,9 @@ uavbs evaluate runs/navigator-anywhere-heading-long --placements 10 --episodes 1
 # the clip navigators at 20 M steps, on the same placements
 uavbs evaluate runs/navigator-anywhere-clip --placements 10 --episodes 10 --seed 20000 \
   --out docs/navigator/anywhere-clip
+# the clip navigators on batches of N = 30 000, the same 20 M steps, on the same placements
+uavbs evaluate runs/navigator-anywhere-clip-batch30k --placements 10 --episodes 10 --seed 20000 \
+  --out docs/navigator/anywhere-clip-batch30k
 python - <<'PY'
 from pathlib import Path
 
