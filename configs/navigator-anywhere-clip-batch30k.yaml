@@ -1,9 +1,9 @@
 # Beyond the paper: configs/navigator-anywhere-clip.yaml with three times the batch (60 envs of
 # whole 500-slot episodes, N = 30 000) and a third of the iterations: the same 20 M steps per
 # trial (666 iterations, 19.98 M), in fewer, less noisy trust-region steps; see docs/navigator.md
-# ("A larger batch"). Cluster anywhere, both radios, 3 seeds. A pair side by side took median
-# time_iteration 8.4–8.9 s (95–98 min per trial) beside another run of three trials, on a
-# 2-core AMD EPYC without AMX (family 26, model 2). Run a seed and radio at a time, e.g.
+# ("A larger batch"). Cluster anywhere, both radios, 3 seeds. A pair side by side, alone on a
+# 2-core AMD EPYC without AMX (family 26, model 2), took median time_iteration 3.2–3.4 s
+# (36–41 min per trial). Run a seed and radio at a time, e.g.
 # uavbs train configs/navigator-anywhere-clip-batch30k.yaml --set 'grid.seed=[0]' \
 #   --set 'grid.env.radio=[high-rise]' --storage ~/uavbs-runs
 # and evaluate over placements training never used:
