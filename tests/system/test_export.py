@@ -198,3 +198,38 @@ def test_export_as_another_experiment_takes_the_trials_that_are_its_grid_points(
     with pytest.raises(ResultsError, match=r"other.yaml: no grid point has the trial config"):
         export_experiment(str(tmp_path / "a"), "reward", runs, as_config=str(other))
     assert sorted(p.relative_to(tmp_path) for p in (tmp_path / "runs").rglob("*")) == before
+
+
+def test_an_export_folder_can_be_exported_again_as_another_experiment(tmp_path):
+    # "reward" exported to runs/ (its storage gone) is the source of radio's high-rise trials
+    _make(tmp_path / "store", seeds=(0, 1), name="reward")
+    runs = tmp_path / "runs"
+    export_experiment(str(tmp_path / "store"), "reward", str(runs))
+    radio = tmp_path / "radio.yaml"
+    radio.write_text(
+        yaml.safe_dump(
+            {
+                "name": "radio",
+                "trpo": {"iterations": ITERATIONS, "hidden_sizes": [16]},
+                "grid": {"seed": [0, 1], "env.radio": ["high-rise", "suburban"]},
+            },
+            sort_keys=False,
+        )
+    )
+    done = export_experiment(str(runs), "reward", str(runs), as_config=str(radio)).trials
+    assert done == ["t000_seed=0_radio=high-rise", "t002_seed=1_radio=high-rise"]
+    for new, old in zip(done, ("t000_seed=0", "t001_seed=1"), strict=True):
+        ours, theirs = (
+            load_policy(runs / e / "policies" / f"{t}.pt")
+            for e, t in (("radio", new), ("reward", old))
+        )
+        assert ours["iteration"] == theirs["iteration"] == ITERATIONS
+        for key, value in theirs["policy"].items():
+            assert torch.equal(ours["policy"][key], value)
+    metrics, _ = load([str(runs / "radio")])
+    assert metrics.groupby("trial_id").size().tolist() == [ITERATIONS] * 2
+    # an export folder whose policy is gone: refused, naming the file it looked for
+    (runs / "reward" / "policies" / "t001_seed=1.pt").unlink()
+    with pytest.raises(ResultsError, match=r"policies/t001_seed=1.pt"):
+        export_experiment(str(runs), "reward", str(tmp_path / "other"), as_config=str(radio))
+    assert not (tmp_path / "other").exists()

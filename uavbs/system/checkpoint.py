@@ -15,6 +15,7 @@ import os
 import re
 import tempfile
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -102,16 +103,19 @@ def load_checkpoint(path: str | os.PathLike, expect_workers: int | None = None) 
     return _check(p, _read(p), expect_workers)
 
 
-def load_stored_checkpoint(fs: pafs.FileSystem, path: str) -> dict[str, Any]:
-    """`load_checkpoint` of a file in storage, a local folder or a bucket (fetched to a temporary
-    file first); its errors name `path`."""
+def load_stored_checkpoint(
+    fs: pafs.FileSystem, path: str, load: Callable[[Path], dict[str, Any]] | None = None
+) -> dict[str, Any]:
+    """`load_checkpoint` (or `load`, e.g. `load_policy`) of a file in storage, a local folder or a
+    bucket (fetched to a temporary file first); its errors name `path`."""
+    load = load or load_checkpoint
     if isinstance(fs, pafs.LocalFileSystem):
-        return load_checkpoint(path)
+        return load(Path(path))
     with tempfile.TemporaryDirectory(prefix="uavbs-checkpoint-") as tmp:
         local = Path(tmp) / Path(path).name
         local.write_bytes(read_bytes(fs, path))
         try:
-            return load_checkpoint(local)
+            return load(local)
         except CheckpointError as err:
             raise CheckpointError(f"{path}: {str(err).removeprefix(f'{local}: ')}") from None
 
@@ -120,14 +124,13 @@ POLICY_KEYS = ("iteration", "env_steps", "config", "policy")
 
 
 def save_policy(path: str | os.PathLike, state: dict[str, Any]) -> None:
-    """A trained policy alone (what `uavbs export` keeps): a full checkpoint's iteration, env
-    steps, trial config and policy weights, written atomically (~0.5 MB for the paper's nets)."""
+    """A trained policy alone (what `uavbs export` keeps): a full checkpoint's (or an exported
+    policy's) iteration, env steps, trial config and policy weights, written atomically (~0.5 MB
+    for the paper's nets)."""
     import torch
 
-    policy = {k: state[k] for k in POLICY_KEYS[:-1]} | {"policy": state["learner"]["policy"]}
-    policy["belief_profile"] = state.get("belief_profile", "")
     with atomic_path(path) as tmp:
-        torch.save(policy, tmp)
+        torch.save(_policy_of(state), tmp)
 
 
 def load_policy(path: str | os.PathLike) -> dict[str, Any]:
@@ -136,6 +139,14 @@ def load_policy(path: str | os.PathLike) -> dict[str, Any]:
     state = _read(p)
     if isinstance(state, dict) and set(POLICY_KEYS) <= set(state):
         return state
-    state = _check(p, state)
+    return _policy_of(_check(p, state))
+
+
+def _policy_of(state: dict[str, Any]) -> dict[str, Any]:
+    """The policy-only form of a full checkpoint, or of an exported policy (itself)."""
+    if set(POLICY_KEYS) <= set(state):
+        return {k: state[k] for k in POLICY_KEYS} | {
+            "belief_profile": state.get("belief_profile", "")
+        }
     policy = {k: state[k] for k in POLICY_KEYS[:-1]} | {"policy": state["learner"]["policy"]}
     return policy | {"belief_profile": state.get("belief_profile", "")}

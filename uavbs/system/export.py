@@ -19,6 +19,8 @@ temporary name and renamed.
 validated trial config equals one of CONFIG's grid points (the same computation, e.g.
 `reward.yaml`'s r1 trials and `radio.yaml`'s high-rise ones) goes in under that experiment's name
 and that point's trial id and grid values, its record naming where it came from (`exported_from`).
+The source may be an export folder itself (`--storage runs`): its policies stand in for the
+final checkpoints.
 """
 
 from __future__ import annotations
@@ -41,7 +43,12 @@ from uavbs.config import (
     expand_grid,
     load_experiment,
 )
-from uavbs.system.checkpoint import CHECKPOINT_FILE, load_stored_checkpoint, save_policy
+from uavbs.system.checkpoint import (
+    CHECKPOINT_FILE,
+    load_policy,
+    load_stored_checkpoint,
+    save_policy,
+)
 from uavbs.system.results import (
     CONFIG,
     METRICS,
@@ -244,7 +251,8 @@ def _read_trial(fs: pafs.FileSystem, src: str, tid: str) -> tuple[pa.Table, pa.T
 
 
 def _final_checkpoint(fs: pafs.FileSystem, src: str, tid: str, last: int) -> dict[str, Any]:
-    """The trial's checkpoint of iteration `last`, from Tune's folder in storage."""
+    """The trial's checkpoint of iteration `last`, from Tune's folder in storage, or its policy
+    when `src` is itself an export folder (re-exported, e.g. `--as` another experiment)."""
     trial_dir = f"{src}/{TUNE_DIR}/{tid}"
     for info in fs.get_file_info(
         pafs.FileSelector(trial_dir, allow_not_found=True, recursive=True)
@@ -252,11 +260,18 @@ def _final_checkpoint(fs: pafs.FileSystem, src: str, tid: str, last: int) -> dic
         m = CHECKPOINT_FILE.match(info.base_name)
         parent = info.path.rsplit("/", 2)[-2]
         if m and int(m[1]) == last and TUNE_CHECKPOINT.fullmatch(parent):
-            state = load_stored_checkpoint(fs, info.path)
-            if json.loads(state["config"])["trpo"]["iterations"] != last:
-                raise ResultsError(f"{info.path}: not the trial's final checkpoint")
-            return state
-    raise ResultsError(f"{trial_dir}: no checkpoint of the final iteration {last}")
+            return _final(load_stored_checkpoint(fs, info.path), info.path, last)
+    exported = f"{src}/{POLICIES}/{tid}.pt"
+    if fs.get_file_info(exported).type == pafs.FileType.File:
+        return _final(load_stored_checkpoint(fs, exported, load_policy), exported, last)
+    raise ResultsError(f"{trial_dir}: no checkpoint of the final iteration {last} (nor {exported})")
+
+
+def _final(state: dict[str, Any], path: str, last: int) -> dict[str, Any]:
+    """`state`, checked to be of its trial's final iteration `last`."""
+    if state["iteration"] != last or json.loads(state["config"])["trpo"]["iterations"] != last:
+        raise ResultsError(f"{path}: not the trial's final checkpoint")
+    return state
 
 
 def _remove(dst: Path, tid: str) -> None:
