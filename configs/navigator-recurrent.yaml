@@ -5,8 +5,10 @@
 # and the privileged critic sees the UAV's position and the centre in training only. The learner
 # replays each env's 500 slots in chunks of 50 from the states the sampler stored (truncated
 # BPTT), and its FVP runs on a fifth of the chunks. Both radios, 3 seeds, 3000 iterations (30 M
-# steps per trial). Evaluate it as the other navigators over placements training never drew:
-# uavbs evaluate <storage>/navigator-recurrent --placements 20 --seed 20000.
+# steps per trial); one seed's pair takes ~31 min per trial on a 2-core AMD EPYC (family 26,
+# AVX-512 BF16, 0.58 s per iteration). Evaluate it as the other navigators, over placements
+# training never drew: uavbs evaluate <storage>/navigator-recurrent --placements 10 --episodes 10
+# --seed 20000. What it learns: docs/navigator.md ("A memory of its own").
 name: navigator-recurrent
 env:
   reward: r1

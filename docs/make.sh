@@ -20,6 +20,9 @@ uavbs evaluate runs/navigator-anywhere-clip --placements 10 --episodes 10 --seed
 # the clip navigators on batches of N = 30 000, the same 20 M steps, on the same placements
 uavbs evaluate runs/navigator-anywhere-clip-batch30k --placements 10 --episodes 10 --seed 20000 \
   --out docs/navigator/anywhere-clip-batch30k
+# the recurrent navigators (with and without distance shaping), on the same placements
+uavbs evaluate runs/navigator-recurrent runs/navigator-recurrent-shaped --placements 10 \
+  --episodes 10 --seed 20000 --out docs/navigator/recurrent
 python - <<'PY'
 from pathlib import Path
 

@@ -221,7 +221,10 @@ def learning_curves(
     `uavbs evaluate` summary (its rows that are not `trained …`) as labelled grey lines."""
     radios = list(dict.fromkeys(m.radio))
     # an experiment's colour is the same in every panel
-    colour = {name: f"C{i}" for i, name in enumerate(dict.fromkeys(m.experiment))}
+    # tab20 beyond 10 experiments: the default cycle repeats its colours after C9
+    names = list(dict.fromkeys(m.experiment))
+    cmap = plt.get_cmap("tab20") if len(names) > 10 else None
+    colour = {n: cmap(i % 20) if cmap else f"C{i}" for i, n in enumerate(names)}
     fig, axes = plt.subplots(1, len(radios), figsize=(6.2 * len(radios), 4.2), squeeze=False)
     for ax, radio in zip(axes[0], radios, strict=True):
         for name, g in m[m.radio == radio].groupby("experiment", sort=False):
