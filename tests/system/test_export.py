@@ -163,11 +163,10 @@ def test_export_refuses_another_config_and_a_missing_checkpoint_before_writing(t
         load_policy(bad)
 
 
-def test_export_as_another_experiment_takes_the_trials_that_are_its_grid_points(tmp_path):
-    # "reward" ran seeds 0-1 in high-rise; "radio" (seeds 0-1 × two radios) has the same trial
-    # config at its high-rise points: those trials are its trials too, under its ids
-    _make(tmp_path / "a", seeds=(0, 1), name="reward")
-    radio = tmp_path / "radio.yaml"
+def _radio_config(folder):
+    """A "radio" experiment file (seeds 0-1 × two radios) whose high-rise points are `_make`'s
+    trials: the same trial config under other ids."""
+    radio = folder / "radio.yaml"
     radio.write_text(
         yaml.safe_dump(
             {
@@ -178,6 +177,14 @@ def test_export_as_another_experiment_takes_the_trials_that_are_its_grid_points(
             sort_keys=False,
         )
     )
+    return radio
+
+
+def test_export_as_another_experiment_takes_the_trials_that_are_its_grid_points(tmp_path):
+    # "reward" ran seeds 0-1 in high-rise; "radio" (seeds 0-1 × two radios) has the same trial
+    # config at its high-rise points: those trials are its trials too, under its ids
+    _make(tmp_path / "a", seeds=(0, 1), name="reward")
+    radio = _radio_config(tmp_path)
     runs = str(tmp_path / "runs")
     exported = export_experiment(str(tmp_path / "a"), "reward", runs, as_config=str(radio))
     assert exported.folder == tmp_path / "runs" / "radio"
@@ -205,17 +212,7 @@ def test_an_export_folder_can_be_exported_again_as_another_experiment(tmp_path):
     _make(tmp_path / "store", seeds=(0, 1), name="reward")
     runs = tmp_path / "runs"
     export_experiment(str(tmp_path / "store"), "reward", str(runs))
-    radio = tmp_path / "radio.yaml"
-    radio.write_text(
-        yaml.safe_dump(
-            {
-                "name": "radio",
-                "trpo": {"iterations": ITERATIONS, "hidden_sizes": [16]},
-                "grid": {"seed": [0, 1], "env.radio": ["high-rise", "suburban"]},
-            },
-            sort_keys=False,
-        )
-    )
+    radio = _radio_config(tmp_path)
     done = export_experiment(str(runs), "reward", str(runs), as_config=str(radio)).trials
     assert done == ["t000_seed=0_radio=high-rise", "t002_seed=1_radio=high-rise"]
     for new, old in zip(done, ("t000_seed=0", "t001_seed=1"), strict=True):

@@ -144,9 +144,6 @@ def load_policy(path: str | os.PathLike) -> dict[str, Any]:
 
 def _policy_of(state: dict[str, Any]) -> dict[str, Any]:
     """The policy-only form of a full checkpoint, or of an exported policy (itself)."""
-    if set(POLICY_KEYS) <= set(state):
-        return {k: state[k] for k in POLICY_KEYS} | {
-            "belief_profile": state.get("belief_profile", "")
-        }
-    policy = {k: state[k] for k in POLICY_KEYS[:-1]} | {"policy": state["learner"]["policy"]}
+    weights = state["policy"] if set(POLICY_KEYS) <= set(state) else state["learner"]["policy"]
+    policy = {k: state[k] for k in POLICY_KEYS[:-1]} | {"policy": weights}
     return policy | {"belief_profile": state.get("belief_profile", "")}
