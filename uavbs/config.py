@@ -388,6 +388,29 @@ class TRPOConfig(_Frozen):
     value_norm_rate: float = Field(
         0.1, gt=0, le=1, description="per-batch rate of the running return stats"
     )
+    value_norm_preserve: bool = Field(
+        True,
+        description="value_normalization: rescale the head as the stats move so that V(s) is kept "
+        "(PopArt); false: the head's normalised output is kept and V moves with the stats, so a "
+        "return mean that jumps by many σ asks no large correction of the net",
+    )
+    aux_epochs: int = Field(
+        0,
+        ge=0,
+        description="policy gru: epochs of an auxiliary phase after each update, in which the GRU "
+        "and a linear head regress the cluster's offset from the UAV (labels from the critic's "
+        "privileged inputs, training only) under a KL penalty that keeps the policy (phasic policy "
+        "gradient); 0 = off. Needs env.critic_position and env.critic_center",
+    )
+    aux_lr: float = Field(1e-3, gt=0, description="Adam step of the auxiliary phase")
+    aux_clone_weight: float = Field(
+        1.0,
+        ge=0,
+        description="β of the auxiliary phase's loss MSE + β·KL(π_before ‖ π) (nats per slot)",
+    )
+    aux_minibatch_chunks: int = Field(
+        50, ge=1, description="BPTT chunks per minibatch of the auxiliary phase"
+    )
     max_nonfinite_updates: int = Field(
         3,
         ge=0,
@@ -404,6 +427,10 @@ class TRPOConfig(_Frozen):
         if self.policy == "gru" and self.fvp != "double_backprop":
             raise ValueError(
                 "policy gru: the analytic FVP is for feed-forward trunks; set fvp: double_backprop"
+            )
+        if self.aux_epochs and self.policy != "gru":
+            raise ValueError(
+                "aux_epochs: the auxiliary phase trains a GRU's state; set policy: gru"
             )
         return self
 
@@ -487,6 +514,17 @@ class TrialConfig(_Sections):
             raise ValueError(
                 f"env.shaping_gamma ({self.env.shaping_gamma}) must equal trpo.gamma ({self.trpo.gamma}): "
                 "potential-based shaping keeps the optimal policy only with the learner's discount"
+            )
+        if (
+            self.trpo.aux_epochs
+            and self.rollout.env_id != RolloutConfig.model_fields["env_id"].default
+        ):
+            raise ValueError("trpo.aux_epochs: the auxiliary labels exist in the uavbs env only")
+        seen = self.env.critic_position or self.env.observe_position
+        if self.trpo.aux_epochs and not (seen and self.env.critic_center):
+            raise ValueError(
+                "trpo.aux_epochs: the auxiliary labels are the cluster's offset from the UAV; set "
+                "env.critic_position and env.critic_center (privileged inputs, training only)"
             )
         steps, T = self.trpo.batch_size // envs, self.env.max_steps
         if steps % T and self.trpo.batch_size < T:

@@ -49,3 +49,49 @@ def test_value_normalization_rescale_keeps_v_exactly():
     value.update_stats(torch.randn(200, dtype=torch.float64) * 50 - 20)  # moves μ_R and σ_R
     torch.testing.assert_close(value(obs), before, rtol=1e-12, atol=1e-9)
     assert value.ret_mean != 0 and value.ret_std != 1
+
+
+def test_value_normalization_without_preserve_keeps_the_normalised_output():
+    from uavbs.learn.nets import ValueNet
+
+    torch.manual_seed(0)
+    value = ValueNet(3, TRPOConfig(hidden_sizes=(8,), value_norm_preserve=False)).double()
+    obs = torch.randn(50, 3, dtype=torch.float64)
+    value.update_stats(torch.randn(200, dtype=torch.float64) * 300 + 500)
+    f = value.normalized(obs)
+    value.update_stats(torch.randn(200, dtype=torch.float64) * 50 - 20)
+    torch.testing.assert_close(value.normalized(obs), f, rtol=0, atol=0)
+    torch.testing.assert_close(value(obs), value.ret_mean + value.ret_std * f)
+
+
+def _explained_variance_after_a_drift(preserve: bool) -> tuple[list[float], float]:
+    """Fit V on 40 batches whose returns' mean climbs by 2 per batch (≈ 2σ) for 20 batches and
+    then stays; (explained variance of each batch before its fit, the head's bias at the end)."""
+    from uavbs.learn.adam import FusedAdam
+    from uavbs.learn.nets import ValueNet
+    from uavbs.learn.value_fit import fit_value
+
+    torch.manual_seed(0)
+    cfg = TRPOConfig(hidden_sizes=(64, 64), init="orthogonal", value_norm_preserve=preserve)
+    value = ValueNet(8, cfg)
+    opt = FusedAdam(list(value.parameters()), lr=cfg.value_lr)
+    gen, w, evs = torch.Generator().manual_seed(1), torch.randn(8), []
+    for it in range(40):
+        x = torch.randn(2000, 8)
+        y = 2.0 * min(it, 20) + torch.tanh(x @ w) + 0.5 * torch.randn(2000)
+        value.update_stats(y)
+        with torch.no_grad():
+            evs.append(1 - float((y - value(x)).var() / y.var()))
+        fit_value(value, opt, x, y, cfg.value_epochs, cfg.value_minibatch, gen)
+    return evs, float(value.head.bias.detach())
+
+
+def test_a_drifting_return_mean_is_tracked_sooner_when_v_moves_with_the_statistics():
+    popart, popart_bias = _explained_variance_after_a_drift(preserve=True)
+    art, art_bias = _explained_variance_after_a_drift(preserve=False)
+    # PopArt's head bias carries the drift (−5 in normalised units) and V lags it for many
+    # batches after it stops; with V moving with (μ_R, σ_R), the bias stays near 0
+    assert popart_bias < -3 and abs(art_bias) < 1
+    after = slice(22, 32)
+    assert sum(art[after]) / 10 > sum(popart[after]) / 10 + 0.3, (art[after], popart[after])
+    assert min(art[-4:]) > 0.6

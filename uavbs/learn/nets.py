@@ -151,7 +151,10 @@ class ValueNet(nn.Module):
     Returns of this task are 10²–10³; regressed directly with Adam (lr 1e-3) they saturate
     the tanh units and V collapses to a constant. So the head predicts standardised returns, and when the
     running (μ_R, σ_R) move, the head is rescaled so that V itself is unchanged (PopArt,
-    van Hasselt et al. 2016). With `normalize=False`, μ_R = 0 and σ_R = 1 stay fixed.
+    van Hasselt et al. 2016). With `preserve=False` the head is left alone and V moves with
+    (μ_R, σ_R) (ART without POP): when the return mean jumps by many σ, PopArt's kept values sit
+    that far from the new targets, and Adam closes the gap by saturating the trunk faster than
+    it moves the one bias. With `normalize=False`, μ_R = 0 and σ_R = 1 stay fixed.
     """
 
     def __init__(self, obs_dim: int, cfg: TRPOConfig):
@@ -161,6 +164,7 @@ class ValueNet(nn.Module):
         if cfg.init == "orthogonal":
             orthogonal_init(self.trunk, self.head, 1.0)
         self.normalize, self.rate = cfg.value_normalization, cfg.value_norm_rate
+        self.preserve = cfg.value_norm_preserve
         self.register_buffer("ret_mean", torch.zeros(()))
         self.register_buffer("ret_sq", torch.ones(()))  # running E[R²]
         self.register_buffer("ready", torch.zeros((), dtype=torch.bool))
@@ -178,7 +182,7 @@ class ValueNet(nn.Module):
     @torch.no_grad()
     def update_stats(self, targets: torch.Tensor) -> None:
         """Move (μ_R, E[R²]) towards the batch's, by `rate` (the first batch sets them), and
-        rescale the head: w ← w·σ/σ', b ← (σ·b + μ − μ')/σ' keeps V(s) exactly."""
+        rescale the head: w ← w·σ/σ', b ← (σ·b + μ − μ')/σ' keeps V(s) exactly (`preserve`)."""
         if not self.normalize:
             return
         m, sq = targets.mean(), (targets**2).mean()
@@ -187,6 +191,8 @@ class ValueNet(nn.Module):
         self.ret_mean.mul_(1 - r).add_(r * m)
         self.ret_sq.mul_(1 - r).add_(r * sq)
         self.ready.fill_(True)
+        if not self.preserve:
+            return
         new_std = self.ret_std
         self.head.weight.mul_(old_std / new_std)
         self.head.bias.mul_(old_std).add_(old_mean - self.ret_mean).div_(new_std)

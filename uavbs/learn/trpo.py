@@ -13,6 +13,7 @@ import torch
 
 from uavbs.config import TRPOConfig
 from uavbs.learn.adam import FusedAdam
+from uavbs.learn.auxiliary import AuxiliaryPhase, cluster_offset
 from uavbs.learn.batch import Batch
 from uavbs.learn.fisher import (
     FVP,
@@ -59,6 +60,10 @@ class UpdateStats:
     time_gradient: float = 0.0  # of time_policy: π_old and the surrogate's gradient
     time_cg: float = 0.0  # conjugate gradient and the step's curvature (the FVPs)
     time_line_search: float = 0.0
+    aux_loss_before: float = 0.0  # the auxiliary phase's label MSE, before and after it
+    aux_loss_after: float = 0.0
+    aux_kl: float = 0.0  # the policy's mean KL across the auxiliary phase
+    time_aux: float = 0.0
     fvp_matmul: str = ""  # the precisions that ran ("auto" resolved on this machine)
     value_matmul: str = ""
 
@@ -79,7 +84,10 @@ class TRPOLearner:
         cfg: TRPOConfig,
         seed: int = 0,
         policy_dim: int | None = None,
+        aux_columns: tuple[int, int] | None = None,
     ):
+        """`aux_columns`: where the observation's privileged position and cluster centre start
+        (`env.privileged_columns`), for the auxiliary labels of `cfg.aux_epochs`."""
         self.cfg = cfg
         self.version = 0
         self.fvp_matmul = resolve_matmul(cfg.fvp_matmul)
@@ -95,6 +103,19 @@ class TRPOLearner:
         self.value_generator = torch.Generator().manual_seed(
             seed + 2
         )  # the value fit's minibatches
+        self.aux: AuxiliaryPhase | None = None
+        if cfg.aux_epochs:
+            if aux_columns is None or not self.policy.state_size:
+                raise ValueError("trpo.aux_epochs needs a GRU policy and the privileged columns")
+            self.aux_columns = aux_columns
+            self.aux = AuxiliaryPhase(
+                self.policy,  # type: ignore[arg-type]
+                cfg.aux_epochs,
+                cfg.aux_lr,
+                cfg.aux_clone_weight,
+                cfg.aux_minibatch_chunks,
+                seed + 3,
+            )
 
     def update(self, batch: Batch) -> UpdateStats:
         cfg = self.cfg
@@ -176,11 +197,20 @@ class TRPOLearner:
             stats.time_policy = time.perf_counter() - t1
             before, after, stats.time_value = value_fit()
         stats.value_loss_before, stats.value_loss_after = before, after
+        self._auxiliary_phase(batch, seq, stats)
         var = float(returns.var())
         stats.explained_variance = 1.0 - float((returns - values).var()) / var if var > 0 else 0.0
         if stats.accepted:
             self.version += 1
         return stats
+
+    def _auxiliary_phase(self, batch: Batch, seq: Sequences | None, stats: UpdateStats) -> None:
+        """After an accepted update, the GRU regresses the cluster's offset (`trpo.aux_epochs`)."""
+        if self.aux is None or seq is None or not stats.accepted:
+            return
+        aux = self.aux.run(seq, cluster_offset(batch.obs, *self.aux_columns))
+        stats.aux_loss_before, stats.aux_loss_after = aux.loss_before, aux.loss_after
+        stats.aux_kl, stats.time_aux = aux.kl, aux.time
 
     def _policy_step(
         self, batch: Batch, adv: torch.Tensor, stats: UpdateStats, seq: Sequences | None
@@ -305,7 +335,7 @@ class TRPOLearner:
             "generator": self.generator.get_state(),
             "value_generator": self.value_generator.get_state(),
             "version": self.version,
-        }
+        } | ({"aux": self.aux.state_dict()} if self.aux is not None else {})
 
     def load_state_dict(self, sd: dict[str, Any]) -> None:
         if "value_generator" not in sd:
@@ -318,3 +348,9 @@ class TRPOLearner:
         self.generator.set_state(sd["generator"])
         self.value_generator.set_state(sd["value_generator"])
         self.version = int(sd["version"])
+        if self.aux is not None:
+            if "aux" not in sd:
+                raise ValueError(
+                    "learner state: no 'aux' (trpo.aux_epochs is on, the state had it off)"
+                )
+            self.aux.load_state_dict(sd["aux"])

@@ -129,6 +129,13 @@ def policy_observation_size(cfg: EnvConfig) -> int:
     )
 
 
+def privileged_columns(cfg: EnvConfig) -> tuple[int, int]:
+    """Where the observation's normalised position (x, y, h: 3 columns) and cluster centre
+    (2 columns) start, as `_observe` lays them out; valid when both are observed."""
+    position = policy_observation_size(cfg) - 3 * cfg.observe_position
+    return position, position + 3
+
+
 def observation_size(cfg: EnvConfig) -> int:
     """The policy's part, then for the critic only the position (`critic_position`) and the
     cluster centre (`critic_center`)."""

@@ -80,6 +80,8 @@ KEPT_FLOATS = (
     "trpo_policy_std",
     "trpo_explained_variance",
     "trpo_value_loss_after",
+    "trpo_aux_loss_after",
+    "trpo_aux_kl",
     "time_iteration",
 )
 _INDEX = re.compile(r"^t\d+_")

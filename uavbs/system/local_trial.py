@@ -11,6 +11,7 @@ from typing import Any
 
 from uavbs.config import TrialConfig
 from uavbs.learn.trpo import TRPOLearner
+from uavbs.sim.env import privileged_columns
 from uavbs.system import schema
 from uavbs.system.sampler import Sampler
 
@@ -65,6 +66,11 @@ class NonFiniteGuard:
             )
 
 
+def learner_aux_columns(cfg: TrialConfig) -> tuple[int, int] | None:
+    """Where the auxiliary phase's labels are in the observation (`trpo.aux_epochs`), else None."""
+    return privileged_columns(cfg.env) if cfg.trpo.aux_epochs else None
+
+
 class LocalTrainer:
     """One trial in this process: `rollout.num_workers` samplers stepped one after another."""
 
@@ -73,7 +79,9 @@ class LocalTrainer:
         n, e = cfg.rollout.num_workers, cfg.rollout.num_envs_per_worker
         self.samplers = [Sampler.for_worker(cfg, w) for w in range(n)]
         s0 = self.samplers[0]
-        self.learner = TRPOLearner(s0.obs_dim, s0.act_dim, cfg.trpo, cfg.seed, s0.policy_dim)
+        self.learner = TRPOLearner(
+            s0.obs_dim, s0.act_dim, cfg.trpo, cfg.seed, s0.policy_dim, learner_aux_columns(cfg)
+        )
         self.steps = split_batch(cfg.trpo.batch_size, n, e)
         self.iteration = 0
         self.env_steps = 0

@@ -25,7 +25,12 @@ from uavbs.config import TrialConfig
 from uavbs.learn.trpo import TRPOLearner
 from uavbs.system import schema
 from uavbs.system.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from uavbs.system.local_trial import NonFiniteGuard, iteration_row, split_batch
+from uavbs.system.local_trial import (
+    NonFiniteGuard,
+    iteration_row,
+    learner_aux_columns,
+    split_batch,
+)
 from uavbs.system.sampler import Sampler, worker_seed
 
 # A restarted worker has this long at least to answer (a new process importing torch on a busy
@@ -105,7 +110,9 @@ class LearnerActor:
     def build(self, obs_dim: int, act_dim: int, policy_dim: int) -> str:
         """The nets for these input and output sizes; returns the node it runs on."""
         cfg = self.cfg
-        self.learner = TRPOLearner(obs_dim, act_dim, cfg.trpo, cfg.seed, policy_dim)
+        self.learner = TRPOLearner(
+            obs_dim, act_dim, cfg.trpo, cfg.seed, policy_dim, learner_aux_columns(cfg)
+        )
         self._weights_ref: list[ray.ObjectRef] = [ray.put(self.learner.policy_state())]
         return self.node_id()
 

@@ -1,0 +1,112 @@
+"""The auxiliary phase of a recurrent policy (`trpo.aux_epochs`): after each TRPO update, the
+GRU and a linear head regress a privileged label from the GRU's state, while a KL penalty keeps
+the policy's outputs where the update left them (the auxiliary phase of phasic policy gradient,
+Cobbe et al. 2021). The label is the cluster's offset from the UAV, which the critic's
+privileged inputs hold in training; the policy never reads it, so the GRU learns to estimate it
+from the RSS and the odometry alone."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from uavbs.learn.adam import FusedAdam
+from uavbs.learn.nets import GRUGaussianPolicy, gaussian_kl
+from uavbs.learn.sequences import Sequences
+
+
+def cluster_offset(obs: torch.Tensor, position: int, center: int) -> torch.Tensor:
+    """[N, 2] c − p: the cluster centre minus the UAV's horizontal position, in units of the half
+    width L, from the privileged columns `position` (x, y normalised to [−1, 1], i.e. p/L) and
+    `center` (c/L) of the observation."""
+    return obs[:, center : center + 2] - obs[:, position : position + 2]
+
+
+def masked_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """(1/|M|)·Σ_{t∈M} ‖pred_t − target_t‖² over the slots where `mask` is true."""
+    err = (pred - target)[mask]
+    return (err * err).sum() / mask.sum().clamp_min(1)
+
+
+@dataclass
+class AuxStats:
+    loss_before: float = 0.0  # the MSE of the label over the batch before and after the phase
+    loss_after: float = 0.0
+    kl: float = 0.0  # mean KL(π before ‖ π after) over the batch's slots
+    time: float = 0.0
+
+
+class AuxiliaryPhase:
+    """The label head, its optimiser (over the GRU and the head) and `run(seq, labels)`."""
+
+    def __init__(
+        self,
+        policy: GRUGaussianPolicy,
+        epochs: int,
+        lr: float,
+        clone_weight: float,
+        minibatch_chunks: int,
+        seed: int,
+    ):
+        self.policy, self.epochs = policy, epochs
+        self.clone_weight, self.minibatch_chunks = clone_weight, minibatch_chunks
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            self.head = nn.Linear(policy.state_size, 2)
+        self.opt = FusedAdam([*policy.cell.parameters(), *self.head.parameters()], lr=lr)
+        self.generator = torch.Generator().manual_seed(seed + 1)
+
+    def _outputs(self, seq: Sequences) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(μ, log σ, label prediction) on every slot of `seq`, flat over [L·C] (padding too)."""
+        h = self.policy.replay(seq.obs, seq.state, seq.keep).reshape(-1, self.policy.state_size)
+        mu, ls = self.policy.heads(h)
+        return mu, ls, self.head(h)
+
+    def run(self, seq: Sequences, labels: torch.Tensor) -> AuxStats:
+        """`epochs` passes of Adam over minibatches of chunks on MSE + β·KL(π_ref ‖ π), where
+        π_ref is the policy on entry; `labels` [N, 2] per batch row."""
+        t0 = time.perf_counter()
+        stats = AuxStats()
+        index = seq.index.reshape(-1)
+        mask = index >= 0
+        target = torch.zeros(index.shape[0], 2)
+        target[mask] = labels[index[mask]]
+        with torch.no_grad():
+            mu_ref, ls_ref, pred = self._outputs(seq)
+            stats.loss_before = float(masked_mse(pred, target, mask))
+        length, chunks = seq.index.shape
+        flat = torch.arange(length * chunks).view(length, chunks)
+        for _ in range(self.epochs):
+            perm = torch.randperm(chunks, generator=self.generator)
+            for part in perm.split(self.minibatch_chunks):
+                slots = flat[:, part].reshape(-1)
+                mu, ls, pred = self._outputs(seq.take(part))
+                m = mask[slots]
+                kl = gaussian_kl(mu_ref[slots][m], ls_ref[slots][m], mu[m], ls[m]).mean()
+                loss = masked_mse(pred, target[slots], m) + self.clone_weight * kl
+                params = self.opt.params
+                grads = torch.autograd.grad(loss, params, allow_unused=True)
+                for p, g in zip(params, grads, strict=True):
+                    p.grad = torch.zeros_like(p) if g is None else g
+                self.opt.step()
+        with torch.no_grad():
+            mu, ls, pred = self._outputs(seq)
+            stats.loss_after = float(masked_mse(pred, target, mask))
+            stats.kl = float(gaussian_kl(mu_ref[mask], ls_ref[mask], mu[mask], ls[mask]).mean())
+        stats.time = time.perf_counter() - t0
+        return stats
+
+    def state_dict(self) -> dict:
+        return {
+            "head": self.head.state_dict(),
+            "opt": self.opt.state_dict(),
+            "generator": self.generator.get_state(),
+        }
+
+    def load_state_dict(self, sd: dict) -> None:
+        self.head.load_state_dict(sd["head"])
+        self.opt.load_state_dict(sd["opt"])
+        self.generator.set_state(sd["generator"])
