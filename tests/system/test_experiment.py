@@ -278,7 +278,9 @@ def test_ctrl_c_stops_cleanly_and_the_state_carried_elsewhere_resumes_there(tmp_
     assert "Traceback" not in out and f"--storage {storage} --resume" in out, out[-3000:]
     assert "Failed to fetch metrics" not in out, out[-3000:]  # the trial not started yet
     status = set(pd.read_parquet(storage / "carry" / "trials.parquet").status)
-    assert status <= {"INTERRUPTED", "PENDING"} and "INTERRUPTED" in status
+    # a trial that ran all its iterations before the signal landed (on a loaded CPU the first
+    # trial's start can lag the second's by that long) is TERMINATED, and is carried as one
+    assert status <= {"INTERRUPTED", "PENDING", "TERMINATED"} and "INTERRUPTED" in status
 
     carried = carry_experiment(str(storage), "carry", str(tmp_path / "repo" / "carried"))
     assert carried.trials and all(t.iteration >= 2 for t in carried.trials)
