@@ -51,6 +51,8 @@ def paper_trial(env: dict[str, object] | None = None, **trpo: object) -> object:
 def trpo_variants() -> list[tuple[str, dict[str, object]]]:
     """(label, trpo settings) of `bench trpo`'s uavbs rows; an `env` entry sets the env."""
     odometry = {"env": {"observe_odometry": True, "cluster_center": "random"}}
+    seen = {"critic_position": True, "critic_center": True}
+    privileged = {"env": {**odometry["env"], **seen}}  # the auxiliary labels
     return [
         ("uavbs (FVP on the full batch)", {}),
         (
@@ -77,6 +79,10 @@ def trpo_variants() -> list[tuple[str, dict[str, object]]]:
         (
             "uavbs GRU 64 + 64-64 (chunks of 50, FVP on 20% of them)",
             {**RECURRENT, "bptt_length": 50, "fvp_fraction": 0.2, **odometry},
+        ),
+        (
+            "uavbs GRU 64 + 64-64 (chunks of 50, FVP on 20%, 2 auxiliary epochs)",
+            {**RECURRENT, "bptt_length": 50, "fvp_fraction": 0.2, "aux_epochs": 2, **privileged},
         ),
     ]
 
@@ -207,6 +213,7 @@ def bench_trpo(
             ("cg", "trpo_time_cg"),
             ("line_search", "trpo_time_line_search"),
             ("value", "trpo_time_value"),
+            ("aux", "trpo_time_aux"),
             ("iteration", "time_iteration"),
         ):
             row[key] = statistics.median(r[col] for r in its)
@@ -241,6 +248,8 @@ def print_trpo_table(rows: list[dict[str, object]], threads: int) -> None:
     print("|---|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         parts = f"{r['policy']:.2f} / {r['value']:.2f}" if "policy" in r else "—"
+        if r.get("aux"):
+            parts += f" (+ auxiliary phase {r['aux']:.2f})"
         policy = (
             f"{r['gradient']:.2f} / {r['cg']:.2f} / {r['line_search']:.2f}" if "cg" in r else "—"
         )
