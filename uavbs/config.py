@@ -398,7 +398,7 @@ class TRPOConfig(_Frozen):
         0,
         ge=0,
         description="policy gru: epochs of an auxiliary phase after each update, in which the GRU "
-        "and a linear head regress the cluster's offset from the UAV (labels from the critic's "
+        "and a linear head regress the cluster's offset from the UAV and its length (labels from the critic's "
         "privileged inputs, training only) under a KL penalty that keeps the policy (phasic policy "
         "gradient); 0 = off. Needs env.critic_position and env.critic_center",
     )

@@ -28,7 +28,8 @@ def test_the_labels_are_the_centre_minus_the_uav_over_the_half_width(observe_pos
         obs, *_ = env.step(env.action_space.sample())
     got = cluster_offset(torch.as_tensor(obs), *privileged_columns(cfg))
     want = (env.state.center - env.state.uav[:, :2]) / cfg.area_half_width
-    np.testing.assert_allclose(got.numpy(), want, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(got[:, :2].numpy(), want, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(got[:, 2].numpy(), np.hypot(*want.T), rtol=1e-5, atol=1e-6)
 
 
 def test_masked_mse_is_the_mean_squared_norm_over_the_kept_slots():
@@ -41,7 +42,7 @@ def test_masked_mse_is_the_mean_squared_norm_over_the_kept_slots():
 
 def _cue_sequences(length=6, chunks=40, seed=0):
     """Chunks whose first slot shows a cue c = ±1 and later slots 0; the label of every slot is
-    (c, −c), so the GRU must hold the cue to predict it. The last chunk is padded after slot 2."""
+    (c, −c, c), so the GRU must hold the cue to predict it. The last chunk is padded after slot 2."""
     g = torch.Generator().manual_seed(seed)
     cue = torch.randint(0, 2, (chunks,), generator=g).float() * 2 - 1
     obs = torch.zeros(length, chunks, 3)
@@ -51,9 +52,10 @@ def _cue_sequences(length=6, chunks=40, seed=0):
     keep = torch.ones(length, chunks)
     keep[0] = 0
     seq = Sequences(obs, torch.zeros(chunks, 6), keep, index, torch.nonzero(index.reshape(-1) >= 0))
-    labels = torch.zeros(length * chunks, 2)
-    labels.view(length, chunks, 2)[:, :, 0] = cue
-    labels.view(length, chunks, 2)[:, :, 1] = -cue
+    labels = torch.zeros(length * chunks, 3)
+    labels.view(length, chunks, 3)[:, :, 0] = cue
+    labels.view(length, chunks, 3)[:, :, 1] = -cue
+    labels.view(length, chunks, 3)[:, :, 2] = cue
     return seq, labels
 
 
@@ -75,7 +77,7 @@ def test_the_auxiliary_phase_teaches_the_gru_what_it_must_remember_and_keeps_the
         )
         runs = [aux.run(seq, labels) for _ in range(6)]
         first, last = runs[0], runs[-1]
-        assert first.loss_before > 1.0  # ≈ 2: the head starts near 0, the labels are ±1 per column
+        assert first.loss_before > 1.5  # ≈ 3: the head starts near 0, the labels are ±1 per column
         assert last.loss_after < 0.1 * first.loss_before, [r.loss_after for r in runs]
         kls[beta] = max(r.kl for r in runs)
     assert kls[100.0] < 0.2 * kls[0.0], kls  # the penalty keeps the policy's outputs

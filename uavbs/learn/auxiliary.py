@@ -2,7 +2,7 @@
 GRU and a linear head regress a privileged label from the GRU's state, while a KL penalty keeps
 the policy's outputs where the update left them (the auxiliary phase of phasic policy gradient,
 Cobbe et al. 2021). The label is the cluster's offset from the UAV, which the critic's
-privileged inputs hold in training; the policy never reads it, so the GRU learns to estimate it
+privileged inputs hold in training, and its length; the policy never reads them, so the GRU learns to estimate it
 from the RSS and the odometry alone."""
 
 from __future__ import annotations
@@ -19,10 +19,12 @@ from uavbs.learn.sequences import Sequences
 
 
 def cluster_offset(obs: torch.Tensor, position: int, center: int) -> torch.Tensor:
-    """[N, 2] c − p: the cluster centre minus the UAV's horizontal position, in units of the half
-    width L, from the privileged columns `position` (x, y normalised to [−1, 1], i.e. p/L) and
-    `center` (c/L) of the observation."""
-    return obs[:, center : center + 2] - obs[:, position : position + 2]
+    """[N, 3] (c − p, ‖c − p‖): the cluster centre minus the UAV's horizontal position, and its
+    length, in units of the half width L, from the privileged columns `position` (x, y
+    normalised to [−1, 1], i.e. p/L) and `center` (c/L) of the observation. The range is in the
+    RSS of a single slot; the bearing needs slots flown apart."""
+    d = obs[:, center : center + 2] - obs[:, position : position + 2]
+    return torch.cat([d, d.norm(dim=1, keepdim=True)], dim=1)
 
 
 def masked_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -55,7 +57,7 @@ class AuxiliaryPhase:
         self.clone_weight, self.minibatch_chunks = clone_weight, minibatch_chunks
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
-            self.head = nn.Linear(policy.state_size, 2)
+            self.head = nn.Linear(policy.state_size, 3)
         self.opt = FusedAdam([*policy.cell.parameters(), *self.head.parameters()], lr=lr)
         self.generator = torch.Generator().manual_seed(seed + 1)
 
@@ -67,12 +69,12 @@ class AuxiliaryPhase:
 
     def run(self, seq: Sequences, labels: torch.Tensor) -> AuxStats:
         """`epochs` passes of Adam over minibatches of chunks on MSE + β·KL(π_ref ‖ π), where
-        π_ref is the policy on entry; `labels` [N, 2] per batch row."""
+        π_ref is the policy on entry; `labels` [N, 3] per batch row."""
         t0 = time.perf_counter()
         stats = AuxStats()
         index = seq.index.reshape(-1)
         mask = index >= 0
-        target = torch.zeros(index.shape[0], 2)
+        target = torch.zeros(index.shape[0], labels.shape[1])
         target[mask] = labels[index[mask]]
         with torch.no_grad():
             mu_ref, ls_ref, pred = self._outputs(seq)
