@@ -331,16 +331,19 @@ class TRPOConfig(_Frozen):
         "auto: bfloat16 where the CPU has AMX or AVX-512 BF16, else float32 (emulated bfloat16 is "
         "slower than float32)",
     )
-    policy: Literal["mlp", "gru"] = Field(
+    policy: Literal["mlp", "gru", "lstm"] = Field(
         "mlp",
-        description="mlp: π(a|s) of the current observation; gru: a GRU reads the observations of the "
-        "episode and the trunk reads its state (a memory of its own; needs fvp: double_backprop)",
+        description="mlp: π(a|s) of the current observation; gru / lstm: a GRU or an LSTM reads the "
+        "observations of the episode and the trunk reads its state h_t (a memory of its own; needs "
+        "fvp: double_backprop)",
     )
-    recurrent_size: int = Field(64, ge=1, description="the GRU's state size (policy: gru)")
+    recurrent_size: int = Field(
+        64, ge=1, description="the GRU's or LSTM's h_t size (an LSTM also carries its cell c_t)"
+    )
     bptt_length: int = Field(
         50,
         ge=0,
-        description="policy gru: the learner replays each env's rows in chunks of this many slots, each "
+        description="policy gru / lstm: the learner replays each env's rows in chunks of this many slots, each "
         "from the state the sampler stored at its start (truncated backpropagation through time); "
         "0 = each env's whole rows of the batch",
     )
@@ -397,7 +400,7 @@ class TRPOConfig(_Frozen):
     aux_epochs: int = Field(
         0,
         ge=0,
-        description="policy gru: epochs of an auxiliary phase after each update, in which the GRU "
+        description="policy gru / lstm: epochs of an auxiliary phase after each update, in which the cell "
         "and a linear head regress the cluster's offset from the UAV and its length (labels from the critic's "
         "privileged inputs, training only) under a KL penalty that keeps the policy (phasic policy "
         "gradient); 0 = off. Needs env.critic_position and env.critic_center",
@@ -424,13 +427,14 @@ class TRPOConfig(_Frozen):
             raise ValueError("log_std_min must be below log_std_max")
         if not self.log_std_min <= self.log_std_init <= self.log_std_max:
             raise ValueError("log_std_init must lie within [log_std_min, log_std_max]")
-        if self.policy == "gru" and self.fvp != "double_backprop":
+        if self.policy != "mlp" and self.fvp != "double_backprop":
             raise ValueError(
-                "policy gru: the analytic FVP is for feed-forward trunks; set fvp: double_backprop"
+                f"policy {self.policy}: the analytic FVP is for feed-forward trunks; set fvp: "
+                "double_backprop"
             )
-        if self.aux_epochs and self.policy != "gru":
+        if self.aux_epochs and self.policy == "mlp":
             raise ValueError(
-                "aux_epochs: the auxiliary phase trains a GRU's state; set policy: gru"
+                "aux_epochs: the auxiliary phase trains a recurrent state; set policy: gru or lstm"
             )
         return self
 

@@ -9,7 +9,7 @@ import torch
 from uavbs.config import TrialConfig, TRPOConfig
 from uavbs.learn.batch import Batch
 from uavbs.learn.fisher import fisher_vector_product_double_backprop, flat_params, set_flat_params
-from uavbs.learn.nets import GRUGaussianPolicy, gaussian_kl, gaussian_log_prob
+from uavbs.learn.nets import gaussian_kl, gaussian_log_prob, make_policy
 from uavbs.learn.sequences import make_sequences, replay_outputs
 from uavbs.system import schema
 from uavbs.system.local_trial import LocalTrainer
@@ -18,12 +18,15 @@ from uavbs.system.sampler import Sampler
 GRU = {"policy": "gru", "fvp": "double_backprop", "recurrent_size": 6, "hidden_sizes": [8]}
 
 
-def _sampler(max_steps=7, num_envs=3, seed=0):
+CELLS = ["gru", "lstm"]
+
+
+def _sampler(max_steps=7, num_envs=3, seed=0, cell="gru"):
     cfg = TrialConfig.model_validate(
         {
             "env": {"max_steps": max_steps, "observe_odometry": True},
             "rollout": {"num_envs_per_worker": num_envs},
-            "trpo": {**GRU, "batch_size": 30, "value_minibatch": 10},
+            "trpo": {**GRU, "policy": cell, "batch_size": 30, "value_minibatch": 10},
         }
     )
     return Sampler.for_worker(cfg, 0), cfg
@@ -47,11 +50,13 @@ def _step_by_step(policy, batch):
     return mean, log_std
 
 
-def test_the_state_restarts_at_every_episode_start_and_is_stored_per_row():
-    s, _ = _sampler()
+@pytest.mark.parametrize("cell", CELLS)
+def test_the_state_restarts_at_every_episode_start_and_is_stored_per_row(cell):
+    s, _ = _sampler(cell=cell)
     batch = _batch(s, (9,))
     state = batch.policy_state.reshape(9, 3, -1)
-    assert state.shape[-1] == 6 and torch.all(state[0] == 0)  # the reset
+    assert state.shape[-1] == {"gru": 6, "lstm": 12}[cell]  # an LSTM's state is (h, c)
+    assert torch.all(state[0] == 0)  # the reset
     ended = (batch.terminated | batch.truncated).reshape(9, 3)
     assert ended.any() and not ended.all()  # staggered episodes end inside the rows
     fresh = torch.zeros(9, 3, dtype=torch.bool)
@@ -59,9 +64,10 @@ def test_the_state_restarts_at_every_episode_start_and_is_stored_per_row():
     assert torch.all(state[fresh] == 0) and torch.all(state[~fresh].abs().sum(-1) > 0)
 
 
+@pytest.mark.parametrize("cell", CELLS)
 @pytest.mark.parametrize("length", [0, 1, 4, 100])
-def test_replay_from_the_stored_states_reproduces_the_samplers_log_probs(length):
-    s, _ = _sampler()
+def test_replay_from_the_stored_states_reproduces_the_samplers_log_probs(length, cell):
+    s, _ = _sampler(cell=cell)
     _batch(s, (5,))  # the next batch starts mid-episode, from a carried state
     batch = _batch(s)
     seq = make_sequences(batch, length)
@@ -74,8 +80,9 @@ def test_replay_from_the_stored_states_reproduces_the_samplers_log_probs(length)
         assert seq.obs.shape[0] == length
 
 
-def test_whole_rows_replay_equals_stepping_every_env_at_other_weights():
-    s, _ = _sampler()
+@pytest.mark.parametrize("cell", CELLS)
+def test_whole_rows_replay_equals_stepping_every_env_at_other_weights(cell):
+    s, _ = _sampler(cell=cell)
     batch = _batch(s)  # from the reset: the first states are zeros
     policy = s.policy
     torch.manual_seed(1)
@@ -108,10 +115,13 @@ def _double_batch(seed=0, envs=3, steps=6):
     )
 
 
-def _tiny_gru():
+def _tiny_gru(cell="gru"):
+    """A recurrent policy of state size 4 (an LSTM's h and c of 2 each) in float64."""
     torch.manual_seed(0)
-    cfg = TRPOConfig(policy="gru", fvp="double_backprop", recurrent_size=4, hidden_sizes=(5,))
-    policy = GRUGaussianPolicy(3, 2, cfg).double()
+    size = {"gru": 4, "lstm": 2}[cell]
+    cfg = TRPOConfig(policy=cell, fvp="double_backprop", recurrent_size=size, hidden_sizes=(5,))
+    policy = make_policy(3, 2, cfg).double()
+    assert policy.state_size == 4
     for p in policy.parameters():  # spread the heads so that σ varies with the state
         torch.nn.init.normal_(p, std=0.5)
     return policy
@@ -142,9 +152,10 @@ def _as_function(policy, seq, of):
     return f
 
 
+@pytest.mark.parametrize("cell", CELLS)
 @pytest.mark.parametrize("length", [0, 2])
-def test_the_fvp_through_the_gru_equals_the_kl_hessian(length):
-    policy, batch = _tiny_gru(), _double_batch()
+def test_the_fvp_through_the_gru_equals_the_kl_hessian(length, cell):
+    policy, batch = _tiny_gru(cell), _double_batch()
     seq = make_sequences(batch, length)
     with torch.no_grad():
         mu0, ls0 = replay_outputs(policy, seq)
@@ -161,8 +172,9 @@ def test_the_fvp_through_the_gru_equals_the_kl_hessian(length):
     assert torch.linalg.eigvalsh(hess).min() > -1e-10  # a Fisher: positive semi-definite
 
 
-def test_the_surrogate_gradient_through_time_equals_finite_differences():
-    policy, batch = _tiny_gru(), _double_batch()
+@pytest.mark.parametrize("cell", CELLS)
+def test_the_surrogate_gradient_through_time_equals_finite_differences(cell):
+    policy, batch = _tiny_gru(cell), _double_batch()
     seq = make_sequences(batch, 0)
     adv = torch.randn(batch.rewards.shape, dtype=torch.float64)
 
@@ -254,7 +266,8 @@ def test_a_gru_policy_learns_a_memory_task_that_a_feed_forward_one_cannot():
     gym.register("uavbs-test/Cue-v0", entry_point=_CueEnv)
     torch.set_num_threads(1)
     returns = {}
-    for policy, extra in (("mlp", {}), ("gru", {**GRU, "recurrent_size": 8, "bptt_length": 0})):
+    memory = {**GRU, "recurrent_size": 8, "bptt_length": 0}
+    for policy, extra in (("mlp", {}), ("gru", memory), ("lstm", {**memory, "policy": "lstm"})):
         cfg = TrialConfig.model_validate(
             {
                 "seed": 0,
@@ -272,7 +285,7 @@ def test_a_gru_policy_learns_a_memory_task_that_a_feed_forward_one_cannot():
         rows = [trainer.iterate() for _ in range(25)]
         returns[policy] = float(np.mean([r["episode_return"] for r in rows[-3:]]))
     assert returns["mlp"] < -2.5  # ≈ −3: three slots at −1 (the cue is a coin flip to it)
-    assert returns["gru"] > -1.0, returns  # it remembers the cue
+    assert returns["gru"] > -1.0 and returns["lstm"] > -1.0, returns  # they remember the cue
 
 
 def test_the_line_search_kl_of_a_recurrent_update_is_the_kl_of_the_policies_stepped_through():

@@ -42,7 +42,7 @@ class AuxStats:
 
 
 class AuxiliaryPhase:
-    """The label head, its optimiser (over the GRU and the head) and `run(seq, labels)`."""
+    """The label head, its optimiser (over the recurrent cell and the head) and `run(seq, labels)`."""
 
     def __init__(
         self,
@@ -57,13 +57,13 @@ class AuxiliaryPhase:
         self.clone_weight, self.minibatch_chunks = clone_weight, minibatch_chunks
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
-            self.head = nn.Linear(policy.state_size, 3)
+            self.head = nn.Linear(policy.recurrent_size, 3)
         self.opt = FusedAdam([*policy.cell.parameters(), *self.head.parameters()], lr=lr)
         self.generator = torch.Generator().manual_seed(seed + 1)
 
     def _outputs(self, seq: Sequences) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(μ, log σ, label prediction) on every slot of `seq`, flat over [L·C] (padding too)."""
-        h = self.policy.replay(seq.obs, seq.state, seq.keep).reshape(-1, self.policy.state_size)
+        h = self.policy.replay(seq.obs, seq.state, seq.keep).reshape(-1, self.policy.recurrent_size)
         mu, ls = self.policy.heads(h)
         return mu, ls, self.head(h)
 

@@ -115,8 +115,16 @@ class GRUGaussianPolicy(GaussianPolicy):
 
     def __init__(self, obs_dim: int, act_dim: int, cfg: TRPOConfig, input_dim: int | None = None):
         super().__init__(obs_dim, act_dim, cfg, input_dim, trunk_input=cfg.recurrent_size)
-        self.state_size = cfg.recurrent_size
-        self.cell = nn.GRUCell(self.input_dim, cfg.recurrent_size)
+        self.recurrent_size = self.state_size = cfg.recurrent_size
+        self.cell: nn.Module = nn.GRUCell(self.input_dim, cfg.recurrent_size)
+
+    def advance(self, x: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """The next state of a batch of envs from the policy's input `x`."""
+        return self.cell(x, state)
+
+    def features(self, state: torch.Tensor) -> torch.Tensor:
+        """What the trunk reads of a state: h_t, [..., recurrent_size]."""
+        return state
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         raise TypeError("a recurrent policy acts on a state: call step(obs, state)")
@@ -124,25 +132,44 @@ class GRUGaussianPolicy(GaussianPolicy):
     def step(
         self, obs: torch.Tensor, state: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        h = self.cell(self.policy_input(obs), state)
-        return *self.heads(h), h
+        s = self.advance(self.policy_input(obs), state)
+        return *self.heads(self.features(s)), s
 
     def replay(self, obs: torch.Tensor, state: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
-        """The states h_t of C sequences of L slots, [L, C, H]: h_t = GRU(o_t, keep_t·h_{t−1}) from
-        `state` [C, H], where `keep` [L, C] is 0 at an episode's first slot (its state restarts at 0)."""
-        h, out = state, []
+        """The features h_t of C sequences of L slots, [L, C, recurrent_size], from `state` [C, S]:
+        s_t = cell(o_t, keep_t·s_{t−1}), where `keep` [L, C] is 0 at an episode's first slot (its
+        state restarts at 0)."""
+        s, out = state, []
         for t in range(obs.shape[0]):
-            h = self.cell(self.policy_input(obs[t]), h * keep[t].unsqueeze(-1))
-            out.append(h)
+            s = self.advance(self.policy_input(obs[t]), s * keep[t].unsqueeze(-1))
+            out.append(self.features(s))
         return torch.stack(out)
+
+
+class LSTMGaussianPolicy(GRUGaussianPolicy):
+    """π(a | o_1..t) through an LSTM: (h_t, c_t) = LSTM(o_t, (h_{t−1}, c_{t−1})), both 0 at an
+    episode start; the state is [h, c] (2·recurrent_size values) and the trunk reads h_t. The
+    LSTM keeps PyTorch's initialisation."""
+
+    def __init__(self, obs_dim: int, act_dim: int, cfg: TRPOConfig, input_dim: int | None = None):
+        super().__init__(obs_dim, act_dim, cfg, input_dim)
+        self.state_size = 2 * cfg.recurrent_size
+        self.cell = nn.LSTMCell(self.input_dim, cfg.recurrent_size)
+
+    def advance(self, x: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        h, c = self.cell(x, (state[..., : self.recurrent_size], state[..., self.recurrent_size :]))
+        return torch.cat([h, c], dim=-1)
+
+    def features(self, state: torch.Tensor) -> torch.Tensor:
+        return state[..., : self.recurrent_size]
 
 
 def make_policy(
     obs_dim: int, act_dim: int, cfg: TRPOConfig, input_dim: int | None = None
 ) -> GaussianPolicy:
     """The policy `cfg.policy` names."""
-    cls = GRUGaussianPolicy if cfg.policy == "gru" else GaussianPolicy
-    return cls(obs_dim, act_dim, cfg, input_dim)
+    classes = {"mlp": GaussianPolicy, "gru": GRUGaussianPolicy, "lstm": LSTMGaussianPolicy}
+    return classes[cfg.policy](obs_dim, act_dim, cfg, input_dim)
 
 
 class ValueNet(nn.Module):
