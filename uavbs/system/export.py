@@ -80,6 +80,7 @@ KEPT_FLOATS = (
     "trpo_policy_std",
     "trpo_explained_variance",
     "trpo_value_loss_after",
+    "trpo_aux_loss_before",
     "trpo_aux_loss_after",
     "trpo_aux_kl",
     "time_iteration",
