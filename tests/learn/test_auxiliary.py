@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from uavbs.config import ConfigError, EnvConfig, TrialConfig, TRPOConfig, load_experiment
-from uavbs.learn.auxiliary import AuxiliaryPhase, cluster_offset, masked_mse
+from uavbs.learn.auxiliary import AuxiliaryPhase, cluster_offset, label_variance, masked_mse
 from uavbs.learn.nets import GRUGaussianPolicy
 from uavbs.learn.sequences import Sequences
 from uavbs.learn.trpo import TRPOLearner
@@ -38,6 +38,14 @@ def test_masked_mse_is_the_mean_squared_norm_over_the_kept_slots():
     mask = torch.tensor([True, False, True, True, False, False, True])
     brute = sum(float(((pred[i] - target[i]) ** 2).sum()) for i in range(7) if mask[i]) / 4
     assert float(masked_mse(pred, target, mask)) == pytest.approx(brute, rel=1e-6)
+
+
+def test_the_label_variance_is_the_mse_of_the_batch_mean():
+    g = np.random.default_rng(0)
+    y = g.normal(size=(9, 3)) * [1.0, 2.0, 0.5] + [3.0, -1.0, 0.0]
+    brute = np.mean([np.sum((row - y.mean(0)) ** 2) for row in y])
+    assert label_variance(torch.tensor(y)) == pytest.approx(brute, rel=1e-9)
+    assert label_variance(torch.tensor(np.tile(y[:1], (5, 1)))) == 0.0  # one label: nothing to know
 
 
 def _cue_sequences(length=6, chunks=40, seed=0):
@@ -78,6 +86,8 @@ def test_the_auxiliary_phase_teaches_the_gru_what_it_must_remember_and_keeps_the
         runs = [aux.run(seq, labels) for _ in range(6)]
         first, last = runs[0], runs[-1]
         assert first.loss_before > 1.5  # ≈ 3: the head starts near 0, the labels are ±1 per column
+        assert first.label_var == pytest.approx(label_variance(labels), rel=1e-6)
+        assert last.loss_after < 0.1 * first.label_var  # far better than the mean label
         assert last.loss_after < 0.1 * first.loss_before, [r.loss_after for r in runs]
         kls[beta] = max(r.kl for r in runs)
     assert kls[100.0] < 0.2 * kls[0.0], kls  # the penalty keeps the policy's outputs
@@ -111,6 +121,7 @@ def test_a_trial_runs_the_auxiliary_phase_and_a_restored_learner_continues_it_ex
     rows = [trainer.iterate() for _ in range(2)]
     for r in rows:
         assert r["trpo_accepted"] and r["trpo_aux_loss_before"] > 0 and r["trpo_time_aux"] > 0
+        assert r["trpo_aux_label_var"] > 0  # the labels vary over the batch's states
         assert np.isfinite(r["trpo_aux_kl"]) and r["trpo_aux_kl"] >= 0
     learner = trainer.learner
     twin = TRPOLearner(

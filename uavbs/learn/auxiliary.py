@@ -33,10 +33,17 @@ def masked_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> 
     return (err * err).sum() / mask.sum().clamp_min(1)
 
 
+def label_variance(labels: torch.Tensor) -> float:
+    """(1/N)·Σ_n ‖y_n − ȳ‖²: the MSE of predicting every label by the mean of the batch, the
+    reference of the label error on the same states (1 − loss/this is the head's R²)."""
+    return float(((labels - labels.mean(0)) ** 2).sum(1).mean())
+
+
 @dataclass
 class AuxStats:
     loss_before: float = 0.0  # the MSE of the label over the batch before and after the phase
     loss_after: float = 0.0
+    label_var: float = 0.0  # the MSE of the batch's mean label: the loss of knowing nothing
     kl: float = 0.0  # mean KL(π before ‖ π after) over the batch's slots
     time: float = 0.0
 
@@ -79,6 +86,7 @@ class AuxiliaryPhase:
         with torch.no_grad():
             mu_ref, ls_ref, pred = self._outputs(seq)
             stats.loss_before = float(masked_mse(pred, target, mask))
+            stats.label_var = label_variance(labels)
         length, chunks = seq.index.shape
         flat = torch.arange(length * chunks).view(length, chunks)
         for _ in range(self.epochs):

@@ -62,6 +62,7 @@ class UpdateStats:
     time_line_search: float = 0.0
     aux_loss_before: float = 0.0  # the auxiliary phase's label MSE, before and after it
     aux_loss_after: float = 0.0
+    aux_label_var: float = 0.0  # the MSE of the batch's mean label, the label error's reference
     aux_kl: float = 0.0  # the policy's mean KL across the auxiliary phase
     time_aux: float = 0.0
     fvp_matmul: str = ""  # the precisions that ran ("auto" resolved on this machine)
@@ -210,7 +211,7 @@ class TRPOLearner:
             return
         aux = self.aux.run(seq, cluster_offset(batch.obs, *self.aux_columns))
         stats.aux_loss_before, stats.aux_loss_after = aux.loss_before, aux.loss_after
-        stats.aux_kl, stats.time_aux = aux.kl, aux.time
+        stats.aux_label_var, stats.aux_kl, stats.time_aux = aux.label_var, aux.kl, aux.time
 
     def _policy_step(
         self, batch: Batch, adv: torch.Tensor, stats: UpdateStats, seq: Sequences | None

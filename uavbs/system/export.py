@@ -82,6 +82,7 @@ KEPT_FLOATS = (
     "trpo_value_loss_after",
     "trpo_aux_loss_before",
     "trpo_aux_loss_after",
+    "trpo_aux_label_var",
     "trpo_aux_kl",
     "time_iteration",
 )
