@@ -1,5 +1,5 @@
 """The `uavbs` command line: train, submit, status, logs, stop, fetch, export, carry, report,
-evaluate, bench, oracle."""
+evaluate, probe, bench, oracle."""
 
 from __future__ import annotations
 
@@ -229,6 +229,16 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_probe(args: argparse.Namespace) -> int:
+    from uavbs.tools.probe import probe_all
+
+    table = probe_all(args.results, args.trial, args.episodes, args.seed, args.out)
+    print(table.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+    if args.out:
+        print(f"the table in {args.out}", file=sys.stderr)
+    return 0
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from uavbs.tools.report import write_report
 
@@ -416,6 +426,24 @@ def build_parser() -> argparse.ArgumentParser:
         help="change the trained trials' env config (repeat), e.g. env.belief_profile=calibrated",
     )
     e.set_defaults(func=_cmd_evaluate)
+
+    q = sub.add_parser(
+        "probe",
+        help="what a recurrent policy's state holds of the cluster's offset (a linear probe)",
+    )
+    q.add_argument("results", nargs="+", help="experiment folders (with tune/) or checkpoint files")
+    q.add_argument(
+        "--trial", action="append", help="only trials whose id contains this (repeat: any of them)"
+    )
+    q.add_argument(
+        "--episodes",
+        type=_whole(4),
+        default=200,
+        help="episodes: the probe fits on half, tests on half",
+    )
+    q.add_argument("--seed", type=int, default=30_000, help="seed of the first episode's env")
+    q.add_argument("--out", help="also write the table to this CSV file")
+    q.set_defaults(func=_cmd_probe)
 
     b = sub.add_parser("bench", help="speed benchmarks (ratios within one run)")
     b.add_argument(

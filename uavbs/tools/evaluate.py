@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from uavbs.config import ConfigError, EnvConfig, TrialConfig, build, parse_override, world_of
-from uavbs.learn.nets import make_policy
+from uavbs.learn.nets import GaussianPolicy, make_policy
 from uavbs.sim.env import UAVBSVectorEnv
 from uavbs.sim.policies import REFERENCES
 from uavbs.system.checkpoint import CHECKPOINT_FILE, CheckpointError, load_policy
@@ -123,14 +123,13 @@ def parse_env_overrides(texts: list[str] | None) -> dict[str, Any]:
     return out
 
 
-def evaluate_checkpoint(
+def load_trained(
     path: Path,
     episodes: int,
-    seed: int,
-    start: tuple[float, float, float] | None,
+    start: tuple[float, float, float] | None = None,
     env_overrides: dict[str, Any] | None = None,
-) -> tuple[TrialConfig, pd.DataFrame]:
-    """The checkpoint's policy (mean action) on `episodes` episodes: (its config, trajectories).
+) -> tuple[TrialConfig, UAVBSVectorEnv, GaussianPolicy]:
+    """The checkpoint's (config with its env as evaluated, `episodes` envs, frozen policy).
     `env_overrides` change its env config (e.g. the belief filter's profile) before the run."""
     state = load_policy(path)
     cfg = TrialConfig.model_validate_json(state["config"])
@@ -155,8 +154,19 @@ def evaluate_checkpoint(
     except (KeyError, RuntimeError) as err:
         raise CheckpointError(f"{path}: its policy does not fit its own config ({err})") from None
     policy.requires_grad_(False)
-    act = mean_actions(policy, episodes)
-    return cfg.model_copy(update={"env": env_cfg}), run_episodes(env, seed, act).to_pandas()
+    return cfg.model_copy(update={"env": env_cfg}), env, policy
+
+
+def evaluate_checkpoint(
+    path: Path,
+    episodes: int,
+    seed: int,
+    start: tuple[float, float, float] | None,
+    env_overrides: dict[str, Any] | None = None,
+) -> tuple[TrialConfig, pd.DataFrame]:
+    """The checkpoint's policy (mean action) on `episodes` episodes: (its config, trajectories)."""
+    cfg, env, policy = load_trained(path, episodes, start, env_overrides)
+    return cfg, run_episodes(env, seed, mean_actions(policy, episodes)).to_pandas()
 
 
 def evaluate(
