@@ -8,7 +8,10 @@
 # steps per trial); one seed's pair takes ~31 min per trial on a 2-core AMD EPYC (family 26,
 # AVX-512 BF16, 0.58 s per iteration). Evaluate it as the other navigators, over placements
 # training never drew: uavbs evaluate <storage>/navigator-recurrent --placements 10 --episodes 10
-# --seed 20000. What it learns: docs/navigator.md ("A memory of its own").
+# --seed 20000. The variant with the auxiliary task (the GRU regresses the cluster's offset; see
+# docs/navigator.md, "an auxiliary task"): --set name=navigator-recurrent-aux
+# --set trpo.aux_epochs=2 --set trpo.value_norm_preserve=false. What it learns:
+# docs/navigator.md ("A memory of its own").
 name: navigator-recurrent
 env:
   reward: r1

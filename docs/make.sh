@@ -20,9 +20,13 @@ uavbs evaluate runs/navigator-anywhere-clip --placements 10 --episodes 10 --seed
 # the clip navigators on batches of N = 30 000, the same 20 M steps, on the same placements
 uavbs evaluate runs/navigator-anywhere-clip-batch30k --placements 10 --episodes 10 --seed 20000 \
   --out docs/navigator/anywhere-clip-batch30k
-# the recurrent navigators (with and without distance shaping), on the same placements
-uavbs evaluate runs/navigator-recurrent runs/navigator-recurrent-shaped --placements 10 \
-  --episodes 10 --seed 20000 --out docs/navigator/recurrent
+# the recurrent navigators (plain, with distance shaping, with the auxiliary task), on the same
+# placements
+uavbs evaluate runs/navigator-recurrent runs/navigator-recurrent-shaped runs/navigator-recurrent-aux \
+  --placements 10 --episodes 10 --seed 20000 --out docs/navigator/recurrent
+# what their states hold of the cluster's offset: a linear probe on 100 episodes, scored on 100
+uavbs probe runs/navigator-recurrent runs/navigator-recurrent-shaped runs/navigator-recurrent-aux \
+  --out docs/navigator/recurrent/probe.csv
 python - <<'PY'
 from pathlib import Path
 
@@ -36,4 +40,9 @@ summary_bars(summary, Path("docs/navigator/bars.png"))
 # the exported navigators' training curves, the references of the fixed cluster beside them
 metrics, _ = load(sorted(str(p) for p in Path("runs").glob("navigator-*")))
 learning_curves(metrics, Path("docs/navigator/curves.png"), references=summary)
+# the recurrent navigators' training curves beside the held-out references
+recurrent, _ = load([f"runs/navigator-recurrent{s}" for s in ("", "-shaped", "-aux")])
+held_out = pd.read_csv("docs/navigator/recurrent/summary.csv", dtype={"placement": str})
+held_out = held_out[held_out.placement == "all"]  # over the 10 placements, not one of them
+learning_curves(recurrent, Path("docs/navigator/recurrent/curves.png"), references=held_out)
 PY
