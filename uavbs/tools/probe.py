@@ -20,6 +20,8 @@ import torch
 
 from uavbs.config import ConfigError
 from uavbs.system.results import atomic_path
+from uavbs.system.sampler import run_episodes
+from uavbs.system.schema import EVAL_EPISODE, STEP
 from uavbs.tools.evaluate import find_checkpoints, load_trained
 
 RANGE_BINS = 20  # quantile bins of the range for the range-only reference
@@ -64,20 +66,21 @@ def rollout_features(
         raise ConfigError(
             f"{path}: trpo.policy: {cfg.trpo.policy} has no memory to probe (gru or lstm has)"
         )
-    obs, _ = env.reset(seed=seed)
-    state, alive = policy.initial_state(episodes), np.ones(episodes, bool)
-    feats, labels, which = [], [], []
-    while alive.any():
+    state = policy.initial_state(episodes)
+    feats, labels = [], []  # per slot, of every env: run_episodes' rows pick the live ones
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        nonlocal state
         with torch.no_grad():
-            mean, _, state = policy.step(torch.from_numpy(np.asarray(obs, np.float32)), state)
-        idx = np.flatnonzero(alive)
+            mean, _, state = policy.step(torch.from_numpy(obs), state)
         offset = (env.state.center - env.state.uav[:, :2]) / cfg.env.area_half_width
-        feats.append(policy.features(state).numpy()[idx])
-        labels.append(np.c_[offset, np.hypot(offset[:, 0], offset[:, 1])][idx])
-        which.append(idx)
-        obs, _, term, trunc, _ = env.step(mean.numpy())
-        alive &= ~(term | trunc)
-    return np.concatenate(feats), np.concatenate(labels), np.concatenate(which)
+        feats.append(policy.features(state).numpy())
+        labels.append(np.c_[offset, np.hypot(offset[:, 0], offset[:, 1])])
+        return mean.numpy()
+
+    rows = run_episodes(env, seed, act)
+    step, episode = (rows.column(c).to_numpy() for c in (STEP, EVAL_EPISODE))
+    return np.stack(feats)[step, episode], np.stack(labels)[step, episode], episode
 
 
 def probe(path: Path, episodes: int, seed: int) -> dict[str, float]:
