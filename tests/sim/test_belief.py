@@ -4,6 +4,9 @@ the geofence, the env's belief observation and the filter navigator's behaviour.
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -265,7 +268,7 @@ def test_a_measured_profile_is_kept_on_disk_and_read_back_bit_for_bit(monkeypatc
     path = calibration.profile_path(cfg, 6000.0)
     assert path.parent == tmp_path / "profiles" and not path.exists()
     measured = calibration.calibrated_profile(cfg, 6000.0)
-    assert path.is_file() and [p.name for p in path.parent.iterdir()] == [path.name]  # no temp
+    assert path.is_file() and not list(path.parent.glob("*.tmp"))  # no temp file left
     path.write_bytes(b"half a file")  # unreadable: measured again, and kept again
     with pytest.warns(UserWarning, match="unreadable"):
         again = calibration.calibrated_profile(cfg, 6000.0)
@@ -293,6 +296,45 @@ def test_a_measured_profile_is_kept_on_disk_and_read_back_bit_for_bit(monkeypatc
     assert len({path, *others}) == 4
     monkeypatch.setenv("UAVBS_CACHE_DIR", "")
     assert calibration.profile_path(cfg, 6000.0) is None
+
+
+MEASURE_ONCE = """
+import sys, time
+from uavbs.config import EnvConfig
+from uavbs.sim import calibration
+
+real = calibration.campaign
+
+
+def counted(cfg, steps):
+    with open(sys.argv[1], "a") as f:
+        f.write("x")
+    time.sleep(2.0)  # long enough that both processes want the profile while it is measured
+    return real(cfg, steps)
+
+
+calibration.campaign = counted
+cfg = EnvConfig(belief_profile="calibrated", belief_calibration_steps=20_000)
+print(calibration.calibrated_profile(cfg, 6000.0).digest())
+"""
+
+
+def test_processes_that_want_one_profile_at_once_measure_it_once(tmp_path):
+    count = tmp_path / "campaigns"
+    env = {**os.environ, "UAVBS_CACHE_DIR": str(tmp_path / "cache")}
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", MEASURE_ONCE, str(count)],
+            env=env,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        for _ in range(2)
+    ]
+    digests = [p.communicate(timeout=120)[0].strip() for p in procs]
+    assert [p.returncode for p in procs] == [0, 0]
+    assert count.read_text() == "x"  # one campaign; the other process read what it kept
+    assert digests[0] == digests[1] != ""
 
 
 def test_the_filter_learns_of_a_wall_only_when_it_stops_a_move():

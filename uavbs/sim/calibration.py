@@ -16,6 +16,7 @@ import json
 import os
 import warnings
 import zipfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -113,18 +114,40 @@ def fit_profile(
 def calibrated_profile(cfg: EnvConfig, max_radius: float) -> RssProfile:
     """The profile of `cfg.belief_calibration_steps` slots of the campaign, measured once per
     machine: kept at `profile_path` and read back, bit for bit, while the world, the steps and
-    the code are the same (an unreadable file is measured again)."""
+    the code are the same (an unreadable file is measured again). Processes that want the same
+    profile at once (a grid's trials starting together) take turns: one measures, the others
+    read what it kept."""
     path = profile_path(cfg, max_radius)
-    if path is not None and path.is_file():
-        try:
-            with np.load(path) as kept:
-                return RssProfile(*(kept[k] for k in RssProfile._fields))
-        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
-            warnings.warn(f"{path}: unreadable ({err}); measuring the profile again", stacklevel=2)
-    profile = fit_profile(*campaign(cfg, cfg.belief_calibration_steps), cfg, max_radius)
-    if path is not None:
-        _keep(path, profile)
-    return profile
+    with _measuring(path):
+        if path is not None and path.is_file():
+            try:
+                with np.load(path) as kept:
+                    return RssProfile(*(kept[k] for k in RssProfile._fields))
+            except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
+                warnings.warn(
+                    f"{path}: unreadable ({err}); measuring the profile again", stacklevel=2
+                )
+        profile = fit_profile(*campaign(cfg, cfg.belief_calibration_steps), cfg, max_radius)
+        if path is not None:
+            _keep(path, profile)
+        return profile
+
+
+@contextlib.contextmanager
+def _measuring(path: Path | None) -> Iterator[None]:
+    """Hold an exclusive lock on `path`'s `.lock` file (released when the process dies); nothing
+    without a path, a folder that cannot be written or a system without `fcntl`."""
+    try:
+        import fcntl
+
+        path.parent.mkdir(parents=True, exist_ok=True)  # type: ignore[union-attr]
+        lock = open(path.with_suffix(".lock"), "a")  # type: ignore[union-attr]  # noqa: SIM115
+    except (ImportError, AttributeError, OSError):
+        yield
+        return
+    with lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        yield
 
 
 def cache_dir() -> Path | None:
