@@ -367,13 +367,21 @@ def _checkpoints(fs, path: str) -> list[str]:
     return [f for f in stored_files(fs, path) if "checkpoint_" in f]
 
 
+# A lost node is declared dead after 3 failed health checks 1 s apart, not Ray's 5 of 3 s: the
+# tests wait for Ray's verdict, and nothing else they check depends on how long it takes.
+FAST_HEALTH_CHECKS = {"health_check_period_ms": 1000, "health_check_failure_threshold": 3}
+
+
 @contextlib.contextmanager
 def _cluster(head_cpus: int, nodes: int):
     """A `ray.cluster_utils.Cluster` of a head and `nodes` 1-CPU nodes, this process its driver."""
     import ray
     from ray.cluster_utils import Cluster
 
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": head_cpus})
+    cluster = Cluster(
+        initialize_head=True,
+        head_node_args={"num_cpus": head_cpus, "_system_config": FAST_HEALTH_CHECKS},
+    )
     added = [cluster.add_node(num_cpus=1) for _ in range(nodes)]
     cluster.wait_for_nodes()
     ray.init(address=cluster.address)

@@ -18,15 +18,36 @@ from uavbs.system.checkpoint import CHECKPOINTS_KEPT
 from uavbs.system.trainable import prune_checkpoints
 
 pytestmark = pytest.mark.ray
-GRID = "  env.radio: [high-rise, suburban]\n  seed: [0, 1]\n"
+GRID = "  seed: [0, 1]\n  rollout.num_workers: [1, 2]\n"
 
 
-def test_grid_writes_tidy_parquet_and_refuses_to_clobber(tmp_path):
+def test_grid_writes_tidy_parquet_places_every_trial_and_refuses_to_clobber(
+    tmp_path, stale_cluster_file
+):
+    # one embedded run checks the grid's results and what the runs around it must not do:
+    # - a head that died here left /tmp/ray/ray_current_cluster; without RAY_ADDRESS the run is
+    #   embedded all the same;
+    # - every trial's placement group was sized from grid point 0, so a 2-worker trial waited
+    #   forever for its second worker; and every checkpoint left a copy in the temp dir
+    tmp = Path(tempfile.mkdtemp(prefix="uv-"))  # short: Ray's own socket paths stay in /tmp
     cfg = tmp_path / "tiny.yaml"
     cfg.write_text(tiny_experiment("tiny", 3, grid=GRID))
-    # a relative --storage, as the README's main job has
-    proc = run_uavbs("train", cfg, "--storage", "res", cwd=tmp_path)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    try:
+        # a relative --storage, as the README's main job has
+        proc = run_uavbs(
+            "train",
+            cfg,
+            "--storage",
+            "res",
+            cwd=tmp_path,
+            timeout=300,
+            env={"TMPDIR": str(tmp), "RAY_TMPDIR": "/tmp"},
+        )
+        assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+        left = [p.name for p in tmp.iterdir() if p.name.startswith(("uavbs-", "checkpoint_tmp"))]
+        assert left == []  # scratch folders and checkpoint copies gone (torch's caches may stay)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
     assert "4/4 trials finished" in proc.stdout
     assert proc.stdout.startswith(
         "uavbs: running on an embedded local Ray (RAY_ADDRESS is not set)"
@@ -41,7 +62,7 @@ def test_grid_writes_tidy_parquet_and_refuses_to_clobber(tmp_path):
     assert sorted(m.groupby("trial_id").iteration.apply(list).tolist()) == [[1, 2, 3]] * 4
     for col in (
         "trial_id",
-        "env.radio",
+        "rollout.num_workers",
         "seed",
         "reward",
         "delta_r",
@@ -57,7 +78,9 @@ def test_grid_writes_tidy_parquet_and_refuses_to_clobber(tmp_path):
         "time_sample",
     ):
         assert col in m.columns, col
-    assert set(m["env.radio"]) == {"high-rise", "suburban"} and set(m["seed"]) == {0, 1}
+    assert set(m["seed"]) == {0, 1}
+    workers = m["worker_nodes"].str.count(",") + 1  # every row of a 2-worker trial had both
+    assert (workers == m["rollout.num_workers"]).all() and set(workers) == {1, 2}
     traj = pd.read_parquet(exp / "trajectories")
     assert {"x", "y", "h", "delta_r", "iteration", "trial_id", "step"} <= set(traj.columns)
     assert set(traj.iteration) == {2, 3}
@@ -73,31 +96,6 @@ def test_grid_writes_tidy_parquet_and_refuses_to_clobber(tmp_path):
     changed = run_uavbs("train", cfg, "--storage", tmp_path / "res", "--resume")
     assert changed.returncode != 0 and "differs from the config" in changed.stderr
     assert before == {p: p.stat().st_mtime_ns for p in (exp / "metrics").iterdir()}
-
-
-def test_grid_over_workers_places_every_trial_and_leaves_no_temp_files(tmp_path):
-    # every trial's placement group was sized from grid point 0, so the 2-worker trial waited
-    # forever for its second worker; and every checkpoint left a copy in the temp dir
-    tmp = Path(tempfile.mkdtemp(prefix="uv-"))  # short: Ray's own socket paths stay in /tmp
-    cfg = tmp_path / "workers.yaml"
-    cfg.write_text(tiny_experiment("workers", 4, grid="  rollout.num_workers: [1, 2]\n"))
-    try:
-        proc = run_uavbs(
-            "train",
-            cfg,
-            "--storage",
-            tmp_path / "res",
-            timeout=300,
-            env={"TMPDIR": str(tmp), "RAY_TMPDIR": "/tmp"},
-        )
-        assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
-        assert "2/2 trials finished" in proc.stdout
-        m = pd.read_parquet(tmp_path / "res" / "workers" / "metrics")
-        assert sorted(m.groupby("rollout.num_workers").iteration.max().items()) == [(1, 4), (2, 4)]
-        left = [p.name for p in tmp.iterdir() if p.name.startswith(("uavbs-", "checkpoint_tmp"))]
-        assert left == []  # scratch folders and checkpoint copies gone (torch's caches may stay)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def test_a_trial_the_cluster_cannot_place_is_refused_before_anything_starts(monkeypatch, tmp_path):
@@ -369,14 +367,6 @@ def stale_cluster_file():
         path.unlink(missing_ok=True)
     else:
         path.write_bytes(saved)
-
-
-def test_train_without_ray_address_is_embedded_whatever_else_ran_here(tmp_path, stale_cluster_file):
-    cfg = tmp_path / "one.yaml"
-    cfg.write_text(tiny_experiment("one", 1, eval_every=0, grid="  seed: [0]\n"))
-    proc = run_uavbs("train", cfg, "--storage", tmp_path / "res")
-    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
-    assert proc.stdout.splitlines()[0].startswith("uavbs: running on an embedded local Ray")
 
 
 def test_grid_values_of_mixed_types_run_and_read_back(tmp_path):
