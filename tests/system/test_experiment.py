@@ -136,47 +136,6 @@ def test_scratch_dirs_of_dead_trial_processes_are_removed(monkeypatch, tmp_path)
     assert not stale.exists() and live.exists() and other.exists()
 
 
-def test_interrupted_experiment_resumes_without_lost_or_duplicated_rows(tmp_path):
-    cfg = tmp_path / "long.yaml"  # 3 trials of 1 CPU on 2: one is pending when the plug is pulled
-    cfg.write_text(tiny_experiment("long", 12, grid="  seed: [0, 1, 2]\n"))
-    storage = tmp_path / "res"
-    proc = start_uavbs("train", cfg, "--storage", storage, start_new_session=True)
-    metrics, tune_dir = storage / "long" / "metrics", storage / "long" / "tune"
-
-    def two_checkpoints() -> list[Path]:
-        return [d for d in tune_dir.glob("t0*") if len(list(d.glob("checkpoint_*"))) >= 2]
-
-    deadline = time.time() + 300
-    while time.time() < deadline and not two_checkpoints():  # then pull the plug
-        time.sleep(0.2)
-    assert two_checkpoints(), "no trial reached its second checkpoint within 300 s"
-    assert proc.poll() is None, "the grid finished before it could be interrupted"
-    _pull_the_plug(proc)
-    partial = pd.read_parquet(metrics)  # a crash leaves consistent files: whole chunks from 1
-    for its in partial.groupby("trial_id").iteration.apply(sorted):
-        assert its == list(range(1, len(its) + 1))
-    # resumed where the folder now is, as after carrying it to another machine: every row and
-    # checkpoint goes there (the restored trial configs name the old path)
-    moved = tmp_path / "elsewhere"
-    storage.rename(moved)
-    storage, metrics = moved, moved / "long" / "metrics"
-    resumed = run_uavbs("train", cfg, "--storage", storage, "--resume")
-    assert resumed.returncode == 0, resumed.stdout[-2000:] + resumed.stderr[-3000:]
-    assert not (tmp_path / "res").exists()
-    assert "snapshotting has been triggered" not in resumed.stdout + resumed.stderr
-    # Tune's own pruning, restored from a stale state, deleted missing folders with an ERROR
-    assert "Error handling checkpoint" not in resumed.stdout + resumed.stderr
-    assert "Failed to fetch metrics" not in resumed.stdout + resumed.stderr  # pending trials
-    for trial_dir in (storage / "long" / "tune").glob("t0*"):
-        assert len(list(trial_dir.glob("checkpoint_*"))) == CHECKPOINTS_KEPT, trial_dir
-    m = pd.read_parquet(metrics)
-    counts = m.groupby(["trial_id", "iteration"]).size()
-    assert (counts == 1).all(), counts[counts != 1]
-    assert sorted(m.groupby("trial_id").iteration.apply(list).tolist()) == [list(range(1, 13))] * 3
-    trials = pd.read_parquet(storage / "long" / "trials.parquet")
-    assert (trials.train_time_s > 0).all() and (trials.status == "TERMINATED").all()
-
-
 def _descendants(pid: int) -> list[int]:
     """Every live process below `pid` (read from /proc): this test's own Ray, nobody else's."""
     children: dict[int, list[int]] = {}
@@ -228,6 +187,97 @@ def _cmdline(pid: int) -> str:
         return ""
 
 
+def test_a_grid_outlives_a_power_cut_a_ctrl_c_and_a_move_to_another_machine(tmp_path):
+    # one grid, three interruptions in a row, each of which a user meets: the plug pulled mid-run,
+    # the folder moved and resumed there, Ctrl+C, then carried to a second machine and finished
+    from uavbs.system.carry import carry_experiment
+
+    cfg = tmp_path / "long.yaml"  # 3 trials of 1 CPU on 2: one is pending when the plug is pulled
+    cfg.write_text(tiny_experiment("long", 16, grid="  seed: [0, 1, 2]\n"))
+    storage = tmp_path / "machine-a"
+    proc = start_uavbs("train", cfg, "--storage", storage, start_new_session=True)
+    tune_dir = storage / "long" / "tune"
+
+    def two_checkpoints() -> list[Path]:
+        return [d for d in tune_dir.glob("t0*") if len(list(d.glob("checkpoint_*"))) >= 2]
+
+    deadline = time.time() + 300
+    while time.time() < deadline and not two_checkpoints():  # then pull the plug
+        time.sleep(0.2)
+    assert two_checkpoints(), "no trial reached its second checkpoint within 300 s"
+    assert proc.poll() is None, "the grid finished before it could be interrupted"
+    _pull_the_plug(proc)
+    partial = pd.read_parquet(storage / "long" / "metrics")  # whole chunks from iteration 1
+    for its in partial.groupby("trial_id").iteration.apply(sorted):
+        assert its == list(range(1, len(its) + 1))
+
+    # resumed where the folder now is: every row and checkpoint goes there (the restored trial
+    # configs name the old path); Ctrl+C once the trial that was pending has a checkpoint
+    moved = tmp_path / "moved"
+    storage.rename(moved)
+    storage, tune_dir = moved, moved / "long" / "tune"
+    proc = start_uavbs(
+        "train", cfg, "--storage", storage, "--resume", start_new_session=True, text=True
+    )
+    deadline = time.time() + 300
+    while time.time() < deadline and not list(tune_dir.glob("t002*/checkpoint_*")):
+        time.sleep(0.2)
+    assert proc.poll() is None, "the grid finished before it could be stopped"
+    os.killpg(proc.pid, signal.SIGINT)  # Ctrl+C in its terminal: Tune writes its state as it stops
+    out = proc.communicate(timeout=120)[0]
+    assert proc.returncode == 130, out[-3000:]
+    assert f"--storage {storage} --resume" in out, out[-3000:]
+    for bad in (
+        "Traceback",
+        "snapshotting has been triggered",
+        "Error handling checkpoint",  # Tune's own pruning, restored from a stale state
+        "Failed to fetch metrics",  # a trial not started yet
+    ):
+        assert bad not in out, out[-3000:]
+    assert not (tmp_path / "machine-a").exists()
+    status = set(pd.read_parquet(storage / "long" / "trials.parquet").status)
+    # a trial that ran all its iterations before the signal landed is TERMINATED, and is
+    # carried as one
+    assert status <= {"INTERRUPTED", "PENDING", "TERMINATED"} and "INTERRUPTED" in status
+
+    carried = carry_experiment(str(storage), "long", str(tmp_path / "repo" / "carried"))
+    assert carried.trials and all(t.iteration >= 2 for t in carried.trials)
+    files = {p.relative_to(carried.folder).as_posix() for p in carried.folder.rglob("*")}
+    for t in carried.trials:  # one checkpoint per trial, the rows up to it, none of Tune's logs
+        ours = [f for f in files if f.startswith(f"tune/{t.trial_id}/") and f.endswith(".pt")]
+        assert len(ours) == 1 and f"metrics/{t.trial_id}-000001-{t.iteration:06d}.parquet" in files
+    assert not [f for f in files if f.endswith(("result.json", "progress.csv"))]
+    shutil.rmtree(storage)  # the first machine is gone
+    machine_b = tmp_path / "machine-b"
+    shutil.copytree(carried.folder, machine_b / "long")
+    # a checkpoint broken on the way is one clear error naming it, before anything starts
+    ckpt = next((machine_b / "long" / "tune").rglob("*.pt"))
+    whole = ckpt.read_bytes()
+    ckpt.write_bytes(whole[: len(whole) // 2])
+    broken = run_uavbs("train", cfg, "--storage", machine_b, "--resume")
+    assert broken.returncode == 2 and str(ckpt) in broken.stderr, broken.stderr[-3000:]
+    assert "Traceback" not in broken.stderr and "trials finished" not in broken.stdout
+    ckpt.write_bytes(whole)
+    # the carried config.yaml is the run's resolved config: it resumes as the original file does
+    resumed = run_uavbs(
+        "train", machine_b / "long" / "config.yaml", "--storage", machine_b, "--resume"
+    )
+    out = resumed.stdout + resumed.stderr
+    assert resumed.returncode == 0, out[-3000:]
+    assert not storage.exists() and "Remote file not found" not in out, out[-3000:]
+    assert "Error handling checkpoint" not in out and "snapshotting has been triggered" not in out
+    m = pd.read_parquet(machine_b / "long" / "metrics")
+    counts = m.groupby(["trial_id", "iteration"]).size()
+    assert (counts == 1).all(), counts[counts != 1]  # none lost, none twice
+    assert sorted(m.groupby("trial_id").iteration.apply(list).tolist()) == [list(range(1, 17))] * 3
+    trials = pd.read_parquet(machine_b / "long" / "trials.parquet")
+    assert (trials.status == "TERMINATED").all() and (trials.train_time_s > 0).all()
+    for t in carried.trials:  # the trials that ran on here keep only the newest checkpoints
+        kept = list((machine_b / "long" / "tune" / t.trial_id).glob("checkpoint_*"))
+        assert len(kept) <= CHECKPOINTS_KEPT, (t, kept)
+        assert t.iteration > 16 - 2 * CHECKPOINTS_KEPT or len(kept) == CHECKPOINTS_KEPT, (t, kept)
+
+
 def test_a_killed_learner_is_retried_by_tune_from_its_checkpoint_without_lost_rows(tmp_path):
     cfg = tmp_path / "crash.yaml"
     cfg.write_text(tiny_experiment("crash", 10, grid="  seed: [0]\n"))
@@ -256,57 +306,6 @@ def test_a_killed_learner_is_retried_by_tune_from_its_checkpoint_without_lost_ro
     trials = pd.read_parquet(storage / "crash" / "trials.parquet").iloc[0]
     assert trials.status == "TERMINATED" and trials.retries == 1
     assert "ActorDiedError" in trials.last_failure or "died" in trials.last_failure, trials
-
-
-def test_ctrl_c_stops_cleanly_and_the_state_carried_elsewhere_resumes_there(tmp_path):
-    from uavbs.system.carry import carry_experiment
-
-    cfg = tmp_path / "carry.yaml"
-    cfg.write_text(tiny_experiment("carry", 16, grid="  seed: [0, 1, 2]\n"))
-    storage = tmp_path / "machine-a"
-    proc = start_uavbs("train", cfg, "--storage", storage, start_new_session=True, text=True)
-    tune_dir = storage / "carry" / "tune"
-    deadline = time.time() + 300
-    while time.time() < deadline and not list(tune_dir.glob("t000*/checkpoint_000001")):
-        time.sleep(0.2)
-    assert proc.poll() is None, "the grid finished before it could be stopped"
-    os.killpg(proc.pid, signal.SIGINT)  # Ctrl+C in its terminal: Tune writes its state as it stops
-    out = proc.communicate(timeout=120)[0]
-    assert proc.returncode == 130, out[-3000:]
-    assert "Traceback" not in out and f"--storage {storage} --resume" in out, out[-3000:]
-    assert "Failed to fetch metrics" not in out, out[-3000:]  # the trial not started yet
-    status = set(pd.read_parquet(storage / "carry" / "trials.parquet").status)
-    # a trial that ran all its iterations before the signal landed (on a loaded CPU the first
-    # trial's start can lag the second's by that long) is TERMINATED, and is carried as one
-    assert status <= {"INTERRUPTED", "PENDING", "TERMINATED"} and "INTERRUPTED" in status
-
-    carried = carry_experiment(str(storage), "carry", str(tmp_path / "repo" / "carried"))
-    assert carried.trials and all(t.iteration >= 2 for t in carried.trials)
-    files = {p.relative_to(carried.folder).as_posix() for p in carried.folder.rglob("*")}
-    for t in carried.trials:  # one checkpoint per trial, the rows up to it, none of Tune's logs
-        ours = [f for f in files if f.startswith(f"tune/{t.trial_id}/") and f.endswith(".pt")]
-        assert len(ours) == 1 and f"metrics/{t.trial_id}-000001-{t.iteration:06d}.parquet" in files
-    assert not [f for f in files if f.endswith(("result.json", "progress.csv"))]
-    shutil.rmtree(storage)  # the first machine is gone
-    shutil.copytree(carried.folder, tmp_path / "machine-b" / "carry")
-    # a checkpoint broken on the way is one clear error naming it, before anything starts
-    ckpt = next((tmp_path / "machine-b" / "carry" / "tune").rglob("*.pt"))
-    whole = ckpt.read_bytes()
-    ckpt.write_bytes(whole[: len(whole) // 2])
-    broken = run_uavbs("train", cfg, "--storage", tmp_path / "machine-b", "--resume")
-    assert broken.returncode == 2 and str(ckpt) in broken.stderr, broken.stderr[-3000:]
-    assert "Traceback" not in broken.stderr and "trials finished" not in broken.stdout
-    ckpt.write_bytes(whole)
-    # the carried config.yaml is the run's resolved config: it resumes as the original file does
-    carried_cfg = tmp_path / "machine-b" / "carry" / "config.yaml"
-    resumed = run_uavbs("train", carried_cfg, "--storage", tmp_path / "machine-b", "--resume")
-    out = resumed.stdout + resumed.stderr
-    assert resumed.returncode == 0, out[-3000:]
-    assert not storage.exists() and "Remote file not found" not in out, out[-3000:]
-    m = pd.read_parquet(tmp_path / "machine-b" / "carry" / "metrics")
-    assert sorted(m.groupby("trial_id").iteration.apply(list).tolist()) == [list(range(1, 17))] * 3
-    trials = pd.read_parquet(tmp_path / "machine-b" / "carry" / "trials.parquet")
-    assert (trials.status == "TERMINATED").all()
 
 
 def test_carry_refuses_a_folder_without_an_experiment_or_a_checkpoint(tmp_path):
