@@ -137,12 +137,16 @@ def calibrated_profile(cfg: EnvConfig, max_radius: float) -> RssProfile:
 def _measuring(path: Path | None) -> Iterator[None]:
     """Hold an exclusive lock on `path`'s `.lock` file (released when the process dies); nothing
     without a path, a folder that cannot be written or a system without `fcntl`."""
+    lock = None
     try:
         import fcntl
 
-        path.parent.mkdir(parents=True, exist_ok=True)  # type: ignore[union-attr]
-        lock = open(path.with_suffix(".lock"), "a")  # type: ignore[union-attr]  # noqa: SIM115
-    except (ImportError, AttributeError, OSError):
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            lock = open(path.with_suffix(".lock"), "a")  # noqa: SIM115
+    except (ImportError, OSError):
+        pass  # no lock: at worst two processes measure the same profile
+    if lock is None:
         yield
         return
     with lock:
