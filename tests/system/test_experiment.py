@@ -272,10 +272,9 @@ def test_a_grid_outlives_a_power_cut_a_ctrl_c_and_a_move_to_another_machine(tmp_
     assert sorted(m.groupby("trial_id").iteration.apply(list).tolist()) == [list(range(1, 17))] * 3
     trials = pd.read_parquet(machine_b / "long" / "trials.parquet")
     assert (trials.status == "TERMINATED").all() and (trials.train_time_s > 0).all()
-    for t in carried.trials:  # the trials that ran on here keep only the newest checkpoints
+    for t in carried.trials:  # the carried checkpoint and those made here, the newest kept
         kept = list((machine_b / "long" / "tune" / t.trial_id).glob("checkpoint_*"))
-        assert len(kept) <= CHECKPOINTS_KEPT, (t, kept)
-        assert t.iteration > 16 - 2 * CHECKPOINTS_KEPT or len(kept) == CHECKPOINTS_KEPT, (t, kept)
+        assert len(kept) == min(CHECKPOINTS_KEPT, 1 + (16 - t.iteration) // 2), (t, kept)
 
 
 def test_a_killed_learner_is_retried_by_tune_from_its_checkpoint_without_lost_rows(tmp_path):
