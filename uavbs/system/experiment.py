@@ -136,6 +136,12 @@ def _resources(cfg: TrialConfig) -> tune.PlacementGroupFactory:
     return tune.PlacementGroupFactory(bundles)
 
 
+# A trial that ends well hands its process (Tune's trainable) to the next trial of the same
+# resources: a Python that has imported Ray, Tune and torch already, ~3 s of a CPU per trial.
+# Its learner and workers are new actors all the same, so no state passes between trials.
+REUSE_TRIAL_PROCESSES = True
+
+
 def run_experiment(
     exp: ExperimentConfig, source: str, storage: str, resume: bool = False
 ) -> dict[str, dict]:
@@ -182,6 +188,7 @@ def run_experiment(
         # and grid order also to experiments started before GridOrder.
         tuner._local_tuner.get_run_config().callbacks = callbacks
         tuner._local_tuner._tune_config.scheduler = GridOrder()
+        tuner._local_tuner._tune_config.reuse_actors = REUSE_TRIAL_PROCESSES
     else:
         tuner = tune.Tuner(
             trainable,
@@ -190,6 +197,7 @@ def run_experiment(
                 max_concurrent_trials=exp.max_concurrent_trials or None,
                 trial_dirname_creator=_dirname,
                 scheduler=GridOrder(),
+                reuse_actors=REUSE_TRIAL_PROCESSES,
             ),
             run_config=tune.RunConfig(
                 name=TUNE_DIR,
