@@ -68,3 +68,8 @@ class NaNRewardWorker(RolloutWorker):
         i = batch.schema.get_field_index("reward")
         nan = pa.array(np.full(batch.num_rows, np.nan, np.float32))
         return batch.set_column(i, "reward", nan), info
+
+
+class EveryFaultWorker(CrashingWorker, HangingWorker, EvalCrashingWorker):
+    """All three in one trial: worker 0 dies mid-sample, worker 1 sleeps through its first sample,
+    and worker 0's next process dies in its first evaluation."""

@@ -404,35 +404,18 @@ def _two_worker_trial(iterations: int):
     )
 
 
-def test_two_node_cluster_trial_uses_both_nodes():
+def test_a_trial_uses_both_nodes_and_a_lost_one_restarts_its_worker_while_the_learner_runs_on():
     import ray
 
     from uavbs.system.ray_trial import RayTrial
 
-    with _cluster(head_cpus=1, nodes=1):
-        # two workers of 0.6 CPU cannot share a 1-CPU node: they must land on both
-        trial = RayTrial(_two_worker_trial(iterations=2))
-        try:
-            nodes = ray.get([s.actor.node_id.remote() for s in trial.slots])
-            rows = trial.run()
-        finally:
-            trial.shutdown()
-    assert len(set(nodes)) == 2
-    assert [r["iteration"] for r in rows] == [1, 2]
-    # every row says where its actors ran; one worker's batches crossed to the learner's node
-    assert all(r["worker_nodes"] == ",".join(nodes) for r in rows)
-    assert rows[0]["learner_node"] in nodes and len(set(nodes) - {rows[0]["learner_node"]}) == 1
-    assert all(r["trpo_accepted"] for r in rows)
-
-
-def test_a_lost_worker_node_restarts_its_worker_on_another_while_the_learner_runs_on():
-    from uavbs.system.ray_trial import RayTrial
-
-    # a head that runs nothing and two 1-CPU nodes: a 0.6-CPU worker on each, the learner beside
-    # one of them; the node with a worker alone is killed, and a replacement node joins
+    # a head that runs nothing and two 1-CPU nodes: two workers of 0.6 CPU cannot share a node,
+    # so one lands on each, the learner beside one of them; the node with a worker alone is
+    # killed, and a replacement node joins
     with _cluster(head_cpus=0, nodes=2) as (cluster, nodes):
         trial = RayTrial(_two_worker_trial(iterations=6))
         try:
+            placed = ray.get([s.actor.node_id.remote() for s in trial.slots])
             rows = [trial.step() for _ in range(2)]
             (doomed,) = [n for n in nodes if n.node_id != trial.learner_node]
             (lost,) = [i for i, s in enumerate(trial.slots) if s.node_id == doomed.node_id]
@@ -442,7 +425,11 @@ def test_a_lost_worker_node_restarts_its_worker_on_another_while_the_learner_run
         finally:
             trial.shutdown()
     assert [r["iteration"] for r in rows] == list(range(1, 7))
+    assert sorted(placed) == sorted(n.node_id for n in nodes)  # a worker on each node
+    # every row says where its actors ran; one worker's batches crossed to the learner's node
+    assert all(r["worker_nodes"] == ",".join(placed) for r in rows[:2])
     assert len({r["learner_node"] for r in rows}) == 1  # the learner never moved nor restarted
+    assert rows[0]["learner_node"] in placed
     assert all(doomed.node_id in r["worker_nodes"] for r in rows[:2])
     assert not any(doomed.node_id in r["worker_nodes"] for r in rows[2:])
     assert all(spare.node_id in r["worker_nodes"] for r in rows[2:])  # the only room left

@@ -8,7 +8,7 @@ import faults
 import pytest
 import ray
 import torch
-from faults import CrashingWorker, EvalCrashingWorker, HangingWorker, NaNRewardWorker
+from faults import EveryFaultWorker, NaNRewardWorker
 from helpers import tiny_trial
 
 from uavbs.config import TrialConfig
@@ -82,7 +82,9 @@ def test_trial_shape_metrics_and_evaluation(tmp_path):
     assert latest_checkpoint(tmp_path).endswith("checkpoint_000002.pt")
 
 
-def test_same_seed_same_metrics_and_checkpoint_resume_is_exact(tmp_path):
+def test_same_seed_same_metrics_checkpoint_resume_is_exact_and_another_stream_format_is_refused(
+    tmp_path,
+):
     cfg = _cfg(workers=1, iterations=4)
     runs = []
     for run in range(2):
@@ -101,6 +103,17 @@ def test_same_seed_same_metrics_and_checkpoint_resume_is_exact(tmp_path):
         trial.shutdown()
     assert [r["iteration"] for r in resumed] == [3, 4]
     assert _strip(resumed) == _strip(runs[0][2:])
+    # the same checkpoint as an older uavbs wrote it, its env streams of another format: one clear
+    # error naming it, before any work
+    state = torch.load(ck, weights_only=True)
+    del state["workers"][0]["env"]["streams"]["format"]
+    old = tmp_path / "old" / "checkpoint_000002.pt"
+    old.parent.mkdir()
+    torch.save(state, old)
+    with pytest.raises(
+        CheckpointError, match=rf"{old}: cannot be restored: env streams: saved as 'pcg64-1'"
+    ):
+        RayTrial(cfg, checkpoint_dir=str(tmp_path / "refused"), resume_from=str(old))
 
 
 def test_a_recurrent_trial_resumes_exactly_with_its_workers_policy_states(tmp_path):
@@ -131,52 +144,26 @@ def test_a_recurrent_trial_resumes_exactly_with_its_workers_policy_states(tmp_pa
     assert _strip(resumed) == _strip(rows[2:])
 
 
-def test_checkpoint_of_another_stream_format_is_one_clear_error(tmp_path):
-    cfg = _cfg(workers=1, iterations=2)
-    trial = RayTrial(cfg, checkpoint_dir=str(tmp_path / "run"))
-    try:
-        trial.run()
-    finally:
-        trial.shutdown()
-    state = torch.load(tmp_path / "run" / "checkpoint_000002.pt", weights_only=True)
-    del state["workers"][0]["env"]["streams"]["format"]  # as written by an older uavbs
-    old = tmp_path / "old" / "checkpoint_000002.pt"
-    old.parent.mkdir()
-    torch.save(state, old)
-    with pytest.raises(
-        CheckpointError, match=rf"{old}: cannot be restored: env streams: saved as 'pcg64-1'"
-    ):
-        RayTrial(
-            cfg, checkpoint_dir=str(tmp_path / "resumed"), resume_from=str(old)
-        )  # refused before any work
-
-
-def test_killed_worker_is_restarted_and_no_row_is_lost(tmp_path):
-    cfg = _cfg(workers=2, iterations=3)
-    trial = RayTrial(cfg, worker_cls=CrashingWorker)
-    try:
-        rows = trial.run()
-    finally:
-        trial.shutdown()
-    assert [r["iteration"] for r in rows] == [1, 2, 3]
-    assert "worker 0 died" in rows[0]["events"] and rows[0]["worker_restarts"] == 1
-    assert rows[-1]["env_steps"] == 3 * 160
-    assert all(r["reward"] == r["reward"] for r in rows)
-
-
-def test_a_worker_that_dies_during_evaluation_is_restarted_and_evaluated_again():
-    cfg = _cfg(workers=2, iterations=3)
+def test_a_trial_outlives_a_crash_a_hang_and_a_death_in_evaluation_and_loses_no_row():
+    # iteration 1: worker 0 dies mid-sample while worker 1 sleeps past the timeout; both are
+    # restarted and sampled again. Worker 0's new process then dies in the evaluation after
+    # iteration 2, and is restarted and evaluated again.
+    cfg = _cfg(workers=2, iterations=3, sample_timeout_s=8.0)
     evals = []
-    trial = RayTrial(cfg, worker_cls=EvalCrashingWorker)
+    trial = RayTrial(cfg, worker_cls=EveryFaultWorker)
     try:
         rows = trial.run(TrialCallbacks(on_eval=lambda it, b: evals.append((it, b.num_rows))))
     finally:
         trial.shutdown()
     assert [r["iteration"] for r in rows] == [1, 2, 3]
+    assert "worker 0 died" in rows[0]["events"] and "worker 1 timed out" in rows[0]["events"]
+    assert [r["worker_restarts"] for r in rows] == [2, 2, 3]
+    assert rows[1]["events"] == ""
     assert [it for it, _ in evals] == [2, 3] and all(n == 2 * 30 for _, n in evals)
     # recorded on the next iteration's row: the evaluation ran after iteration 2's row
     assert "worker 0 died" in rows[2]["events"] and "during evaluation" in rows[2]["events"]
-    assert rows[2]["worker_restarts"] == 1 and rows[2]["reward"] == rows[2]["reward"]
+    assert rows[-1]["env_steps"] == 3 * 160
+    assert all(r["reward"] == r["reward"] for r in rows)
 
 
 def test_worker_killed_between_iterations_is_detected_recorded_and_reseeded():
@@ -211,17 +198,6 @@ def test_worker_killed_between_iterations_is_detected_recorded_and_reseeded():
     # the new process draws the streams of (seed, worker 1, restart 1), not worker 1's again
     assert seeds == [worker_seed(cfg.seed, 0), worker_seed(cfg.seed, 1, 1)]
     assert seeds[1] != worker_seed(cfg.seed, 1)
-
-
-def test_hung_worker_times_out_and_is_restarted():
-    cfg = _cfg(workers=2, iterations=2, sample_timeout_s=8.0)
-    trial = RayTrial(cfg, worker_cls=HangingWorker)
-    try:
-        rows = trial.run()
-    finally:
-        trial.shutdown()
-    assert [r["iteration"] for r in rows] == [1, 2]
-    assert "worker 1 timed out" in rows[0]["events"]
 
 
 def test_malformed_checkpoint_is_one_clear_error(tmp_path):
