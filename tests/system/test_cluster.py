@@ -1,7 +1,7 @@
 """Ray clusters on loopback with token auth: a `ray start --head` for submit, status, logs and
-fetch, and refusal without the token; two-node clusters on which a trial's workers use both
-nodes, a worker's node is lost, and a node started by the launcher configs' own command is lost
-mid-grid; a head from cluster/start-head.sh lost and replaced."""
+fetch, and refusal without the token; a two-node cluster on which a trial's workers use both
+nodes and one node is lost; a node started by the launcher configs' own command lost mid-grid;
+a head from cluster/start-head.sh lost and replaced, and the new one stopped by stop-head.sh."""
 
 import contextlib
 import json
@@ -280,22 +280,9 @@ def _script(name: str, env: dict, *flags: str) -> None:
     assert r.returncode == 0, r.stdout + r.stderr
 
 
-def test_stop_head_stops_only_the_head_it_started(head, tmp_path):
-    cdir = Path(tempfile.mkdtemp(prefix="uc", dir="/tmp"))
-    # worker ports apart from the fixture head's 20000-25200
-    env, mine, flags = _script_head(cdir, free_ports(9), 26000 + secrets.randbelow(5000))
-    try:
-        _script("start-head.sh", env, *flags)
-        assert _uavbs(["status"], mine).returncode == 0
-        _script("stop-head.sh", env)
-        assert "cannot reach" in _uavbs(["status"], mine).stderr  # that head is gone
-        assert _uavbs(["status"], head["env"]).returncode == 0  # the other head still runs
-    finally:
-        _kill_head(cdir)
-        shutil.rmtree(cdir, ignore_errors=True)
-
-
-def test_a_lost_head_leaves_the_results_in_s3_and_a_new_head_resumes_the_grid(s3, tmp_path):
+def test_a_lost_head_leaves_the_results_in_s3_a_new_head_resumes_the_grid_and_stop_head_stops_it(
+    s3, head, tmp_path
+):
     # long enough to be cut short by the head's loss at the first checkpoint (iteration 10);
     # few checkpoints, since each is a write to the bucket
     iters, every = 40, 10
@@ -346,6 +333,10 @@ def test_a_lost_head_leaves_the_results_in_s3_and_a_new_head_resumes_the_grid(s3
         assert fetched.returncode == 0, fetched.stderr
         m = pd.read_parquet(local / "headloss" / "metrics")
         assert sorted(m.iteration) == list(range(1, iters + 1))  # none lost, none twice
+        # cluster/stop-head.sh stops the head it started, and no other head on the machine
+        _script("stop-head.sh", env)
+        assert "cannot reach" in _uavbs(["status"], client).stderr
+        assert _uavbs(["status"], head["env"]).returncode == 0
     finally:
         _kill_head(cdir)
         shutil.rmtree(cdir, ignore_errors=True)
