@@ -290,7 +290,7 @@ def test_a_lost_head_leaves_the_results_in_s3_a_new_head_resumes_the_grid_and_st
     cfg = tmp_path / "headloss.yaml"
     cfg.write_text(
         tiny_experiment(
-            "headloss", iters, eval_every=0, grid="  seed: [0]\n", checkpoint_every=every
+            "headloss", iters, eval_every=every, grid="  seed: [0]\n", checkpoint_every=every
         )
     )
     storage = f"s3://{s3.bucket}/headloss"
@@ -333,6 +333,23 @@ def test_a_lost_head_leaves_the_results_in_s3_a_new_head_resumes_the_grid_and_st
         assert fetched.returncode == 0, fetched.stderr
         m = pd.read_parquet(local / "headloss" / "metrics")
         assert sorted(m.iteration) == list(range(1, iters + 1))  # none lost, none twice
+        trials = pd.read_parquet(local / "headloss" / "trials.parquet")
+        assert trials.status.tolist() == ["TERMINATED"]
+        files = stored_files(s3.fs, f"{s3.bucket}/headloss/headloss")
+        for part in ("config.yaml", "trials.parquet", "metrics/", "trajectories/", "checkpoint_"):
+            assert any(part in f for f in files), (part, files)
+        ours = [f for f in files if not f.startswith("tune/")]  # Tune keeps hidden markers
+        assert not any(f.endswith(".tmp") or "/." in f or f.startswith(".") for f in ours), ours
+        # the fetched folder is a whole experiment: it reports without the bucket
+        report = _uavbs(
+            [
+                *("report", str(local / "headloss"), "--out", str(tmp_path / "rep")),
+                *("--oracle-draws", "1", "--reference-episodes", "1"),
+            ],
+            _base_env(),
+        )
+        assert report.returncode == 0, report.stderr[-3000:]
+        assert (tmp_path / "rep" / "summary.md").is_file()
         # cluster/stop-head.sh stops the head it started, and no other head on the machine
         _script("stop-head.sh", env)
         assert "cannot reach" in _uavbs(["status"], client).stderr
