@@ -3,9 +3,10 @@
 Ray workers cannot import this test module, so the tests register it with Ray's cloudpickle to be
 sent by value (`register_pickle_by_value`).
 
-Each worker misbehaves once per (marker folder, worker index): the first `sample` call
-leaves a marker file and then dies or hangs; the restarted process finds the marker and
-behaves. The folder comes from `UAVBS_FAULT_DIR`, set before Ray starts its workers.
+Each fault happens once per (marker folder, fault, worker index): the first call it aims at (a
+`sample`, or an `evaluate`) leaves a marker file and then dies or hangs; the restarted process
+finds the marker and behaves. The folder comes from `UAVBS_FAULT_DIR`, set before Ray starts its
+workers.
 """
 
 from __future__ import annotations
