@@ -1,8 +1,8 @@
-"""Test order: unit tests first, so that a failure shows in seconds; then the slow statistical
-ones; the tests that start Ray processes last. That is the order of a serial run. Under
-`-n 2 --dist loadscope` (the README's test command) pytest-xdist gives each module's tests to one
-worker and hands out the modules with the most tests first (its `--loadscope-reorder` default),
-whatever this hook's order; the Ray modules take most of the time whichever order they come in."""
+"""Test order: the quick unit tests first, so that a failure shows in seconds; then the tests
+that start Ray, the `long` ones first; the `slow` statistical ones last, where they fill the time
+that a worker would otherwise wait for the other's last Ray test. Under `-n 2 --dist loadgroup`
+(the README's test command) pytest-xdist hands out the tests in this order, one at a time, except
+an `xdist_group` (tests sharing a module's Ray or head), which goes to one worker whole."""
 
 import os
 import shutil
@@ -14,7 +14,11 @@ from uavbs.sim.calibration import CACHE_ENV
 
 
 def _cost(item: pytest.Item) -> int:
-    return 2 if item.get_closest_marker("ray") else 1 if item.get_closest_marker("slow") else 0
+    if item.get_closest_marker("long"):
+        return 1
+    if item.get_closest_marker("ray"):
+        return 2
+    return 3 if item.get_closest_marker("slow") else 0
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
@@ -26,6 +30,8 @@ def pytest_configure(config: pytest.Config) -> None:
     every process they start, never the user's cache: each run measures them afresh, once."""
     if "PYTEST_XDIST_WORKER" not in os.environ:  # the controller, before it starts the workers
         os.environ[CACHE_ENV] = tempfile.mkdtemp(prefix="uavbs-test-cache-")
+    if hasattr(config.option, "loadscopereorder"):  # xdist: keep this order, not "most tests first"
+        config.option.loadscopereorder = False
 
 
 def pytest_unconfigure(config: pytest.Config) -> None:

@@ -61,6 +61,7 @@ def test_both_fisher_vector_products_equal_the_kl_hessian(log_std):
         assert torch.linalg.norm(got - want) / torch.linalg.norm(want) <= 1e-6, make.__name__
 
 
+@pytest.mark.slow
 def test_bfloat16_fvp_is_close_to_float32_and_cg_still_solves():
     torch.manual_seed(3)
     policy = GaussianPolicy(

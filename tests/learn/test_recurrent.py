@@ -260,6 +260,7 @@ class _CueEnv:
         return Cue()
 
 
+@pytest.mark.slow
 def test_a_gru_policy_learns_a_memory_task_that_a_feed_forward_one_cannot():
     import gymnasium as gym
 

@@ -99,6 +99,7 @@ def test_trpo_learns_the_bandit():
     assert last > first + 0.8, (first, last)
 
 
+@pytest.mark.slow
 def test_learning_smoke_pendulum_via_trainer():
     from uavbs.system.local_trial import LocalTrainer
 

@@ -86,6 +86,7 @@ def _explained_variance_after_a_drift(preserve: bool) -> tuple[list[float], floa
     return evs, float(value.head.bias.detach())
 
 
+@pytest.mark.slow
 def test_a_drifting_return_mean_is_tracked_sooner_when_v_moves_with_the_statistics():
     popart, popart_bias = _explained_variance_after_a_drift(preserve=True)
     art, art_bias = _explained_variance_after_a_drift(preserve=False)

@@ -187,6 +187,7 @@ def test_the_heading_as_an_action_is_what_the_squash_turns_into_the_heading(squa
         EnvConfig(observe_belief=True, belief_heading_scale="action")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("profile", ["model-based", "calibrated"])
 def test_the_filter_navigator_finds_the_cluster_from_rss_in_high_rise(profile):
     from uavbs.system.evaluation import evaluate_reference, summarise
@@ -221,6 +222,7 @@ def test_fit_profile_recovers_a_known_profile():
     assert p.mean[0, -1] == p.mean[0, 350]  # beyond the data (3000 m) the last window holds
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("radio", ["high-rise", "suburban"])
 def test_a_calibration_campaign_measures_the_models_profile(radio):
     cfg = EnvConfig(radio=radio, belief_calibration_steps=500_000)

@@ -445,6 +445,7 @@ def _default_map_summaries() -> dict[str, dict]:
     }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("action_map", "squash"),
     [(m, s) for m in ("affine", "cartesian", "altitude") for s in ("none", "tanh")]

@@ -22,6 +22,8 @@ import pytest
 from helpers import free_ports, stored_files, tiny_experiment, tiny_trial
 
 pytestmark = pytest.mark.ray
+# the tests that share the module's head run on one xdist worker (`--dist loadgroup`)
+ON_HEAD = pytest.mark.xdist_group("head")
 
 BIN = Path(sys.executable).parent
 TINY = tiny_experiment("tinyjob", 3, eval_every=0)
@@ -152,6 +154,7 @@ def _wait_for(job: str, env: dict, timeout: float = 400) -> tuple[str, str]:
     return _uavbs(["status", job], env).stdout, _uavbs(["logs", job], env).stdout
 
 
+@ON_HEAD
 def test_submit_status_logs_and_fetch(head, tmp_path):
     cfg = tmp_path / "tiny.yaml"
     cfg.write_text(TINY)
@@ -175,6 +178,7 @@ def test_submit_status_logs_and_fetch(head, tmp_path):
     assert job in listing
 
 
+@ON_HEAD
 def test_logs_follow_ends_with_the_jobs_outcome(head, tmp_path):
     cfg = tmp_path / "tiny.yaml"
     cfg.write_text(TINY)
@@ -196,6 +200,7 @@ def _one_clear_line(r, *words):
         assert w in lines[0], lines[0]
 
 
+@ON_HEAD
 def test_client_commands_without_the_token_say_what_to_source(head, tmp_path):
     cfg = tmp_path / "tiny.yaml"
     cfg.write_text(TINY)
@@ -225,6 +230,7 @@ def test_client_commands_without_the_token_say_what_to_source(head, tmp_path):
     assert not list(temp.iterdir())  # a refused submit leaves no job folder behind
 
 
+@ON_HEAD
 def test_a_token_where_ray_start_keeps_it_is_found_without_any_setting(head, tmp_path):
     # `ray start --head` keeps its generated token in ~/.ray/auth_token and sets nothing in the
     # user's shell: the jobs commands must find it there, as Ray's own clients do
@@ -280,6 +286,8 @@ def _script(name: str, env: dict, *flags: str) -> None:
     assert r.returncode == 0, r.stdout + r.stderr
 
 
+@pytest.mark.long
+@ON_HEAD
 def test_a_lost_head_leaves_the_results_in_s3_a_new_head_resumes_the_grid_and_stop_head_stops_it(
     s3, head, tmp_path
 ):
@@ -412,6 +420,7 @@ def _two_worker_trial(iterations: int):
     )
 
 
+@pytest.mark.long
 def test_a_trial_uses_both_nodes_and_a_lost_one_restarts_its_worker_while_the_learner_runs_on():
     import ray
 
@@ -482,6 +491,7 @@ def _run_line(line: str, env: dict, *flags: str) -> None:
     assert r.returncode == 0, r.stdout + r.stderr
 
 
+@pytest.mark.long
 def test_a_node_joined_by_the_launchers_command_is_lost_mid_grid_and_the_grid_finishes(tmp_path):
     # a head and a node started by cluster/local.yaml's own commands, each in its own home, with
     # 1 CPU each; a trial takes 1 CPU (learner 0.5 + worker 0.5), so the grid's two trials run

@@ -21,6 +21,7 @@ pytestmark = pytest.mark.ray
 GRID = "  seed: [0, 1]\n  rollout.num_workers: [1, 2]\n"
 
 
+@pytest.mark.long
 def test_grid_writes_tidy_parquet_places_every_trial_and_refuses_to_clobber(
     tmp_path, stale_cluster_file
 ):
@@ -187,6 +188,7 @@ def _cmdline(pid: int) -> str:
         return ""
 
 
+@pytest.mark.long
 def test_a_grid_outlives_a_power_cut_a_ctrl_c_and_a_move_to_another_machine(tmp_path):
     # one grid, three interruptions in a row, each of which a user meets: the plug pulled mid-run,
     # the folder moved and resumed there, Ctrl+C, then carried to a second machine and finished
@@ -277,6 +279,7 @@ def test_a_grid_outlives_a_power_cut_a_ctrl_c_and_a_move_to_another_machine(tmp_
         assert len(kept) == min(CHECKPOINTS_KEPT, 1 + (16 - t.iteration) // 2), (t, kept)
 
 
+@pytest.mark.long
 def test_a_killed_learner_is_retried_by_tune_from_its_checkpoint_without_lost_rows(tmp_path):
     cfg = tmp_path / "crash.yaml"
     cfg.write_text(tiny_experiment("crash", 10, grid="  seed: [0]\n"))

@@ -74,6 +74,7 @@ def _make(root, seeds=(0, 1), grid_index=None, name="exp", max_kl=0.02, unfinish
     return root / name
 
 
+@pytest.mark.slow
 def test_export_keeps_finished_trials_compact_and_report_and_evaluate_read_it(tmp_path):
     _make(tmp_path / "store", seeds=(0, 1, 2), unfinished=(2,))
     done = export_experiment(str(tmp_path / "store"), "exp", str(tmp_path / "runs")).trials

@@ -16,7 +16,7 @@ from uavbs.system.checkpoint import CheckpointError, latest_checkpoint, load_che
 from uavbs.system.local_trial import NonFiniteUpdateError
 from uavbs.system.ray_trial import RayTrial, TrialCallbacks
 
-pytestmark = pytest.mark.ray
+pytestmark = [pytest.mark.ray, pytest.mark.xdist_group("local-ray")]  # one worker: the module's Ray
 
 
 @pytest.fixture(scope="module", autouse=True)

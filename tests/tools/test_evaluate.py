@@ -33,6 +33,7 @@ def _experiment(root, iterations=(2, 4), name="exp", cfg=CFG, trial="t000_seed=0
     return root / name
 
 
+@pytest.mark.slow
 def test_evaluate_writes_the_policy_and_the_references_on_the_same_draws(tmp_path):
     exp = _experiment(tmp_path)
     assert find_checkpoints(str(exp), None, None)["t000_seed=0"].name == "checkpoint_000004.pt"
@@ -87,12 +88,14 @@ def test_evaluate_refuses_bad_input_with_the_field(tmp_path):
     assert not (tmp_path / "o").exists()  # refused before any work
 
 
+@pytest.mark.slow
 def test_evaluate_set_changes_the_trained_trials_env(tmp_path):
     exp = _experiment(tmp_path)
     summary = evaluate(str(exp), str(tmp_path / "o"), episodes=2, overrides=["env.radio=suburban"])
     assert set(summary.radio) == {"suburban"}  # the trial's episodes and the references' world
 
 
+@pytest.mark.slow
 def test_evaluate_takes_several_experiments_and_runs_the_references_once_per_world(tmp_path):
     suburban = CFG.model_copy(update={"env": CFG.env.model_copy(update={"radio": "suburban"})})
     cartesian = CFG.model_copy(

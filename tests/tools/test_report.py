@@ -2,6 +2,7 @@
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from uavbs.tools.report import write_report
 
@@ -62,6 +63,7 @@ BASE = {
 }
 
 
+@pytest.mark.slow
 def test_report_figures_summary_and_claims(tmp_path):
     r2 = {**BASE, "boundary_violation": 0.2, "speed": 20.0}
     _experiment(tmp_path, "reward", [("high-rise", "r1", BASE), ("high-rise", "r2", r2)])
@@ -108,6 +110,7 @@ def test_report_figures_summary_and_claims(tmp_path):
     assert (csv.oracle_expected_sum_rate >= csv.heuristic_expected_sum_rate).all()
 
 
+@pytest.mark.slow
 def test_one_seed_per_group_gives_no_verdict(tmp_path):
     # the README's smoke run has one seed per group: no t-test is possible, so no verdict
     rows = []
