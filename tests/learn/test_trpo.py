@@ -13,6 +13,7 @@ from uavbs.learn.nets import GaussianPolicy, gaussian_kl
 from uavbs.learn.trpo import TRPOLearner
 
 
+@pytest.mark.slow
 def test_concurrent_value_fit_gives_the_same_numbers_as_sequential():
     """The value fit in a second thread: every number as in turn at the same torch threads
     (disjoint state, own generators), at one and two, and torch's thread count left as it was."""

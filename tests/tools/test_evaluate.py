@@ -123,6 +123,7 @@ def test_evaluate_takes_several_experiments_and_runs_the_references_once_per_wor
     assert set(summary.radio) == {"high-rise", "suburban"} and set(summary.reward_fn) == {"r1"}
 
 
+@pytest.mark.slow
 def test_placements_summarise_each_and_all_with_the_worst_quadrant(tmp_path):
     exp = _experiment(tmp_path)
     out = str(tmp_path / "out")
