@@ -20,13 +20,15 @@ uavbs evaluate runs/navigator-anywhere-clip --placements 10 --episodes 10 --seed
 # the clip navigators on batches of N = 30 000, the same 20 M steps, on the same placements
 uavbs evaluate runs/navigator-anywhere-clip-batch30k --placements 10 --episodes 10 --seed 20000 \
   --out docs/navigator/anywhere-clip-batch30k
-# the recurrent navigators (plain, with distance shaping, with the auxiliary task), on the same
-# placements
-uavbs evaluate runs/navigator-recurrent runs/navigator-recurrent-shaped runs/navigator-recurrent-aux \
-  --placements 10 --episodes 10 --seed 20000 --out docs/navigator/recurrent
+# the recurrent navigators (plain, with distance shaping, with the auxiliary task, the critic
+# change alone, an LSTM with the auxiliary task), on the same placements
+recurrent="runs/navigator-recurrent runs/navigator-recurrent-shaped runs/navigator-recurrent-aux
+  runs/carried/navigator-recurrent-critic runs/navigator-recurrent-lstm"
+# shellcheck disable=SC2086
+uavbs evaluate $recurrent --placements 10 --episodes 10 --seed 20000 --out docs/navigator/recurrent
 # what their states hold of the cluster's offset: a linear probe on 100 episodes, scored on 100
-uavbs probe runs/navigator-recurrent runs/navigator-recurrent-shaped runs/navigator-recurrent-aux \
-  --out docs/navigator/recurrent/probe.csv
+# shellcheck disable=SC2086
+uavbs probe $recurrent --out docs/navigator/recurrent/probe.csv
 python - <<'PY'
 from pathlib import Path
 
@@ -41,7 +43,10 @@ summary_bars(summary, Path("docs/navigator/bars.png"))
 metrics, _ = load(sorted(str(p) for p in Path("runs").glob("navigator-*")))
 learning_curves(metrics, Path("docs/navigator/curves.png"), references=summary)
 # the recurrent navigators' training curves beside the held-out references
-recurrent, _ = load([f"runs/navigator-recurrent{s}" for s in ("", "-shaped", "-aux")])
+recurrent, _ = load(
+    [f"runs/navigator-recurrent{s}" for s in ("", "-shaped", "-aux", "-lstm")]
+    + ["runs/carried/navigator-recurrent-critic"]  # stopped at half its iterations
+)
 held_out = pd.read_csv("docs/navigator/recurrent/summary.csv", dtype={"placement": str})
 held_out = held_out[held_out.placement == "all"]  # over the 10 placements, not one of them
 learning_curves(recurrent, Path("docs/navigator/recurrent/curves.png"), references=held_out)
