@@ -22,13 +22,12 @@ uavbs evaluate runs/navigator-anywhere-clip-batch30k --placements 10 --episodes 
   --out docs/navigator/anywhere-clip-batch30k
 # the recurrent navigators (plain, with distance shaping, with the auxiliary task, the critic
 # change alone, an LSTM with the auxiliary task), on the same placements
-recurrent="runs/navigator-recurrent runs/navigator-recurrent-shaped runs/navigator-recurrent-aux
-  runs/carried/navigator-recurrent-critic runs/navigator-recurrent-lstm"
-# shellcheck disable=SC2086
-uavbs evaluate $recurrent --placements 10 --episodes 10 --seed 20000 --out docs/navigator/recurrent
+recurrent=(runs/navigator-recurrent runs/navigator-recurrent-shaped runs/navigator-recurrent-aux
+  runs/carried/navigator-recurrent-critic runs/navigator-recurrent-lstm)
+uavbs evaluate "${recurrent[@]}" --placements 10 --episodes 10 --seed 20000 \
+  --out docs/navigator/recurrent
 # what their states hold of the cluster's offset: a linear probe on 100 episodes, scored on 100
-# shellcheck disable=SC2086
-uavbs probe $recurrent --out docs/navigator/recurrent/probe.csv
+uavbs probe "${recurrent[@]}" --out docs/navigator/recurrent/probe.csv
 python - <<'PY'
 from pathlib import Path
 
