@@ -1,5 +1,5 @@
 """Test order: the quick unit tests first, so that a failure shows in seconds; then the tests
-that start Ray, the `long` ones first; the `slow` statistical ones last, where they fill the time
+that start Ray, the `long` ones first; the `slow` ones (no Ray) last, where they fill the time
 that a worker would otherwise wait for the other's last Ray test. Under `-n 2 --dist loadgroup`
 (the README's test command) pytest-xdist hands out the tests in this order, one at a time, except
 an `xdist_group` (tests sharing a module's Ray or head), which goes to one worker whole."""
