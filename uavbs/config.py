@@ -331,19 +331,33 @@ class TRPOConfig(_Frozen):
         "auto: bfloat16 where the CPU has AMX or AVX-512 BF16, else float32 (emulated bfloat16 is "
         "slower than float32)",
     )
-    policy: Literal["mlp", "gru", "lstm"] = Field(
+    policy: Literal["mlp", "gru", "lstm", "histogram"] = Field(
         "mlp",
         description="mlp: π(a|s) of the current observation; gru / lstm: a GRU or an LSTM reads the "
-        "observations of the episode and the trunk reads its state h_t (a memory of its own; needs "
-        "fvp: double_backprop)",
+        "observations of the episode and the trunk reads its state h_t (a memory of its own); "
+        "histogram: a learned histogram filter over the cluster's offset from the start, whose "
+        "per-slot likelihood of the RSS is an MLP (needs env.observe_odometry). All three need "
+        "fvp: double_backprop",
     )
     recurrent_size: int = Field(
         64, ge=1, description="the GRU's or LSTM's h_t size (an LSTM also carries its cell c_t)"
     )
+    histogram_cells: int = Field(
+        24,
+        ge=2,
+        description="policy histogram: cells per side of the grid over offsets in [−2L, 2L]² "
+        "(24: 250 m cells for L = 1500 m)",
+    )
+    histogram_basis: int = Field(
+        12,
+        ge=2,
+        description="policy histogram: Gaussian bumps of the UAV's distance to a cell, over "
+        "[0, 2.9 L], that the learned likelihood weighs",
+    )
     bptt_length: int = Field(
         50,
         ge=0,
-        description="policy gru / lstm: the learner replays each env's rows in chunks of this many slots, each "
+        description="a recurrent policy: the learner replays each env's rows in chunks of this many slots, each "
         "from the state the sampler stored at its start (truncated backpropagation through time); "
         "0 = each env's whole rows of the batch",
     )
@@ -400,7 +414,7 @@ class TRPOConfig(_Frozen):
     aux_epochs: int = Field(
         0,
         ge=0,
-        description="policy gru / lstm: epochs of an auxiliary phase after each update, in which the cell "
+        description="a recurrent policy: epochs of an auxiliary phase after each update, in which the cell "
         "and a linear head regress the cluster's offset from the UAV and its length (labels from the critic's "
         "privileged inputs, training only) under a KL penalty that keeps the policy (phasic policy "
         "gradient); 0 = off. Needs env.critic_position and env.critic_center",
@@ -434,7 +448,8 @@ class TRPOConfig(_Frozen):
             )
         if self.aux_epochs and self.policy == "mlp":
             raise ValueError(
-                "aux_epochs: the auxiliary phase trains a recurrent state; set policy: gru or lstm"
+                "aux_epochs: the auxiliary phase trains a recurrent state; set policy: gru, lstm or "
+                "histogram"
             )
         return self
 
@@ -524,6 +539,17 @@ class TrialConfig(_Sections):
             and self.rollout.env_id != RolloutConfig.model_fields["env_id"].default
         ):
             raise ValueError("trpo.aux_epochs: the auxiliary labels exist in the uavbs env only")
+        if self.trpo.policy == "histogram" and not (
+            self.rollout.env_id == RolloutConfig.model_fields["env_id"].default
+            and self.env.observe_odometry
+            and self.env.history == 1
+            and not (self.env.observe_belief or self.env.observe_position)
+        ):
+            raise ValueError(
+                "trpo.policy histogram reads the uavbs env's RSS of one slot and its odometry: set "
+                "env.observe_odometry true, env.history 1, env.observe_belief and "
+                "env.observe_position false"
+            )
         seen = self.env.critic_position or self.env.observe_position
         if self.trpo.aux_epochs and not (seen and self.env.critic_center):
             raise ValueError(

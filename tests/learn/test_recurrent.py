@@ -16,9 +16,10 @@ from uavbs.system.local_trial import LocalTrainer
 from uavbs.system.sampler import Sampler
 
 GRU = {"policy": "gru", "fvp": "double_backprop", "recurrent_size": 6, "hidden_sizes": [8]}
+HISTOGRAM = {"histogram_cells": 3, "histogram_basis": 3}  # 9 cells (ignored by the others)
 
 
-CELLS = ["gru", "lstm"]
+CELLS = ["gru", "lstm", "histogram"]
 
 
 def _sampler(max_steps=7, num_envs=3, seed=0, cell="gru"):
@@ -26,7 +27,7 @@ def _sampler(max_steps=7, num_envs=3, seed=0, cell="gru"):
         {
             "env": {"max_steps": max_steps, "observe_odometry": True},
             "rollout": {"num_envs_per_worker": num_envs},
-            "trpo": {**GRU, "policy": cell, "batch_size": 30, "value_minibatch": 10},
+            "trpo": {**GRU, **HISTOGRAM, "policy": cell, "batch_size": 30, "value_minibatch": 10},
         }
     )
     return Sampler.for_worker(cfg, 0), cfg
@@ -55,7 +56,8 @@ def test_the_state_restarts_at_every_episode_start_and_is_stored_per_row(cell):
     s, _ = _sampler(cell=cell)
     batch = _batch(s, (9,))
     state = batch.policy_state.reshape(9, 3, -1)
-    assert state.shape[-1] == {"gru": 6, "lstm": 12}[cell]  # an LSTM's state is (h, c)
+    # an LSTM's state is (h, c); a histogram's, the evidence of its 9 cells and the 15 inputs
+    assert state.shape[-1] == {"gru": 6, "lstm": 12, "histogram": 9 + 15}[cell]
     assert torch.all(state[0] == 0)  # the reset
     ended = (batch.terminated | batch.truncated).reshape(9, 3)
     assert ended.any() and not ended.all()  # staggered episodes end inside the rows
@@ -93,38 +95,47 @@ def test_whole_rows_replay_equals_stepping_every_env_at_other_weights(cell):
         torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-5)
 
 
-def _double_batch(seed=0, envs=3, steps=6):
+def _double_batch(seed=0, envs=3, steps=6, obs_dim=3, state_size=4):
     """A synthetic batch in float64 with episode ends inside the rows and stored states."""
     g = torch.Generator().manual_seed(seed)
     n = envs * steps
     ended = torch.zeros(steps, envs, dtype=torch.bool)
     ended[2, 0] = ended[3, 1] = True
-    state = 0.5 * torch.randn(steps, envs, 4, generator=g, dtype=torch.float64)
+    state = 0.5 * torch.randn(steps, envs, state_size, generator=g, dtype=torch.float64)
     state[3, 0] = state[4, 1] = 0.0  # after an end
     return Batch(
-        obs=torch.randn(n, 3, generator=g, dtype=torch.float64),
+        obs=torch.randn(n, obs_dim, generator=g, dtype=torch.float64),
         actions=torch.randn(n, 2, generator=g, dtype=torch.float64),
         log_probs=torch.zeros(n, dtype=torch.float64),
         rewards=torch.zeros(n, dtype=torch.float64),
         terminated=torch.zeros(n, dtype=torch.bool),
         truncated=ended.reshape(-1),
         cut=torch.zeros(n, dtype=torch.bool),
-        next_obs=torch.zeros(n, 3, dtype=torch.float64),
+        next_obs=torch.zeros(n, obs_dim, dtype=torch.float64),
         env_ids=torch.arange(envs).repeat(steps),
-        policy_state=state.reshape(n, 4),
+        policy_state=state.reshape(n, state_size),
     )
 
 
 def _tiny_gru(cell="gru"):
-    """A recurrent policy of state size 4 (an LSTM's h and c of 2 each) in float64."""
+    """A recurrent policy in float64 with its synthetic batch: of 3 inputs and state size 4 (an
+    LSTM's h and c of 2 each), or a histogram's of 2 RSS and 5 odometry inputs over 4 cells."""
     torch.manual_seed(0)
-    size = {"gru": 4, "lstm": 2}[cell]
-    cfg = TRPOConfig(policy=cell, fvp="double_backprop", recurrent_size=size, hidden_sizes=(5,))
-    policy = make_policy(3, 2, cfg).double()
-    assert policy.state_size == 4
+    size = {"gru": 4, "lstm": 2, "histogram": 1}[cell]
+    cfg = TRPOConfig(
+        policy=cell,
+        fvp="double_backprop",
+        recurrent_size=size,
+        hidden_sizes=(5,),
+        histogram_cells=2,
+        histogram_basis=3,
+    )
+    obs_dim, state_size = (7, 4 + 7) if cell == "histogram" else (3, 4)
+    policy = make_policy(obs_dim, 2, cfg).double()
+    assert policy.state_size == state_size
     for p in policy.parameters():  # spread the heads so that σ varies with the state
         torch.nn.init.normal_(p, std=0.5)
-    return policy
+    return policy, _double_batch(obs_dim=obs_dim, state_size=state_size)
 
 
 def _as_function(policy, seq, of):
@@ -155,7 +166,7 @@ def _as_function(policy, seq, of):
 @pytest.mark.parametrize("cell", CELLS)
 @pytest.mark.parametrize("length", [0, 2])
 def test_the_fvp_through_the_gru_equals_the_kl_hessian(length, cell):
-    policy, batch = _tiny_gru(cell), _double_batch()
+    policy, batch = _tiny_gru(cell)
     seq = make_sequences(batch, length)
     with torch.no_grad():
         mu0, ls0 = replay_outputs(policy, seq)
@@ -174,7 +185,7 @@ def test_the_fvp_through_the_gru_equals_the_kl_hessian(length, cell):
 
 @pytest.mark.parametrize("cell", CELLS)
 def test_the_surrogate_gradient_through_time_equals_finite_differences(cell):
-    policy, batch = _tiny_gru(cell), _double_batch()
+    policy, batch = _tiny_gru(cell)
     seq = make_sequences(batch, 0)
     adv = torch.randn(batch.rewards.shape, dtype=torch.float64)
 
@@ -233,7 +244,7 @@ def test_a_recurrent_policy_needs_the_double_backprop_fvp():
     with pytest.raises(ValueError, match="fvp: double_backprop"):
         TRPOConfig(policy="gru")
     with pytest.raises(TypeError, match="step"):
-        _tiny_gru()(torch.zeros(1, 3, dtype=torch.float64))
+        _tiny_gru()[0](torch.zeros(1, 3, dtype=torch.float64))
 
 
 class _CueEnv:

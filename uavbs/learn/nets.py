@@ -8,6 +8,7 @@ import torch
 from torch import nn
 
 from uavbs.config import TRPOConfig
+from uavbs.learn.histogram import HistogramCell
 
 _ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
 
@@ -164,11 +165,36 @@ class LSTMGaussianPolicy(GRUGaussianPolicy):
         return state[..., : self.recurrent_size]
 
 
+class HistogramGaussianPolicy(GRUGaussianPolicy):
+    """π(a | o_1..t) through a learned histogram filter (`uavbs.learn.histogram`): its state is the
+    evidence over a grid of the cluster's offset and the latest input, and the trunk reads the
+    posterior's summary beside the input. The likelihood MLP has the trunk's widths."""
+
+    def __init__(self, obs_dim: int, act_dim: int, cfg: TRPOConfig, input_dim: int | None = None):
+        cell = HistogramCell(
+            input_dim or obs_dim, cfg.histogram_cells, cfg.histogram_basis, cfg.hidden_sizes
+        )
+        GaussianPolicy.__init__(self, obs_dim, act_dim, cfg, input_dim, cell.feature_size)
+        self.cell = cell
+        self.state_size, self.recurrent_size = cell.state_size, cell.feature_size
+
+    def features(self, state: torch.Tensor) -> torch.Tensor:
+        return self.cell.summary(state)
+
+    def replay(self, obs: torch.Tensor, state: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
+        return self.features(self.cell.replay(self.policy_input(obs), state, keep))
+
+
 def make_policy(
     obs_dim: int, act_dim: int, cfg: TRPOConfig, input_dim: int | None = None
 ) -> GaussianPolicy:
     """The policy `cfg.policy` names."""
-    classes = {"mlp": GaussianPolicy, "gru": GRUGaussianPolicy, "lstm": LSTMGaussianPolicy}
+    classes = {
+        "mlp": GaussianPolicy,
+        "gru": GRUGaussianPolicy,
+        "lstm": LSTMGaussianPolicy,
+        "histogram": HistogramGaussianPolicy,
+    }
     return classes[cfg.policy](obs_dim, act_dim, cfg, input_dim)
 
 
