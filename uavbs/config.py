@@ -343,16 +343,16 @@ class TRPOConfig(_Frozen):
         64, ge=1, description="the GRU's or LSTM's h_t size (an LSTM also carries its cell c_t)"
     )
     histogram_cells: int = Field(
-        24,
+        16,
         ge=2,
         description="policy histogram: cells per side of the grid over offsets in [−2L, 2L]² "
-        "(24: 250 m cells for L = 1500 m)",
+        "(16: 375 m cells for L = 1500 m; the cost of an update grows with their number)",
     )
     histogram_basis: int = Field(
-        12,
+        30,
         ge=2,
-        description="policy histogram: Gaussian bumps of the UAV's distance to a cell, over "
-        "[0, 2.9 L], that the learned likelihood weighs",
+        description="policy histogram: knots of the learned likelihood over the UAV's distance to "
+        "a cell, evenly over [0, 2.9 L] (30: every 150 m for L = 1500 m), linear between them",
     )
     bptt_length: int = Field(
         50,

@@ -8,9 +8,11 @@ filter computes from the radio model, the cell learns: a slot adds to cell k
 
     ℓ_t(k) = Σ_j a_j(z_t)·b_j(‖g_k − p_t‖),
 
-where z_t is the slot's RSS and altitude, a(·) an MLP, b_j fixed Gaussian bumps of the distance,
-g_k the cell's offset from the start and p_t the UAV's (its odometry), all in units of the half
-width L. The posterior is softmax(prior + Σ_t ℓ_t) with a learned prior. The trunk reads its
+where z_t is the slot's RSS and altitude, a(·) an MLP, b_j the hat functions of linear
+interpolation between J knots of the distance, g_k the cell's offset from the start and p_t the
+UAV's (its odometry), all in units of the half width L. So ℓ_t is the MLP's J values read as a
+function of the distance, piecewise linear: the learned counterpart of the filter's
+log N(y; μ(r, h), s(r, h)²). The posterior is softmax(prior + Σ_t ℓ_t) with a learned prior. The trunk reads its
 mean relative to the UAV, its spread, the expected range and the slot's input.
 """
 
@@ -21,12 +23,19 @@ from torch import nn
 
 ODOMETRY = 5  # the policy input's last columns: displacement (x, y)/L, altitude, wall event (x, y)
 SPAN = 2.0  # the grid covers offsets in [−SPAN, SPAN]² (units of L): any two points of the square
-REACH = 2.9  # the bumps' centres span distances [0, REACH] (the square's diagonal is 2√2 ≈ 2.83)
+REACH = 2.9  # the knots span distances [0, REACH] (the square's diagonal is 2√2 ≈ 2.83)
 
 
-def radial_basis(r: torch.Tensor, centres: torch.Tensor, width: float) -> torch.Tensor:
-    """b_j(r) = exp(−½·((r − c_j)/w)²), [..., J] for distances r [...]."""
-    return torch.exp(-0.5 * ((r.unsqueeze(-1) - centres) / width) ** 2)
+def interpolate(values: torch.Tensor, r: torch.Tensor, step: float) -> torch.Tensor:
+    """Σ_j v_j·b_j(r) [..., C]: values [..., J] at knots r_j = j·step, linear between them and
+    constant beyond the last, at distances r [..., C] ≥ 0. With u = r/step, i = ⌊u⌋ and f = u − i:
+    v_i + f·(v_{i+1} − v_i)."""
+    knots = values.shape[-1]
+    u = (r / step).clamp(max=knots - 1)
+    i = u.floor().clamp(max=knots - 2)
+    f, i = u - i, i.long()
+    lo, hi = values.gather(-1, i), values.gather(-1, i + 1)
+    return lo + f * (hi - lo)
 
 
 class HistogramCell(nn.Module):
@@ -51,8 +60,7 @@ class HistogramCell(nn.Module):
         g = (torch.arange(cells) + 0.5) / cells * 2 * SPAN - SPAN
         gx, gy = torch.meshgrid(g, g, indexing="xy")
         self.register_buffer("grid", torch.stack([gx.reshape(-1), gy.reshape(-1)], 1))  # [C, 2]
-        self.register_buffer("centres", torch.linspace(0.0, REACH, basis))
-        self.width = REACH / (basis - 1)
+        self.step = REACH / (basis - 1)
         self.prior = nn.Parameter(torch.zeros(cells * cells))
         self.cells = cells * cells
         self.state_size = self.cells + input_dim
@@ -63,39 +71,45 @@ class HistogramCell(nn.Module):
         p = x[..., -ODOMETRY : -ODOMETRY + 2]
         return torch.linalg.vector_norm(self.grid - p.unsqueeze(-2), dim=-1)
 
-    def log_likelihood(self, x: torch.Tensor) -> torch.Tensor:
-        """ℓ(k) = Σ_j a_j(z)·b_j(‖g_k − p‖) [..., C] of inputs x [..., D]; z = (RSS, altitude)."""
+    def log_likelihood(self, x: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
+        """ℓ(k) = Σ_j a_j(z)·b_j(r_k) [..., C] of inputs x [..., D] at the cells' distances r
+        [..., C]; z = (RSS, altitude)."""
         z = torch.cat([x[..., : self.rss_dim], x[..., -3:-2]], -1)
-        b = radial_basis(self.distances(x), self.centres, self.width)
-        return (b @ self.likelihood(z).unsqueeze(-1)).squeeze(-1)
-
-    def accumulate(self, evidence: torch.Tensor, ll: torch.Tensor) -> torch.Tensor:
-        """evidence + ℓ, shifted so that each row's maximum is 0 (the posterior is unchanged)."""
-        s = evidence + ll
-        return s - s.detach().amax(-1, keepdim=True)
+        return interpolate(self.likelihood(z), r, self.step)
 
     def forward(self, x: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
-        """The next state of inputs x [B, D] from `state` [B, C + D]."""
-        return torch.cat([self.accumulate(state[..., : self.cells], self.log_likelihood(x)), x], -1)
+        """The next state of inputs x [B, D] from `state` [B, C + D]: the evidence plus ℓ,
+        shifted so that each row's maximum is 0 (the posterior is unchanged), and x."""
+        s = state[..., : self.cells] + self.log_likelihood(x, self.distances(x))
+        return torch.cat([s - s.detach().amax(-1, keepdim=True), x], -1)
 
     def summary(self, state: torch.Tensor) -> torch.Tensor:
-        """[..., 4 + D]: the posterior mean of the offset minus the UAV's (2), its spread
-        √(var_x + var_y), the expected range E‖g − p‖ and the latest input x."""
-        evidence, x = state[..., : self.cells], state[..., self.cells :]
+        """`posterior_summary` of a state [..., C + D]."""
+        x = state[..., self.cells :]
+        return self.posterior_summary(state[..., : self.cells], x, self.distances(x))
+
+    def posterior_summary(self, evidence: torch.Tensor, x: torch.Tensor, r: torch.Tensor):
+        """[..., 4 + D]: of w = softmax(prior + evidence), the posterior mean of the offset minus
+        the UAV's (2), its spread √(var_x + var_y), the expected range Σ_k w_k·r_k, and the
+        input x."""
         w = torch.softmax(self.prior + evidence, -1)
         mean = w @ self.grid
         var = (w @ self.grid**2 - mean**2).sum(-1, keepdim=True)
         spread = var.clamp_min(1e-6).sqrt()
-        rng = (w * self.distances(x)).sum(-1, keepdim=True)
+        rng = (w * r).sum(-1, keepdim=True)
         return torch.cat([mean - x[..., -ODOMETRY : -ODOMETRY + 2], spread, rng, x], -1)
 
     def replay(self, x: torch.Tensor, state: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
-        """The states [L, C', C + D] of C' sequences of L inputs x [L, C', D] from `state`
+        """The summaries [L, C', 4 + D] of C' sequences of L inputs x [L, C', D] from `state`
         [C', C + D]; `keep` [L, C'] is 0 where a slot starts an episode (its evidence restarts).
-        Every slot's ℓ_t is computed at once; only the sum runs in time."""
-        ll = self.log_likelihood(x)
-        s, out = state[..., : self.cells], []
-        for t in range(x.shape[0]):
-            s = self.accumulate(s * keep[t].unsqueeze(-1), ll[t])
-            out.append(s)
-        return torch.cat([torch.stack(out), x], -1)
+        No loop in time: with Λ_t = Σ_{s≤t} ℓ_s and ρ(t) the last restart at or before t, the
+        evidence is Λ_t − Λ_{ρ(t)−1}, or state + Λ_t before any restart (each row differs from
+        the stepped state by a constant, which leaves the posterior unchanged)."""
+        r = self.distances(x)
+        ll = self.log_likelihood(x, r)
+        steps = torch.arange(x.shape[0]).unsqueeze(1)
+        last = torch.cummax(torch.where(keep == 0, steps, -1), 0).values  # ρ(t), −1: none yet
+        total = torch.cat([torch.zeros_like(ll[:1]), torch.cumsum(ll, 0)])  # Λ_{t−1}, t = 0..L
+        before = total.gather(0, last.clamp_min(0).unsqueeze(-1).expand_as(ll))  # Λ_{ρ(t)−1}
+        carried = (last < 0).unsqueeze(-1) * state[..., : self.cells]
+        return self.posterior_summary(total[1:] - before + carried, x, r)

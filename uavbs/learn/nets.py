@@ -182,7 +182,7 @@ class HistogramGaussianPolicy(GRUGaussianPolicy):
         return self.cell.summary(state)
 
     def replay(self, obs: torch.Tensor, state: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
-        return self.features(self.cell.replay(self.policy_input(obs), state, keep))
+        return self.cell.replay(self.policy_input(obs), state, keep)
 
 
 def make_policy(
