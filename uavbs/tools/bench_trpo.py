@@ -33,6 +33,7 @@ RECURRENT: dict[str, object] = {
     "recurrent_size": 64,
     "hidden_sizes": (64, 64),
 }
+AUX_CHUNKS: dict[str, object] = {"bptt_length": 50, "fvp_fraction": 0.2, "aux_epochs": 2}
 
 
 def paper_trial(env: dict[str, object] | None = None, **trpo: object) -> object:
@@ -83,6 +84,14 @@ def trpo_variants() -> list[tuple[str, dict[str, object]]]:
         (
             "uavbs GRU 64 + 64-64 (chunks of 50, FVP on 20%, 2 auxiliary epochs)",
             {**RECURRENT, "bptt_length": 50, "fvp_fraction": 0.2, "aux_epochs": 2, **privileged},
+        ),
+        (
+            "uavbs LSTM 64 + 64-64 (chunks of 50, FVP on 20%, 2 auxiliary epochs)",
+            {**RECURRENT, "policy": "lstm", **AUX_CHUNKS, **privileged},
+        ),
+        (
+            "uavbs histogram 16² + 64-64 (chunks of 50, FVP on 20%, 2 auxiliary epochs)",
+            {**RECURRENT, "policy": "histogram", **AUX_CHUNKS, **privileged},
         ),
     ]
 

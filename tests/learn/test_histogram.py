@@ -1,0 +1,82 @@
+"""The learned histogram filter: its interpolation and its posterior against brute force."""
+
+import numpy as np
+import pytest
+import torch
+
+from uavbs.config import TrialConfig
+from uavbs.learn.histogram import ODOMETRY, REACH, HistogramCell, interpolate
+
+
+def test_interpolate_is_numpys_piecewise_linear_interpolation_constant_beyond_the_last_knot():
+    g = torch.Generator().manual_seed(0)
+    values = torch.randn(4, 7, generator=g, dtype=torch.float64)
+    r = 3.5 * torch.rand(4, 11, generator=g, dtype=torch.float64)  # beyond the last knot too
+    r[:, 0], r[:, 1] = 0.0, 3.0  # a knot's distance, exactly
+    got = interpolate(values, r, 0.5)
+    knots = 0.5 * np.arange(7)
+    for b in range(4):
+        want = np.interp(r[b].numpy(), knots, values[b].numpy())  # clamps at the ends
+        np.testing.assert_allclose(got[b].numpy(), want, rtol=0, atol=1e-12)
+
+
+def _cell(cells=5, basis=6, rss=3):
+    torch.manual_seed(0)
+    cell = HistogramCell(rss + ODOMETRY, cells, basis, (8,)).double()
+    for p in cell.parameters():  # a likelihood and a prior far from flat
+        torch.nn.init.normal_(p, std=0.7)
+    return cell
+
+
+def test_the_posterior_after_some_slots_is_bayes_rule_on_the_grid_computed_cell_by_cell():
+    cell, slots, envs = _cell(), 6, 2
+    g = torch.Generator().manual_seed(1)
+    x = torch.randn(slots, envs, cell.input_dim, generator=g, dtype=torch.float64)
+    x[..., -ODOMETRY : -ODOMETRY + 2] *= 0.8  # displacements inside the grid
+    state = torch.zeros(envs, cell.state_size, dtype=torch.float64)
+    for t in range(slots):
+        state = cell(x[t], state)
+    got = cell.summary(state)
+    knots = np.linspace(0.0, REACH, 6)
+    grid, prior = cell.grid.numpy(), cell.prior.detach().numpy()
+    with torch.no_grad():
+        a = cell.likelihood(torch.cat([x[..., :3], x[..., -3:-2]], -1)).numpy()  # [T, B, J]
+    for b in range(envs):
+        log_post = prior.copy()
+        for k, cell_offset in enumerate(grid):
+            for t in range(slots):
+                p = x[t, b, -ODOMETRY : -ODOMETRY + 2].numpy()
+                log_post[k] += np.interp(np.linalg.norm(cell_offset - p), knots, a[t, b])
+        w = np.exp(log_post - log_post.max())
+        w /= w.sum()
+        p = x[-1, b, -ODOMETRY : -ODOMETRY + 2].numpy()
+        mean = w @ grid
+        spread = np.sqrt((w @ grid**2 - mean**2).sum())
+        rng = w @ np.linalg.norm(grid - p, axis=1)
+        want = np.r_[mean - p, spread, rng, x[-1, b].numpy()]
+        np.testing.assert_allclose(got[b].detach().numpy(), want, rtol=1e-9, atol=1e-12)
+
+
+def test_a_replayed_chunk_with_a_restart_equals_stepping_it():
+    cell, slots, envs = _cell(), 7, 3
+    g = torch.Generator().manual_seed(2)
+    x = torch.randn(slots, envs, cell.input_dim, generator=g, dtype=torch.float64)
+    keep = torch.ones(slots, envs, dtype=torch.float64)
+    keep[3, 0] = keep[0, 1] = keep[5, 1] = 0.0  # episode starts inside the chunk
+    entry = cell(x[0], torch.zeros(envs, cell.state_size, dtype=torch.float64))  # a carried state
+    state, want = entry, []
+    for t in range(slots):
+        state = cell(x[t], state * keep[t].unsqueeze(-1))
+        want.append(cell.summary(state))
+    torch.testing.assert_close(
+        cell.replay(x, entry, keep), torch.stack(want), rtol=1e-9, atol=1e-10
+    )
+
+
+def test_a_histogram_policy_needs_the_odometry_of_the_uavbs_env():
+    trpo = {"policy": "histogram", "fvp": "double_backprop"}
+    with pytest.raises(ValueError, match=r"env\.observe_odometry"):
+        TrialConfig.model_validate({"trpo": trpo})
+    with pytest.raises(ValueError, match=r"env\.history 1"):
+        TrialConfig.model_validate({"env": {"observe_odometry": True, "history": 4}, "trpo": trpo})
+    TrialConfig.model_validate({"env": {"observe_odometry": True}, "trpo": trpo})
