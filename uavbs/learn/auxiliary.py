@@ -65,6 +65,14 @@ class AuxiliaryPhase:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             self.head = nn.Linear(policy.recurrent_size, 3)
+        columns = getattr(policy, "label_columns", None)
+        if (
+            columns is not None
+        ):  # a state that estimates the labels: the head starts by reading them
+            with torch.no_grad():
+                self.head.weight.zero_()
+                self.head.bias.zero_()
+                self.head.weight[torch.arange(3), torch.tensor(columns)] = 1.0
         self.opt = FusedAdam([*policy.cell.parameters(), *self.head.parameters()], lr=lr)
         self.generator = torch.Generator().manual_seed(seed + 1)
 

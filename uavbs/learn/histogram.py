@@ -23,6 +23,7 @@ from torch import nn
 
 ODOMETRY = 5  # the policy input's last columns: displacement (x, y)/L, altitude, wall event (x, y)
 SPAN = 2.0  # the grid covers offsets in [−SPAN, SPAN]² (units of L): any two points of the square
+LABEL_COLUMNS = (0, 1, 3)  # the summary's estimates of the cluster's offset (x, y) and range
 REACH = 2.9  # the knots span distances [0, REACH] (the square's diagonal is 2√2 ≈ 2.83)
 
 
@@ -54,7 +55,10 @@ class HistogramCell(nn.Module):
         for a, b in zip((self.rss_dim + 1, *hidden), hidden, strict=False):
             layers += [nn.Linear(a, b), nn.Tanh()]
         out = nn.Linear(hidden[-1], basis)
-        nn.init.normal_(out.weight, std=0.01)  # a near-flat first posterior
+        # ℓ ≡ 0 at first: the evidence stays flat until the likelihood learns to tell cells apart.
+        # Random weights would pile 500 slots of noise into a posterior peaked at random cells,
+        # where the softmax saturates and the gradient through it vanishes.
+        nn.init.zeros_(out.weight)
         nn.init.zeros_(out.bias)
         self.likelihood = nn.Sequential(*layers, out)
         g = (torch.arange(cells) + 0.5) / cells * 2 * SPAN - SPAN

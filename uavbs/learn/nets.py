@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from uavbs.config import TRPOConfig
-from uavbs.learn.histogram import HistogramCell
+from uavbs.learn.histogram import LABEL_COLUMNS, HistogramCell
 
 _ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
 
@@ -177,6 +177,7 @@ class HistogramGaussianPolicy(GRUGaussianPolicy):
         GaussianPolicy.__init__(self, obs_dim, act_dim, cfg, input_dim, cell.feature_size)
         self.cell = cell
         self.state_size, self.recurrent_size = cell.state_size, cell.feature_size
+        self.label_columns = LABEL_COLUMNS  # its own estimate of the auxiliary labels
 
     def features(self, state: torch.Tensor) -> torch.Tensor:
         return self.cell.summary(state)
