@@ -151,7 +151,7 @@ def test_a_trial_runs_the_auxiliary_phase_and_a_restored_learner_continues_it_ex
     ("section", "change", "message"),
     [
         ("env", {"critic_center": False}, "env.critic_center"),
-        ("trpo", {"policy": "mlp", "fvp": "analytic"}, "set policy: gru or lstm"),
+        ("trpo", {"policy": "mlp", "fvp": "analytic"}, "set policy: gru, lstm or"),
     ],
 )
 def test_the_auxiliary_phase_is_refused_without_its_labels_or_its_gru(
