@@ -8,9 +8,9 @@
 # - bptt_length 0: the learner replays each env's whole rows (one episode per iteration here).
 #   The replay is a cumulative sum, so whole rows cost what chunks do; truncated at chunks of 50
 #   the auxiliary phase learns nothing;
-# - the auxiliary phase of the GRU variant (aux_epochs 2, value_norm_preserve false) with a step
-#   of 3e-3 over minibatches of 5 rows;
-# - 2000 iterations (20 M steps per trial).
+# - the auxiliary phase of the GRU variant (value_norm_preserve false) with 4 epochs of Adam at
+#   3e-3, each one step on the whole batch (minibatches of 5 rows are too noisy for it to learn);
+# - 1500 iterations (15 M steps per trial).
 # What it learns: docs/navigator.md ("A learned histogram filter").
 name: navigator-recurrent-histogram
 env:
@@ -22,7 +22,7 @@ env:
   critic_center: true
   cluster_center: random
 trpo:
-  iterations: 2000
+  iterations: 1500
   batch_size: 10000
   policy: histogram
   fvp: double_backprop
@@ -34,9 +34,9 @@ trpo:
   value_norm_preserve: false
   log_std: parameter
   init: orthogonal
-  aux_epochs: 2
+  aux_epochs: 4
   aux_lr: 0.003
-  aux_minibatch_chunks: 5
+  aux_minibatch_chunks: 20
 rollout:
   num_workers: 1
   num_envs_per_worker: 20
