@@ -34,6 +34,14 @@ RECURRENT: dict[str, object] = {
     "hidden_sizes": (64, 64),
 }
 AUX_CHUNKS: dict[str, object] = {"bptt_length": 50, "fvp_fraction": 0.2, "aux_epochs": 2}
+# configs/navigator-recurrent-histogram.yaml's policy and learner
+HISTOGRAM: dict[str, object] = {
+    "policy": "histogram",
+    "bptt_length": 0,
+    "fvp_fraction": 0.2,
+    "aux_epochs": 4,
+    "aux_minibatch_chunks": 20,
+}
 
 
 def paper_trial(env: dict[str, object] | None = None, **trpo: object) -> object:
@@ -90,8 +98,8 @@ def trpo_variants() -> list[tuple[str, dict[str, object]]]:
             {**RECURRENT, "policy": "lstm", **AUX_CHUNKS, **privileged},
         ),
         (
-            "uavbs histogram 16² + 64-64 (chunks of 50, FVP on 20%, 2 auxiliary epochs)",
-            {**RECURRENT, "policy": "histogram", **AUX_CHUNKS, **privileged},
+            "uavbs histogram 16² + 64-64 (whole rows, FVP on 20%, 4 auxiliary epochs of one step)",
+            {**RECURRENT, **HISTOGRAM, **privileged},
         ),
     ]
 
