@@ -346,13 +346,13 @@ class TRPOConfig(_Frozen):
         16,
         ge=2,
         description="policy histogram: cells per side of the grid over offsets in [−2L, 2L]² "
-        "(16: 375 m cells for L = 1500 m; the cost of an update grows with their number)",
+        "(16: 500 m cells for the default L = 2000 m; the cost of an update grows with their number)",
     )
     histogram_basis: int = Field(
         30,
         ge=2,
         description="policy histogram: knots of the learned likelihood over the UAV's distance to "
-        "a cell, evenly over [0, 2.9 L] (30: every 150 m for L = 1500 m), linear between them",
+        "a cell, evenly over [0, 2.9 L] (30: every 200 m for the default L = 2000 m), linear between them",
     )
     bptt_length: int = Field(
         50,
