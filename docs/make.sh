@@ -23,7 +23,7 @@ uavbs evaluate runs/navigator-anywhere-clip-batch30k --placements 10 --episodes 
 # the recurrent navigators (plain, with distance shaping, with the auxiliary task, the critic
 # change alone, an LSTM with the auxiliary task), on the same placements
 recurrent=(runs/navigator-recurrent runs/navigator-recurrent-shaped runs/navigator-recurrent-aux
-  runs/carried/navigator-recurrent-critic runs/navigator-recurrent-lstm)
+  runs/navigator-recurrent-critic runs/navigator-recurrent-lstm)
 uavbs evaluate "${recurrent[@]}" --placements 10 --episodes 10 --seed 20000 \
   --out docs/navigator/recurrent
 # what their states hold of the cluster's offset: a linear probe on 100 episodes, scored on 100
@@ -43,8 +43,7 @@ metrics, _ = load(sorted(str(p) for p in Path("runs").glob("navigator-*")))
 learning_curves(metrics, Path("docs/navigator/curves.png"), references=summary)
 # the recurrent navigators' training curves beside the held-out references
 recurrent, _ = load(
-    [f"runs/navigator-recurrent{s}" for s in ("", "-shaped", "-aux", "-lstm")]
-    + ["runs/carried/navigator-recurrent-critic"]  # stopped at half its iterations
+    [f"runs/navigator-recurrent{s}" for s in ("", "-shaped", "-aux", "-critic", "-lstm")]
 )
 held_out = pd.read_csv("docs/navigator/recurrent/summary.csv", dtype={"placement": str})
 held_out = held_out[held_out.placement == "all"]  # over the 10 placements, not one of them

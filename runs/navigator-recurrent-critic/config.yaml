@@ -63,6 +63,8 @@ trpo:
   fvp_matmul: float32
   policy: gru
   recurrent_size: 64
+  histogram_cells: 16
+  histogram_basis: 30
   bptt_length: 50
   hidden_sizes:
   - 64
