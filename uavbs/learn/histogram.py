@@ -12,11 +12,14 @@ where z_t is the slot's RSS and altitude, a(·) an MLP, b_j the hat functions of
 interpolation between J knots of the distance, g_k the cell's offset from the start and p_t the
 UAV's (its odometry), all in units of the half width L. So ℓ_t is the MLP's J values read as a
 function of the distance, piecewise linear: the learned counterpart of the filter's
-log N(y; μ(r, h), s(r, h)²). The posterior is softmax(prior + Σ_t ℓ_t) with a learned prior. The trunk reads its
-mean relative to the UAV, its spread, the expected range and the slot's input.
+log N(y; μ(r, h), s(r, h)²). The posterior is softmax(prior + Σ_t ℓ_t) with a learned prior.
+The trunk reads its mean relative to the UAV, its spread, the expected range and the slot's
+input.
 """
 
 from __future__ import annotations
+
+import itertools
 
 import torch
 from torch import nn
@@ -52,7 +55,7 @@ class HistogramCell(nn.Module):
             )
         self.input_dim, self.rss_dim = input_dim, input_dim - ODOMETRY
         layers: list[nn.Module] = []
-        for a, b in zip((self.rss_dim + 1, *hidden), hidden, strict=False):
+        for a, b in itertools.pairwise((self.rss_dim + 1, *hidden)):
             layers += [nn.Linear(a, b), nn.Tanh()]
         out = nn.Linear(hidden[-1], basis)
         # ℓ ≡ 0 at first: the evidence stays flat until the likelihood learns to tell cells apart.
@@ -92,7 +95,9 @@ class HistogramCell(nn.Module):
         x = state[..., self.cells :]
         return self.posterior_summary(state[..., : self.cells], x, self.distances(x))
 
-    def posterior_summary(self, evidence: torch.Tensor, x: torch.Tensor, r: torch.Tensor):
+    def posterior_summary(
+        self, evidence: torch.Tensor, x: torch.Tensor, r: torch.Tensor
+    ) -> torch.Tensor:
         """[..., 4 + D]: of w = softmax(prior + evidence), the posterior mean of the offset minus
         the UAV's (2), its spread √(var_x + var_y), the expected range Σ_k w_k·r_k, and the
         input x."""
