@@ -67,7 +67,7 @@ class HistogramCell(nn.Module):
         g = (torch.arange(cells) + 0.5) / cells * 2 * SPAN - SPAN
         gx, gy = torch.meshgrid(g, g, indexing="xy")
         self.register_buffer("grid", torch.stack([gx.reshape(-1), gy.reshape(-1)], 1))  # [C, 2]
-        self.step = REACH / (basis - 1)
+        self.knot_step = REACH / (basis - 1)
         self.prior = nn.Parameter(torch.zeros(cells * cells))
         self.cells = cells * cells
         self.state_size = self.cells + input_dim
@@ -82,13 +82,20 @@ class HistogramCell(nn.Module):
         """ℓ(k) = Σ_j a_j(z)·b_j(r_k) [..., C] of inputs x [..., D] at the cells' distances r
         [..., C]; z = (RSS, altitude)."""
         z = torch.cat([x[..., : self.rss_dim], x[..., -3:-2]], -1)
-        return interpolate(self.likelihood(z), r, self.step)
+        return interpolate(self.likelihood(z), r, self.knot_step)
 
     def forward(self, x: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
-        """The next state of inputs x [B, D] from `state` [B, C + D]: the evidence plus ℓ,
-        shifted so that each row's maximum is 0 (the posterior is unchanged), and x."""
-        s = state[..., : self.cells] + self.log_likelihood(x, self.distances(x))
-        return torch.cat([s - s.detach().amax(-1, keepdim=True), x], -1)
+        """The next state of inputs x [B, D] from `state` [B, C + D]."""
+        return self.step(x, state)[0]
+
+    def step(self, x: torch.Tensor, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(the next state, its summary) of inputs x [B, D] from `state` [B, C + D], the cells'
+        distances computed once: the evidence plus ℓ, shifted so that each row's maximum is 0
+        (the posterior is unchanged), and x."""
+        r = self.distances(x)
+        s = state[..., : self.cells] + self.log_likelihood(x, r)
+        s = s - s.detach().amax(-1, keepdim=True)
+        return torch.cat([s, x], -1), self.posterior_summary(s, x, r)
 
     def summary(self, state: torch.Tensor) -> torch.Tensor:
         """`posterior_summary` of a state [..., C + D]."""

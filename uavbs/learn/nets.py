@@ -182,6 +182,12 @@ class HistogramGaussianPolicy(GRUGaussianPolicy):
     def features(self, state: torch.Tensor) -> torch.Tensor:
         return self.cell.summary(state)
 
+    def step(
+        self, obs: torch.Tensor, state: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        s, features = self.cell.step(self.policy_input(obs), state)
+        return *self.heads(features), s
+
     def replay(self, obs: torch.Tensor, state: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
         return self.cell.replay(self.policy_input(obs), state, keep)
 
