@@ -534,13 +534,11 @@ class TrialConfig(_Sections):
                 f"env.shaping_gamma ({self.env.shaping_gamma}) must equal trpo.gamma ({self.trpo.gamma}): "
                 "potential-based shaping keeps the optimal policy only with the learner's discount"
             )
-        if (
-            self.trpo.aux_epochs
-            and self.rollout.env_id != RolloutConfig.model_fields["env_id"].default
-        ):
+        uavbs_env = self.rollout.env_id == RolloutConfig.model_fields["env_id"].default
+        if self.trpo.aux_epochs and not uavbs_env:
             raise ValueError("trpo.aux_epochs: the auxiliary labels exist in the uavbs env only")
         if self.trpo.policy == "histogram" and not (
-            self.rollout.env_id == RolloutConfig.model_fields["env_id"].default
+            uavbs_env
             and self.env.observe_odometry
             and self.env.history == 1
             and not (self.env.observe_belief or self.env.observe_position)

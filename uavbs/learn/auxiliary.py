@@ -65,10 +65,9 @@ class AuxiliaryPhase:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             self.head = nn.Linear(policy.recurrent_size, 3)
+        # a state that estimates the labels itself: the head starts by reading them
         columns = getattr(policy, "label_columns", None)
-        if (
-            columns is not None
-        ):  # a state that estimates the labels: the head starts by reading them
+        if columns is not None:
             with torch.no_grad():
                 self.head.weight.zero_()
                 self.head.bias.zero_()

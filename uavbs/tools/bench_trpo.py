@@ -91,7 +91,7 @@ def trpo_variants() -> list[tuple[str, dict[str, object]]]:
         ),
         (
             "uavbs GRU 64 + 64-64 (chunks of 50, FVP on 20%, 2 auxiliary epochs)",
-            {**RECURRENT, "bptt_length": 50, "fvp_fraction": 0.2, "aux_epochs": 2, **privileged},
+            {**RECURRENT, **AUX_CHUNKS, **privileged},
         ),
         (
             "uavbs LSTM 64 + 64-64 (chunks of 50, FVP on 20%, 2 auxiliary epochs)",
