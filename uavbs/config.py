@@ -425,6 +425,21 @@ class TRPOConfig(_Frozen):
         ge=0,
         description="β of the auxiliary phase's loss MSE + β·KL(π_before ‖ π) (nats per slot)",
     )
+    aux_owns_cell: bool = Field(
+        False,
+        description="with aux_epochs: the auxiliary phase alone trains the recurrent cell, and "
+        "TRPO's step moves the rest of the policy. The trust region bounds the policy's KL, not "
+        "the cell's: where the trunk barely reads the cell's output, a natural-gradient step on "
+        "the cell is long, and it undoes what the auxiliary phase fitted",
+    )
+    aux_posterior_weight: float = Field(
+        1.0,
+        ge=0,
+        description="policy histogram: weight of the cross-entropy −Σ_k t_k·log w_k of the "
+        "posterior w at the true offset's cells t (bilinear over the four nearest) in the "
+        "auxiliary loss (nats per slot). An MSE on the posterior's mean alone lets the posterior "
+        "collapse on one wrong cell, where its gradient vanishes; this one does not",
+    )
     aux_minibatch_chunks: int = Field(
         50, ge=1, description="BPTT chunks per minibatch of the auxiliary phase"
     )
@@ -446,6 +461,8 @@ class TRPOConfig(_Frozen):
                 f"policy {self.policy}: the analytic FVP is for feed-forward trunks; set fvp: "
                 "double_backprop"
             )
+        if self.aux_owns_cell and not self.aux_epochs:
+            raise ValueError("aux_owns_cell: the auxiliary phase is off; set aux_epochs")
         if self.aux_epochs and self.policy == "mlp":
             raise ValueError(
                 "aux_epochs: the auxiliary phase trains a recurrent state; set policy: gru, lstm or "

@@ -166,3 +166,37 @@ def test_the_auxiliary_phase_is_refused_without_its_labels_or_its_gru(
     with pytest.raises(ConfigError, match=message) as err:
         load_experiment(path)
     assert "aux.yaml" in str(err.value)
+
+
+def test_an_auxiliary_phase_that_owns_the_cell_gets_it_untouched_by_trpos_step():
+    torch.set_num_threads(1)
+    hist = {"policy": "histogram", "histogram_cells": 4, "histogram_basis": 5, "bptt_length": 0}
+    trainer = LocalTrainer(_aux_config(**hist, aux_owns_cell=True))
+    learner = trainer.learner
+    seen = []
+    run = learner.aux.run
+
+    def spy(seq, labels):  # the cell as TRPO's step left it, and the rest of the policy
+        seen.append([p.detach().clone() for p in learner.policy.parameters()])
+        return run(seq, labels)
+
+    learner.aux.run = spy
+    before = [p.detach().clone() for p in learner.policy.parameters()]
+    row = trainer.iterate()
+    assert row["trpo_accepted"] and len(seen) == 1
+    assert 0 < row["trpo_aux_posterior_nll"] < np.inf  # the posterior's cross-entropy is fitted
+    params = list(learner.policy.parameters())
+    in_cell = [id(p) in {id(q) for q in learner.policy.cell.parameters()} for p in params]
+
+    def moved(a, b):
+        return [not torch.equal(x, y) for x, y in zip(a, b, strict=True)]
+
+    by_trpo, by_aux = moved(before, seen[0]), moved(seen[0], params)
+    assert not any(m for m, c in zip(by_trpo, in_cell, strict=True) if c)
+    assert any(m for m, c in zip(by_trpo, in_cell, strict=True) if not c)
+    assert any(m for m, c in zip(by_aux, in_cell, strict=True) if c)
+
+
+def test_a_cell_owned_by_the_auxiliary_phase_needs_the_phase():
+    with pytest.raises(ValueError, match="aux_owns_cell"):
+        TRPOConfig(**GRU, aux_owns_cell=True)

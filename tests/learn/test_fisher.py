@@ -11,6 +11,7 @@ from uavbs.learn.fisher import (
     fisher_vector_product_analytic,
     fisher_vector_product_double_backprop,
     flat_params,
+    masked_fvp,
     set_flat_params,
 )
 from uavbs.learn.nets import (
@@ -203,3 +204,21 @@ def test_hand_written_products_refuse_an_activation_they_do_not_implement():
     opt = torch.optim.Adam(value.parameters())
     with pytest.raises(NotImplementedError, match="found: GELU"):
         fit_value(value, opt, obs, torch.randn(16), 1, 8, torch.Generator())
+
+
+def test_a_masked_fvp_is_the_fisher_matrix_of_the_free_parameters_alone():
+    g = torch.Generator().manual_seed(0)
+    a = torch.randn(6, 6, generator=g, dtype=torch.float64)
+    fisher = a @ a.T
+    mask = torch.tensor([1.0, 0.0, 1.0, 1.0, 0.0, 1.0], dtype=torch.float64)
+    v = torch.randn(6, generator=g, dtype=torch.float64)
+    got = masked_fvp(lambda u: fisher @ u, mask)(v)
+    p = torch.diag(mask)
+    torch.testing.assert_close(got, p @ fisher @ p @ v, rtol=1e-12, atol=1e-12)
+    x = conjugate_gradient(masked_fvp(lambda u: fisher @ u, mask), mask * v, 10, 0.1, 1e-12)
+    assert (x[mask == 0] == 0).all()  # CG stays where the mask lets it
+    free = mask.bool()
+    want = torch.linalg.solve(
+        fisher[free][:, free] + 0.1 * torch.eye(4, dtype=torch.float64), v[free]
+    )
+    torch.testing.assert_close(x[free], want, rtol=1e-8, atol=1e-10)

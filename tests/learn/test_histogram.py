@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from uavbs.config import TrialConfig
+from uavbs.learn.auxiliary import posterior_nll
 from uavbs.learn.histogram import ODOMETRY, REACH, HistogramCell, interpolate
 
 
@@ -71,6 +72,37 @@ def test_a_replayed_chunk_with_a_restart_equals_stepping_it():
     torch.testing.assert_close(
         cell.replay(x, entry, keep), torch.stack(want), rtol=1e-9, atol=1e-10
     )
+
+
+def test_an_offsets_cell_weights_are_bilinear_over_the_four_nearest_centres_clamped_to_the_grid():
+    cell = _cell(cells=4)  # centres at ±0.5 and ±1.5 (L) per axis
+    offsets = torch.tensor(
+        [[0.0, 0.0], [-0.5, 1.5], [0.25, -1.0], [7.0, -9.0]], dtype=torch.float64
+    )
+    w = cell.cell_weights(offsets)
+    torch.testing.assert_close(w.sum(-1), torch.ones(4, dtype=torch.float64))
+    assert (w >= 0).all() and ((w > 0).sum(-1) <= 4).all()
+    inside = offsets[:3]
+    torch.testing.assert_close(w[:3] @ cell.grid.double(), inside)  # bilinear: the mean is exact
+    brute = [min(range(16), key=lambda k: float((cell.grid[k] - o).norm())) for o in offsets]
+    assert w[1].argmax() == brute[1] and w[1].max() == 1.0  # on a centre: that cell alone
+    assert w[3].max() == 1.0 and w[3].argmax() == brute[3]  # outside: the nearest corner
+
+
+def test_the_posteriors_cross_entropy_is_the_negative_log_probability_of_a_one_cell_target():
+    g = torch.Generator().manual_seed(3)
+    logits = torch.randn(5, 9, generator=g, dtype=torch.float64)
+    log_w = torch.log_softmax(logits, -1)
+    cells = torch.zeros(5, 9, dtype=torch.float64)
+    cells[torch.arange(5), torch.tensor([0, 3, 8, 2, 2])] = 1.0
+    mask = torch.tensor([True, True, False, True, True])
+    want = -np.mean([float(log_w[i, k]) for i, k in ((0, 0), (1, 3), (3, 2), (4, 2))])
+    assert float(posterior_nll(log_w, cells, mask)) == pytest.approx(want, rel=1e-12)
+    sure = logits.clone()  # its gradient in the logits is w − t, also where w is sure
+    sure[0, 5] = 40.0
+    x = sure.requires_grad_(True)
+    posterior_nll(torch.log_softmax(x, -1), cells, mask).backward()
+    torch.testing.assert_close(x.grad[0], (torch.softmax(sure[0], -1) - cells[0]).detach() / 4)
 
 
 def test_a_histogram_policy_needs_the_odometry_of_the_uavbs_env():

@@ -3,7 +3,8 @@ GRU and a linear head regress a privileged label from the GRU's state, while a K
 the policy's outputs where the update left them (the auxiliary phase of phasic policy gradient,
 Cobbe et al. 2021). The label is the cluster's offset from the UAV, which the critic's
 privileged inputs hold in training, and its length; the policy never reads them, so the GRU learns to estimate it
-from the RSS and the odometry alone."""
+from the RSS and the odometry alone. A policy whose state is a posterior over cells (the histogram
+filter) is also fitted by the cross-entropy of its posterior at the true cell."""
 
 from __future__ import annotations
 
@@ -33,6 +34,13 @@ def masked_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> 
     return (err * err).sum() / mask.sum().clamp_min(1)
 
 
+def posterior_nll(log_w: torch.Tensor, cells: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """(1/|M|)·Σ_{t∈M} −Σ_k t_k·log w_k: the cross-entropy of posteriors log w [N, K] at target
+    weights t [N, K] (rows summing to 1) over the slots where `mask` is true. Its gradient in the
+    logits is w − t, which does not vanish where w is sure of a wrong cell."""
+    return -(cells[mask] * log_w[mask]).sum() / mask.sum().clamp_min(1)
+
+
 def label_variance(labels: torch.Tensor) -> float:
     """(1/N)·Σ_n ‖y_n − ȳ‖²: the MSE of predicting every label by the mean of the batch, the
     reference of the label error on the same states (1 − loss/this is the head's R²)."""
@@ -43,6 +51,7 @@ def label_variance(labels: torch.Tensor) -> float:
 class AuxStats:
     loss_before: float = 0.0  # the MSE of the label over the batch before and after the phase
     loss_after: float = 0.0
+    posterior_nll: float = 0.0  # a histogram policy: −Σ_k t_k·log w_k per slot after the phase
     label_var: float = 0.0  # the MSE of the batch's mean label: the loss of knowing nothing
     kl: float = 0.0  # mean KL(π before ‖ π after) over the batch's slots
     time: float = 0.0
@@ -59,9 +68,12 @@ class AuxiliaryPhase:
         clone_weight: float,
         minibatch_chunks: int,
         seed: int,
+        posterior_weight: float = 0.0,
     ):
         self.policy, self.epochs = policy, epochs
         self.clone_weight, self.minibatch_chunks = clone_weight, minibatch_chunks
+        # the posterior's cross-entropy, for a policy that has one (the histogram filter)
+        self.posterior_weight = posterior_weight if hasattr(policy, "replay_posterior") else 0.0
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             self.head = nn.Linear(policy.recurrent_size, 3)
@@ -75,23 +87,46 @@ class AuxiliaryPhase:
         self.opt = FusedAdam([*policy.cell.parameters(), *self.head.parameters()], lr=lr)
         self.generator = torch.Generator().manual_seed(seed + 1)
 
-    def _outputs(self, seq: Sequences) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(μ, log σ, label prediction) on every slot of `seq`, flat over [L·C] (padding too)."""
-        h = self.policy.replay(seq.obs, seq.state, seq.keep).reshape(-1, self.policy.recurrent_size)
+    def _outputs(
+        self, seq: Sequences
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """(μ, log σ, label prediction, log-posterior or None) on every slot of `seq`, flat over
+        [L·C] (padding too)."""
+        log_w = None
+        if self.posterior_weight:
+            h, log_w = self.policy.replay_posterior(seq.obs, seq.state, seq.keep)  # type: ignore[attr-defined]
+            log_w = log_w.reshape(-1, log_w.shape[-1])
+        else:
+            h = self.policy.replay(seq.obs, seq.state, seq.keep)
+        h = h.reshape(-1, self.policy.recurrent_size)
         mu, ls = self.policy.heads(h)
-        return mu, ls, self.head(h)
+        return mu, ls, self.head(h), log_w
 
     def run(self, seq: Sequences, labels: torch.Tensor) -> AuxStats:
-        """`epochs` passes of Adam over minibatches of chunks on MSE + β·KL(π_ref ‖ π), where
-        π_ref is the policy on entry; `labels` [N, 3] per batch row."""
+        """`epochs` passes of Adam over minibatches of chunks on MSE + β·KL(π_ref ‖ π) (+ the
+        posterior's cross-entropy), where π_ref is the policy on entry; `labels` [N, 3] per batch
+        row."""
         t0 = time.perf_counter()
         stats = AuxStats()
         index = seq.index.reshape(-1)
         mask = index >= 0
         target = torch.zeros(index.shape[0], labels.shape[1])
         target[mask] = labels[index[mask]]
+        cells = None
+        if self.posterior_weight:
+            obs = seq.obs.reshape(index.shape[0], -1)
+            cells = self.policy.posterior_target(obs, target[:, :2])  # type: ignore[attr-defined]
+
+        def loss_of(slots: torch.Tensor, m: torch.Tensor, outputs: tuple) -> torch.Tensor:
+            mu, ls, pred, log_w = outputs
+            kl = gaussian_kl(mu_ref[slots][m], ls_ref[slots][m], mu[m], ls[m]).mean()
+            loss = masked_mse(pred, target[slots], m) + self.clone_weight * kl
+            if cells is not None:
+                loss = loss + self.posterior_weight * posterior_nll(log_w, cells[slots], m)
+            return loss
+
         with torch.no_grad():
-            mu_ref, ls_ref, pred = self._outputs(seq)
+            mu_ref, ls_ref, pred, _ = self._outputs(seq)
             stats.loss_before = float(masked_mse(pred, target, mask))
             stats.label_var = label_variance(labels)
         length, chunks = seq.index.shape
@@ -100,19 +135,18 @@ class AuxiliaryPhase:
             perm = torch.randperm(chunks, generator=self.generator)
             for part in perm.split(self.minibatch_chunks):
                 slots = flat[:, part].reshape(-1)
-                mu, ls, pred = self._outputs(seq.take(part))
-                m = mask[slots]
-                kl = gaussian_kl(mu_ref[slots][m], ls_ref[slots][m], mu[m], ls[m]).mean()
-                loss = masked_mse(pred, target[slots], m) + self.clone_weight * kl
+                loss = loss_of(slots, mask[slots], self._outputs(seq.take(part)))
                 params = self.opt.params
                 grads = torch.autograd.grad(loss, params, allow_unused=True)
                 for p, g in zip(params, grads, strict=True):
                     p.grad = torch.zeros_like(p) if g is None else g
                 self.opt.step()
         with torch.no_grad():
-            mu, ls, pred = self._outputs(seq)
+            mu, ls, pred, log_w = self._outputs(seq)
             stats.loss_after = float(masked_mse(pred, target, mask))
             stats.kl = float(gaussian_kl(mu_ref[mask], ls_ref[mask], mu[mask], ls[mask]).mean())
+            if cells is not None:
+                stats.posterior_nll = float(posterior_nll(log_w, cells, mask))
         stats.time = time.perf_counter() - t0
         return stats
 

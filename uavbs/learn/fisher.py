@@ -15,6 +15,13 @@ def flat_params(module: torch.nn.Module) -> torch.Tensor:
     return torch.cat([p.detach().reshape(-1) for p in module.parameters()])
 
 
+def masked_fvp(fvp: FVP, mask: torch.Tensor) -> FVP:
+    """v ↦ P·F·P·v with P = diag(mask), mask 0/1: the Fisher matrix of the parameters where mask
+    is 1, the others held. Conjugate gradient on it from a gradient P·g stays in that subspace,
+    so the step leaves the held parameters where they are."""
+    return lambda v: fvp(v * mask) * mask
+
+
 def set_flat_params(module: torch.nn.Module, flat: torch.Tensor) -> None:
     i = 0
     with torch.no_grad():

@@ -69,7 +69,7 @@ class HistogramCell(nn.Module):
         self.register_buffer("grid", torch.stack([gx.reshape(-1), gy.reshape(-1)], 1))  # [C, 2]
         self.knot_step = REACH / (basis - 1)
         self.prior = nn.Parameter(torch.zeros(cells * cells))
-        self.cells = cells * cells
+        self.side, self.cells = cells, cells * cells
         self.state_size = self.cells + input_dim
         self.feature_size = 4 + input_dim
 
@@ -117,10 +117,17 @@ class HistogramCell(nn.Module):
 
     def replay(self, x: torch.Tensor, state: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
         """The summaries [L, C', 4 + D] of C' sequences of L inputs x [L, C', D] from `state`
-        [C', C + D]; `keep` [L, C'] is 0 where a slot starts an episode (its evidence restarts).
-        No loop in time: with Λ_t = Σ_{s≤t} ℓ_s and ρ(t) the last restart at or before t, the
-        evidence is Λ_t − Λ_{ρ(t)−1}, or state + Λ_t before any restart (each row differs from
-        the stepped state by a constant, which leaves the posterior unchanged)."""
+        [C', C + D]; `keep` [L, C'] is 0 where a slot starts an episode (its evidence restarts)."""
+        evidence, r = self.replay_evidence(x, state, keep)
+        return self.posterior_summary(evidence, x, r)
+
+    def replay_evidence(
+        self, x: torch.Tensor, state: torch.Tensor, keep: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(the evidence [L, C', C], the cells' distances [L, C', C]) after each slot of `replay`'s
+        sequences. No loop in time: with Λ_t = Σ_{s≤t} ℓ_s and ρ(t) the last restart at or before
+        t, the evidence is Λ_t − Λ_{ρ(t)−1}, or state + Λ_t before any restart (each row differs
+        from the stepped state by a constant, which leaves the posterior unchanged)."""
         r = self.distances(x)
         ll = self.log_likelihood(x, r)
         steps = torch.arange(x.shape[0]).unsqueeze(1)
@@ -128,4 +135,25 @@ class HistogramCell(nn.Module):
         total = torch.cat([torch.zeros_like(ll[:1]), torch.cumsum(ll, 0)])  # Λ_{t−1}, t = 0..L
         before = total.gather(0, last.clamp_min(0).unsqueeze(-1).expand_as(ll))  # Λ_{ρ(t)−1}
         carried = (last < 0).unsqueeze(-1) * state[..., : self.cells]
-        return self.posterior_summary(total[1:] - before + carried, x, r)
+        return total[1:] - before + carried, r
+
+    def log_posterior(self, evidence: torch.Tensor) -> torch.Tensor:
+        """log w = log softmax(prior + evidence) [..., C]."""
+        return torch.log_softmax(self.prior + evidence, -1)
+
+    def cell_weights(self, offset: torch.Tensor) -> torch.Tensor:
+        """[..., C]: an offset from the start [..., 2] (units of L) spread over the four nearest
+        cell centres by bilinear weights (clamped to the grid), the target of the posterior. With
+        u = (o + S)·n/(2S) − ½ per axis, i = ⌊u⌋ and f = u − i, cell (i, j) gets (1 − f_x)(1 − f_y),
+        (i + 1, j) f_x(1 − f_y), and so on."""
+        n = self.side
+        u = ((offset + SPAN) * n / (2 * SPAN) - 0.5).clamp(0, n - 1)
+        i = u.floor().clamp(max=n - 2)
+        f, i = u - i, i.long()
+        weights = torch.zeros(*offset.shape[:-1], self.cells, dtype=offset.dtype)
+        for dx, dy in ((0, 0), (1, 0), (0, 1), (1, 1)):
+            wx = f[..., 0] if dx else 1 - f[..., 0]
+            wy = f[..., 1] if dy else 1 - f[..., 1]
+            flat = (i[..., 1] + dy) * n + i[..., 0] + dx  # the grid is row-major in y
+            weights.scatter_add_(-1, flat.unsqueeze(-1), (wx * wy).unsqueeze(-1))
+        return weights

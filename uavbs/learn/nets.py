@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from uavbs.config import TRPOConfig
-from uavbs.learn.histogram import LABEL_COLUMNS, HistogramCell
+from uavbs.learn.histogram import LABEL_COLUMNS, ODOMETRY, HistogramCell
 
 _ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
 
@@ -190,6 +190,20 @@ class HistogramGaussianPolicy(GRUGaussianPolicy):
 
     def replay(self, obs: torch.Tensor, state: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
         return self.cell.replay(self.policy_input(obs), state, keep)
+
+    def replay_posterior(
+        self, obs: torch.Tensor, state: torch.Tensor, keep: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(the summaries [L, C', F], the log-posterior over the cells [L, C', cells²]) of `replay`."""
+        x = self.policy_input(obs)
+        evidence, r = self.cell.replay_evidence(x, state, keep)
+        return self.cell.posterior_summary(evidence, x, r), self.cell.log_posterior(evidence)
+
+    def posterior_target(self, obs: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
+        """[N, cells²]: the cells of the cluster's offset from the start, c − p₀ = (c − p) + (p − p₀),
+        from the cluster's offset from the UAV [N, 2] and the odometry of observations [N, obs]."""
+        odometry = self.policy_input(obs)[..., -ODOMETRY : -ODOMETRY + 2]
+        return self.cell.cell_weights(offset + odometry)
 
 
 def make_policy(

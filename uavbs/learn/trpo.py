@@ -21,6 +21,7 @@ from uavbs.learn.fisher import (
     fisher_vector_product_analytic,
     fisher_vector_product_double_backprop,
     flat_params,
+    masked_fvp,
 )
 from uavbs.learn.gae import compute_gae, next_state_values
 from uavbs.learn.nets import (
@@ -64,6 +65,7 @@ class UpdateStats:
     aux_loss_after: float = 0.0
     aux_label_var: float = 0.0  # the MSE of the batch's mean label, the label error's reference
     aux_kl: float = 0.0  # the policy's mean KL across the auxiliary phase
+    aux_posterior_nll: float = 0.0  # a histogram policy: its posterior's cross-entropy after it
     time_aux: float = 0.0
     fvp_matmul: str = ""  # the precisions that ran ("auto" resolved on this machine)
     value_matmul: str = ""
@@ -105,6 +107,15 @@ class TRPOLearner:
             seed + 2
         )  # the value fit's minibatches
         self.aux: AuxiliaryPhase | None = None
+        self.step_mask: torch.Tensor | None = None  # 1 on the parameters TRPO's step moves
+        if cfg.aux_owns_cell:
+            cell = {id(p) for p in self.policy.cell.parameters()}  # type: ignore[union-attr]
+            self.step_mask = torch.cat(
+                [
+                    torch.full((p.numel(),), float(id(p) not in cell))
+                    for p in self.policy.parameters()
+                ]
+            )
         if cfg.aux_epochs:
             if aux_columns is None or not self.policy.state_size:
                 raise ValueError("trpo.aux_epochs needs a GRU policy and the privileged columns")
@@ -116,6 +127,7 @@ class TRPOLearner:
                 cfg.aux_clone_weight,
                 cfg.aux_minibatch_chunks,
                 seed + 3,
+                cfg.aux_posterior_weight,
             )
 
     def update(self, batch: Batch) -> UpdateStats:
@@ -212,6 +224,7 @@ class TRPOLearner:
         aux = self.aux.run(seq, cluster_offset(batch.obs, *self.aux_columns))
         stats.aux_loss_before, stats.aux_loss_after = aux.loss_before, aux.loss_after
         stats.aux_label_var, stats.aux_kl, stats.time_aux = aux.label_var, aux.kl, aux.time
+        stats.aux_posterior_nll = aux.posterior_nll
 
     def _policy_step(
         self, batch: Batch, adv: torch.Tensor, stats: UpdateStats, seq: Sequences | None
@@ -259,6 +272,8 @@ class TRPOLearner:
             stats.rejected_reason, stats.nonfinite = "non-finite policy gradient", True
             return
         fvp = self._fvp(batch, seq, jac, low)
+        if self.step_mask is not None:  # the step in the subspace of the moved parameters: P F P
+            g, fvp = g * self.step_mask, masked_fvp(fvp, self.step_mask)
         x = conjugate_gradient(fvp, g, cfg.cg_iters, cfg.cg_damping, cfg.cg_residual_tol)
         # the step length uses the damped curvature xᵀ(F + damping·I)x, as CG does
         fx = fvp(x) + cfg.cg_damping * x

@@ -84,6 +84,7 @@ KEPT_FLOATS = (
     "trpo_aux_loss_after",
     "trpo_aux_label_var",
     "trpo_aux_kl",
+    "trpo_aux_posterior_nll",
     "time_iteration",
 )
 _INDEX = re.compile(r"^t\d+_")
