@@ -10,6 +10,9 @@
 #   the auxiliary phase learns nothing;
 # - the auxiliary phase of the GRU variant (value_norm_preserve false) with 4 epochs of Adam at
 #   3e-3, each one step on the whole batch (minibatches of 5 rows are too noisy for it to learn);
+# - the auxiliary phase also fits the posterior's cross-entropy at the true offset
+#   (aux_posterior_weight 1, the default), and it alone trains the cell (aux_owns_cell): TRPO's
+#   step, bounded in the policy's KL, moves a cell the trunk barely reads far enough to undo it;
 # - 1500 iterations (15 M steps per trial).
 # What it learns: docs/navigator.md ("A learned histogram filter").
 name: navigator-recurrent-histogram
@@ -37,6 +40,7 @@ trpo:
   aux_epochs: 4
   aux_lr: 0.003
   aux_minibatch_chunks: 20
+  aux_owns_cell: true
 rollout:
   num_workers: 1
   num_envs_per_worker: 20
