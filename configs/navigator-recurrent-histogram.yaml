@@ -13,6 +13,8 @@
 # - the auxiliary phase also fits the posterior's cross-entropy at the true offset
 #   (aux_posterior_weight 1, the default), and it alone trains the cell (aux_owns_cell): TRPO's
 #   step, bounded in the policy's KL, moves a cell the trunk barely reads far enough to undo it;
+#   the phase's Adam also moves the trunk and the heads on its KL term (aux_clones_policy), so
+#   that the policy keeps its actions as the posterior sharpens under it;
 # - 1500 iterations (15 M steps per trial).
 # What it learns: docs/navigator.md ("A learned histogram filter").
 name: navigator-recurrent-histogram
@@ -41,6 +43,7 @@ trpo:
   aux_lr: 0.003
   aux_minibatch_chunks: 20
   aux_owns_cell: true
+  aux_clones_policy: true
 rollout:
   num_workers: 1
   num_envs_per_worker: 20

@@ -432,6 +432,13 @@ class TRPOConfig(_Frozen):
         "the cell's: where the trunk barely reads the cell's output, a natural-gradient step on "
         "the cell is long, and it undoes what the auxiliary phase fitted",
     )
+    aux_clones_policy: bool = Field(
+        False,
+        description="with aux_epochs: the phase's Adam also moves the trunk and the heads, on the "
+        "KL term alone (phasic policy gradient's auxiliary phase), so that the policy keeps its "
+        "actions while the cell's output changes under it; false: it moves the cell and the "
+        "label head only, and the KL can only hold the cell back",
+    )
     aux_posterior_weight: float = Field(
         1.0,
         ge=0,
@@ -461,8 +468,9 @@ class TRPOConfig(_Frozen):
                 f"policy {self.policy}: the analytic FVP is for feed-forward trunks; set fvp: "
                 "double_backprop"
             )
-        if self.aux_owns_cell and not self.aux_epochs:
-            raise ValueError("aux_owns_cell: the auxiliary phase is off; set aux_epochs")
+        for name in ("aux_owns_cell", "aux_clones_policy"):
+            if getattr(self, name) and not self.aux_epochs:
+                raise ValueError(f"{name}: the auxiliary phase is off; set aux_epochs")
         if self.aux_epochs and self.policy == "mlp":
             raise ValueError(
                 "aux_epochs: the auxiliary phase trains a recurrent state; set policy: gru, lstm or "

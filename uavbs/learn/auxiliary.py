@@ -58,7 +58,8 @@ class AuxStats:
 
 
 class AuxiliaryPhase:
-    """The label head, its optimiser (over the recurrent cell and the head) and `run(seq, labels)`."""
+    """The label head, its optimiser (over the recurrent cell and the head, and with
+    `clones_policy` the rest of the policy) and `run(seq, labels)`."""
 
     def __init__(
         self,
@@ -69,6 +70,7 @@ class AuxiliaryPhase:
         minibatch_chunks: int,
         seed: int,
         posterior_weight: float = 0.0,
+        clones_policy: bool = False,
     ):
         self.policy, self.epochs = policy, epochs
         self.clone_weight, self.minibatch_chunks = clone_weight, minibatch_chunks
@@ -84,7 +86,11 @@ class AuxiliaryPhase:
                 self.head.weight.zero_()
                 self.head.bias.zero_()
                 self.head.weight[torch.arange(3), torch.tensor(columns)] = 1.0
-        self.opt = FusedAdam([*policy.cell.parameters(), *self.head.parameters()], lr=lr)
+        params = [*policy.cell.parameters(), *self.head.parameters()]
+        if clones_policy:  # the trunk and the heads, which the KL term alone reaches
+            cell = {id(p) for p in policy.cell.parameters()}
+            params += [p for p in policy.parameters() if id(p) not in cell]
+        self.opt = FusedAdam(params, lr=lr)
         self.generator = torch.Generator().manual_seed(seed + 1)
 
     def _outputs(

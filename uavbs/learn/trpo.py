@@ -128,6 +128,7 @@ class TRPOLearner:
                 cfg.aux_minibatch_chunks,
                 seed + 3,
                 cfg.aux_posterior_weight,
+                cfg.aux_clones_policy,
             )
 
     def update(self, batch: Batch) -> UpdateStats:
