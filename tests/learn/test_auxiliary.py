@@ -93,6 +93,25 @@ def test_the_auxiliary_phase_teaches_the_gru_what_it_must_remember_and_keeps_the
     assert kls[100.0] < 0.2 * kls[0.0], kls  # the penalty keeps the policy's outputs
 
 
+def test_a_phase_that_clones_the_policy_keeps_its_actions_closer_by_moving_its_trunk():
+    seq, labels = _cue_sequences()
+    kls, trunk_moved = {}, {}
+    for clones in (False, True):
+        policy = _policy()
+        trunk = [p.detach().clone() for p in policy.trunk.parameters()]
+        aux = AuxiliaryPhase(
+            policy, 4, 3e-2, clone_weight=1.0, minibatch_chunks=10, seed=1, clones_policy=clones
+        )
+        runs = [aux.run(seq, labels) for _ in range(6)]
+        assert runs[-1].loss_after < 0.1 * runs[0].label_var  # it still learns the labels
+        kls[clones] = sum(r.kl for r in runs)
+        trunk_moved[clones] = any(
+            not torch.equal(a, b) for a, b in zip(trunk, policy.trunk.parameters(), strict=True)
+        )
+    assert trunk_moved == {False: False, True: True}
+    assert kls[True] < 0.5 * kls[False], kls
+
+
 def _aux_sections(**trpo):
     return {
         "env": {"max_steps": 12, "observe_odometry": True, **PRIVILEGED},
@@ -197,6 +216,8 @@ def test_an_auxiliary_phase_that_owns_the_cell_gets_it_untouched_by_trpos_step()
     assert any(m for m, c in zip(by_aux, in_cell, strict=True) if c)
 
 
-def test_a_cell_owned_by_the_auxiliary_phase_needs_the_phase():
-    with pytest.raises(ValueError, match="aux_owns_cell"):
-        TRPOConfig(**GRU, aux_owns_cell=True)
+@pytest.mark.parametrize("field", ["aux_owns_cell", "aux_clones_policy"])
+def test_the_auxiliary_phases_switches_need_the_phase(field):
+    with pytest.raises(ValueError, match=field):
+        TRPOConfig(**GRU, **{field: True})
+    TRPOConfig(**GRU, **{field: True}, aux_epochs=1)
