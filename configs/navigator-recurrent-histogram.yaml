@@ -11,7 +11,7 @@
 # - the auxiliary phase of the GRU variant (value_norm_preserve false) with 4 epochs of Adam at
 #   3e-3, each one step on the whole batch (minibatches of 5 rows are too noisy for it to learn);
 # - the auxiliary phase also fits the posterior's cross-entropy at the true offset
-#   (aux_posterior_weight 1, the default), and it alone trains the cell (aux_owns_cell): TRPO's
+#   (aux_posterior_weight 1), and it alone trains the cell (aux_owns_cell): TRPO's
 #   step, bounded in the policy's KL, moves a cell the trunk barely reads far enough to undo it;
 #   the phase's Adam also moves the trunk and the heads on its KL term (aux_clones_policy), so
 #   that the policy keeps its actions as the posterior sharpens under it;
@@ -42,6 +42,7 @@ trpo:
   aux_epochs: 4
   aux_lr: 0.003
   aux_minibatch_chunks: 20
+  aux_posterior_weight: 1.0
   aux_owns_cell: true
   aux_clones_policy: true
 rollout:

@@ -440,12 +440,12 @@ class TRPOConfig(_Frozen):
         "label head only, and the KL can only hold the cell back",
     )
     aux_posterior_weight: float = Field(
-        1.0,
+        0.0,
         ge=0,
         description="policy histogram: weight of the cross-entropy −Σ_k t_k·log w_k of the "
         "posterior w at the true offset's cells t (bilinear over the four nearest) in the "
         "auxiliary loss (nats per slot). An MSE on the posterior's mean alone lets the posterior "
-        "collapse on one wrong cell, where its gradient vanishes; this one does not",
+        "collapse on one wrong cell, where its gradient vanishes; this one does not. 0 = off",
     )
     aux_minibatch_chunks: int = Field(
         50, ge=1, description="BPTT chunks per minibatch of the auxiliary phase"

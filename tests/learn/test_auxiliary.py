@@ -190,7 +190,7 @@ def test_the_auxiliary_phase_is_refused_without_its_labels_or_its_gru(
 def test_an_auxiliary_phase_that_owns_the_cell_gets_it_untouched_by_trpos_step():
     torch.set_num_threads(1)
     hist = {"policy": "histogram", "histogram_cells": 4, "histogram_basis": 5, "bptt_length": 0}
-    trainer = LocalTrainer(_aux_config(**hist, aux_owns_cell=True))
+    trainer = LocalTrainer(_aux_config(**hist, aux_owns_cell=True, aux_posterior_weight=1.0))
     learner = trainer.learner
     seen = []
     run = learner.aux.run
