@@ -41,6 +41,9 @@ HISTOGRAM: dict[str, object] = {
     "fvp_fraction": 0.2,
     "aux_epochs": 4,
     "aux_minibatch_chunks": 20,
+    "aux_posterior_weight": 1.0,
+    "aux_owns_cell": True,
+    "aux_clones_policy": True,
 }
 
 
@@ -98,7 +101,7 @@ def trpo_variants() -> list[tuple[str, dict[str, object]]]:
             {**RECURRENT, "policy": "lstm", **AUX_CHUNKS, **privileged},
         ),
         (
-            "uavbs histogram 16² + 64-64 (whole rows, FVP on 20%, 4 auxiliary epochs of one step)",
+            "uavbs histogram 16² + 64-64 (whole rows, FVP on 20%, 4 one-step auxiliary epochs, cross-entropy)",
             {**RECURRENT, **HISTOGRAM, **privileged},
         ),
     ]
