@@ -11,7 +11,7 @@ from uavbs.config import ConfigError, TrialConfig
 from uavbs.learn.trpo import TRPOLearner
 from uavbs.sim.policies import REFERENCES
 from uavbs.system.checkpoint import CheckpointError, save_checkpoint
-from uavbs.tools.evaluate import evaluate, evaluate_checkpoint, find_checkpoints
+from uavbs.tools.evaluate import evaluate, evaluate_checkpoint, find_checkpoints, result_labels
 
 CFG = TrialConfig.model_validate(
     {"env": {"max_steps": 40}, "trpo": {"hidden_sizes": [16], "batch_size": 800}}
@@ -93,6 +93,18 @@ def test_evaluate_set_changes_the_trained_trials_env(tmp_path):
     exp = _experiment(tmp_path)
     summary = evaluate(str(exp), str(tmp_path / "o"), episodes=2, overrides=["env.radio=suburban"])
     assert set(summary.radio) == {"suburban"}  # the trial's episodes and the references' world
+
+
+def test_results_of_the_same_folder_name_are_told_apart_by_their_parents(tmp_path):
+    assert result_labels(["runs/a", "runs/b"]) == ["a", "b"]
+    assert result_labels(["runs/exp", "runs/carried/x/exp", "old/y/exp/"]) == [
+        "runs/exp",
+        "x/exp",
+        "y/exp",
+    ]
+    assert result_labels([str(tmp_path / "exp")]) == ["exp"]
+    with pytest.raises(ConfigError, match=r"runs/a/: the same results given twice"):
+        result_labels(["runs/a", "runs/b", "runs/a/"])
 
 
 @pytest.mark.slow

@@ -100,6 +100,13 @@ def test_the_command_writes_one_row_per_trial(tmp_path, capsys):
     assert "mse_range_only" in capsys.readouterr().out
 
 
+def test_two_experiments_of_one_name_keep_apart_rows(tmp_path):
+    _recurrent_checkpoint(tmp_path / "runs")
+    _recurrent_checkpoint(tmp_path / "carried")
+    table = probe_all([str(tmp_path / d / "exp") for d in ("runs", "carried")], None, 4, 0, None)
+    assert table.experiment.tolist() == ["runs/exp", "carried/exp"]
+
+
 def test_a_policy_without_a_memory_is_refused_by_name(tmp_path, capsys):
     cfg = TrialConfig.model_validate({"env": {"max_steps": 10}, "trpo": {"hidden_sizes": [8]}})
     learner = TRPOLearner(observation_size(cfg.env), 3, cfg.trpo, seed=0)

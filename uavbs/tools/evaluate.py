@@ -39,6 +39,20 @@ from uavbs.system.schema import EVAL_EPISODE, STEP
 from uavbs.tools.figures import cluster_centers_of
 
 
+def result_labels(paths: list[str]) -> list[str]:
+    """The shortest trailing part of each path that tells them apart (`a/exp`, `b/exp`; one
+    part when the folder names differ), so that no two experiments share a policy's name."""
+    parts = [Path(p).resolve().parts for p in paths]
+    for k, q in enumerate(parts):
+        if q in parts[:k]:
+            raise ConfigError(f"{paths[k]}: the same results given twice")
+    for k in range(1, max(map(len, parts)) + 1):
+        labels = ["/".join(q[-k:]) for q in parts]
+        if len(set(labels)) == len(labels):
+            return labels
+    raise AssertionError("distinct resolved paths have distinct full paths")
+
+
 def find_checkpoints(
     path: str, trial: str | list[str] | None, iteration: int | None
 ) -> dict[str, Path]:
@@ -192,9 +206,10 @@ def evaluate(
         raise ConfigError(f"--out {out}: a file, not a folder")
     paths = [path] if isinstance(path, str) else list(path)
     where, env_overrides = parse_start(start), parse_env_overrides(overrides)
+    names = result_labels(paths)
     files = [
-        (tid if len(paths) == 1 else f"{Path(p).name}/{tid}", tid, file)
-        for p in paths
+        (tid if len(paths) == 1 else f"{name}/{tid}", tid, file)
+        for p, name in zip(paths, names, strict=True)
         for tid, file in find_checkpoints(p, trial, iteration).items()
     ]
     if placements:

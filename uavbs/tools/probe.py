@@ -22,7 +22,7 @@ from uavbs.config import ConfigError
 from uavbs.system.results import atomic_path
 from uavbs.system.sampler import run_episodes
 from uavbs.system.schema import EVAL_EPISODE, STEP
-from uavbs.tools.evaluate import find_checkpoints, load_trained
+from uavbs.tools.evaluate import find_checkpoints, load_trained, result_labels
 
 RANGE_BINS = 20  # quantile bins of the range for the range-only reference
 
@@ -107,11 +107,9 @@ def probe_all(
     """`probe` of every trial of `results` (experiment folders or checkpoint files), one row
     each; written to `out` (CSV) when given."""
     rows = []
-    for res in results:
+    for res, name in zip(results, result_labels(results), strict=True):
         for tid, file in find_checkpoints(res, trial, None).items():
-            rows.append(
-                {"experiment": Path(res).name, "trial_id": tid, **probe(file, episodes, seed)}
-            )
+            rows.append({"experiment": name, "trial_id": tid, **probe(file, episodes, seed)})
     table = pd.DataFrame(rows)
     if out:
         with atomic_path(out) as tmp:
