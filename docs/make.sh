@@ -28,6 +28,12 @@ uavbs evaluate "${recurrent[@]}" --placements 10 --episodes 10 --seed 20000 \
   --out docs/navigator/recurrent
 # what their states hold of the cluster's offset: a linear probe on 100 episodes, scored on 100
 uavbs probe "${recurrent[@]}" --out docs/navigator/recurrent/probe.csv
+# the learned histogram filter's three trials (its auxiliary settings one by one), the same way
+histogram=(runs/carried/mse-only/navigator-recurrent-histogram
+  runs/carried/cell-owned/navigator-recurrent-histogram runs/navigator-recurrent-histogram)
+uavbs evaluate "${histogram[@]}" --placements 10 --episodes 10 --seed 20000 \
+  --out docs/navigator/histogram
+uavbs probe "${histogram[@]}" --out docs/navigator/histogram/probe.csv
 python - <<'PY'
 from pathlib import Path
 
