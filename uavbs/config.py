@@ -354,6 +354,13 @@ class TRPOConfig(_Frozen):
         description="policy histogram: knots of the learned likelihood over the UAV's distance to "
         "a cell, evenly over [0, 2.9 L] (30: every 200 m for the default L = 2000 m), linear between them",
     )
+    histogram_mode: bool = Field(
+        False,
+        description="policy histogram: the trunk also reads the posterior's most likely cell "
+        "relative to the UAV and the heading to it (a unit vector until within half a cell), as "
+        "env.belief_mode and belief_heading give the Bayes filter's; a posterior still a ring "
+        "round the start has its mean on the start, and its mode picks a side",
+    )
     bptt_length: int = Field(
         50,
         ge=0,
@@ -471,6 +478,10 @@ class TRPOConfig(_Frozen):
         for name in ("aux_owns_cell", "aux_clones_policy"):
             if getattr(self, name) and not self.aux_epochs:
                 raise ValueError(f"{name}: the auxiliary phase is off; set aux_epochs")
+        if self.histogram_mode and self.policy != "histogram":
+            raise ValueError(
+                f"histogram_mode: policy {self.policy} has no posterior; set policy: histogram"
+            )
         if self.aux_epochs and self.policy == "mlp":
             raise ValueError(
                 "aux_epochs: the auxiliary phase trains a recurrent state; set policy: gru, lstm or "

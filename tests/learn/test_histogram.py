@@ -21,16 +21,17 @@ def test_interpolate_is_numpys_piecewise_linear_interpolation_constant_beyond_th
         np.testing.assert_allclose(got[b].numpy(), want, rtol=0, atol=1e-12)
 
 
-def _cell(cells=5, basis=6, rss=3):
+def _cell(cells=5, basis=6, rss=3, mode=False):
     torch.manual_seed(0)
-    cell = HistogramCell(rss + ODOMETRY, cells, basis, (8,)).double()
+    cell = HistogramCell(rss + ODOMETRY, cells, basis, (8,), mode).double()
     for p in cell.parameters():  # a likelihood and a prior far from flat
         torch.nn.init.normal_(p, std=0.7)
     return cell
 
 
-def test_the_posterior_after_some_slots_is_bayes_rule_on_the_grid_computed_cell_by_cell():
-    cell, slots, envs = _cell(), 6, 2
+@pytest.mark.parametrize("mode", [False, True])
+def test_the_posterior_after_some_slots_is_bayes_rule_on_the_grid_computed_cell_by_cell(mode):
+    cell, slots, envs = _cell(mode=mode), 6, 2
     g = torch.Generator().manual_seed(1)
     x = torch.randn(slots, envs, cell.input_dim, generator=g, dtype=torch.float64)
     x[..., -ODOMETRY : -ODOMETRY + 2] *= 0.8  # displacements inside the grid
@@ -54,12 +55,18 @@ def test_the_posterior_after_some_slots_is_bayes_rule_on_the_grid_computed_cell_
         mean = w @ grid
         spread = np.sqrt((w @ grid**2 - mean**2).sum())
         rng = w @ np.linalg.norm(grid - p, axis=1)
-        want = np.r_[mean - p, spread, rng, x[-1, b].numpy()]
+        want = np.r_[mean - p, spread, rng]
+        if mode:  # the most likely cell relative to the UAV, and the heading to it
+            d = grid[np.argmax(log_post)] - p
+            half_cell = (grid[1, 0] - grid[0, 0]) / 2
+            want = np.r_[want, d, d / max(np.linalg.norm(d), half_cell)]
+        want = np.r_[want, x[-1, b].numpy()]
         np.testing.assert_allclose(got[b].detach().numpy(), want, rtol=1e-9, atol=1e-12)
 
 
-def test_a_replayed_chunk_with_a_restart_equals_stepping_it():
-    cell, slots, envs = _cell(), 7, 3
+@pytest.mark.parametrize("mode", [False, True])
+def test_a_replayed_chunk_with_a_restart_equals_stepping_it(mode):
+    cell, slots, envs = _cell(mode=mode), 7, 3
     g = torch.Generator().manual_seed(2)
     x = torch.randn(slots, envs, cell.input_dim, generator=g, dtype=torch.float64)
     keep = torch.ones(slots, envs, dtype=torch.float64)
@@ -112,3 +119,21 @@ def test_a_histogram_policy_needs_the_odometry_of_the_uavbs_env():
     with pytest.raises(ValueError, match=r"env\.history 1"):
         TrialConfig.model_validate({"env": {"observe_odometry": True, "history": 4}, "trpo": trpo})
     TrialConfig.model_validate({"env": {"observe_odometry": True}, "trpo": trpo})
+    gru = {"policy": "gru", "fvp": "double_backprop", "histogram_mode": True}
+    with pytest.raises(ValueError, match=r"histogram_mode: policy gru has no posterior"):
+        TrialConfig.model_validate({"env": {"observe_odometry": True}, "trpo": gru})
+
+
+def test_the_heading_to_the_mode_is_a_unit_vector_until_within_half_a_cell():
+    cell = HistogramCell(1 + ODOMETRY, 4, 3, (4,), mode=True).double()  # cells 1 L wide
+    evidence = torch.full((3, 16), -50.0, dtype=torch.float64)
+    evidence[:, 10] = 0.0  # the cell centred at (0.5, 0.5)
+    x = torch.zeros(3, cell.input_dim, dtype=torch.float64)
+    x[:, -ODOMETRY : -ODOMETRY + 2] = torch.tensor([[-1.5, 0.5], [0.2, 0.5], [0.5, 0.5]])
+    summary = cell.posterior_summary(evidence, x, cell.distances(x))
+    torch.testing.assert_close(
+        summary[:, 4:6], torch.tensor([[2.0, 0.0], [0.3, 0.0], [0.0, 0.0]]).double()
+    )
+    torch.testing.assert_close(
+        summary[:, 6:8], torch.tensor([[1.0, 0.0], [0.6, 0.0], [0.0, 0.0]]).double()
+    )

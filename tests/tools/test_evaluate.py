@@ -8,10 +8,19 @@ import pandas as pd
 import pytest
 
 from uavbs.config import ConfigError, TrialConfig
+from uavbs.learn.nets import make_policy
 from uavbs.learn.trpo import TRPOLearner
+from uavbs.sim.env import UAVBSVectorEnv
 from uavbs.sim.policies import REFERENCES
 from uavbs.system.checkpoint import CheckpointError, save_checkpoint
-from uavbs.tools.evaluate import evaluate, evaluate_checkpoint, find_checkpoints, result_labels
+from uavbs.system.sampler import env_dims
+from uavbs.tools.evaluate import (
+    evaluate,
+    evaluate_checkpoint,
+    find_checkpoints,
+    posterior_steering,
+    result_labels,
+)
 
 CFG = TrialConfig.model_validate(
     {"env": {"max_steps": 40}, "trpo": {"hidden_sizes": [16], "batch_size": 800}}
@@ -234,3 +243,42 @@ def test_a_recurrent_policy_is_evaluated_with_its_state_carried_from_the_reset(t
     )
     pd.testing.assert_series_equal(got.x, want.x)
     assert got.groupby("episode").step.max().eq(29).all()
+
+
+def test_steering_flies_the_filters_controller_to_the_learned_posteriors_cell():
+    cfg = TrialConfig.model_validate(
+        {
+            "env": {"max_steps": 20, "observe_odometry": True, "start": [-500.0, 200.0, 100.0]},
+            "trpo": {"policy": "histogram", "fvp": "double_backprop", "hidden_sizes": [8]},
+        }
+    )
+    env = UAVBSVectorEnv(3, config=cfg.env)
+    policy = make_policy(*env_dims(env)[:2], cfg.trpo, env_dims(env)[2])
+    cell = policy.cell
+    k = 9 * cell.side + 9  # the centre of cell (9, 9): (0.375, 0.375)·L = 750 m on each axis
+    policy.cell.prior.data[k] = 50.0  # the likelihood starts at 0: the posterior stays on cell k
+    half = cfg.env.area_half_width
+    for point in ("mode", "mean"):
+        obs, _ = env.reset(seed=4)
+        target = env.state.uav[:, :2] + cell.grid[k].double().numpy() * half
+        act = posterior_steering(policy, env, point)
+        for _ in range(12):
+            was = env.state.uav.copy()
+            obs, *_ = env.step(act(np.asarray(obs, np.float32)))
+            moved, wanted = env.state.uav[:, :2] - was[:, :2], target - was[:, :2]
+            left = np.hypot(*wanted.T).min()
+            if left > 1.0:  # on its way: straight at the cell
+                cos = (moved * wanted).sum(1) / np.hypot(*moved.T) / np.hypot(*wanted.T)
+                np.testing.assert_allclose(cos, 1.0, atol=1e-6)
+            if left > cfg.env.v_max * cfg.env.dt:  # and at full speed until the last slot
+                speed = np.linalg.norm(env.state.uav - was, axis=1) / cfg.env.dt
+                np.testing.assert_allclose(speed, cfg.env.v_max, rtol=1e-6)
+            assert (env.state.uav[:, 2] >= was[:, 2]).all()  # climbing towards h_max
+        # 1061 m at 100 m a slot, the climb taking part of the first: there by the 12th slot
+        np.testing.assert_allclose(env.state.uav[:, :2], target, atol=1e-3)
+        np.testing.assert_allclose(env.state.uav[:, 2], cfg.env.h_max)
+    with pytest.raises(ConfigError, match="--steer: one of mode, mean"):
+        posterior_steering(policy, env, "median")
+    gru = make_policy(*env_dims(env)[:2], cfg.trpo.model_copy(update={"policy": "gru"}), 10)
+    with pytest.raises(ConfigError, match="--steer: the policy has no posterior"):
+        posterior_steering(gru, env, "mode")

@@ -14,7 +14,9 @@ UAV's (its odometry), all in units of the half width L. So ℓ_t is the MLP's J 
 function of the distance, piecewise linear: the learned counterpart of the filter's
 log N(y; μ(r, h), s(r, h)²). The posterior is softmax(prior + Σ_t ℓ_t) with a learned prior.
 The trunk reads its mean relative to the UAV, its spread, the expected range and the slot's
-input.
+input; with `mode`, also its most likely cell relative to the UAV and the heading to it. A
+posterior that is still a ring round the start has its mean on the start, and no side to turn
+to; its mode picks one, as the Bayes filter policy's does.
 """
 
 from __future__ import annotations
@@ -46,7 +48,9 @@ class HistogramCell(nn.Module):
     """State [..., C + D]: the accumulated evidence Σ_t ℓ_t over the C = cells² cells (shifted so
     that its maximum is 0) and the latest input x_t (D values, for the summary's odometry)."""
 
-    def __init__(self, input_dim: int, cells: int, basis: int, hidden: tuple[int, ...]):
+    def __init__(
+        self, input_dim: int, cells: int, basis: int, hidden: tuple[int, ...], mode: bool = False
+    ):
         super().__init__()
         if input_dim <= ODOMETRY:
             raise ValueError(
@@ -70,8 +74,9 @@ class HistogramCell(nn.Module):
         self.knot_step = REACH / (basis - 1)
         self.prior = nn.Parameter(torch.zeros(cells * cells))
         self.side, self.cells = cells, cells * cells
+        self.mode, self.half_cell = mode, SPAN / cells  # half a cell's width (units of L)
         self.state_size = self.cells + input_dim
-        self.feature_size = 4 + input_dim
+        self.feature_size = 4 + 4 * mode + input_dim
 
     def distances(self, x: torch.Tensor) -> torch.Tensor:
         """‖g_k − p‖ [..., C]: every cell's distance from the UAV, p the odometry of x [..., D]."""
@@ -105,15 +110,24 @@ class HistogramCell(nn.Module):
     def posterior_summary(
         self, evidence: torch.Tensor, x: torch.Tensor, r: torch.Tensor
     ) -> torch.Tensor:
-        """[..., 4 + D]: of w = softmax(prior + evidence), the posterior mean of the offset minus
-        the UAV's (2), its spread √(var_x + var_y), the expected range Σ_k w_k·r_k, and the
-        input x."""
-        w = torch.softmax(self.prior + evidence, -1)
+        """[..., 4 + D] (with `mode`, 8 + D): of w = softmax(prior + evidence), the posterior mean
+        of the offset minus the UAV's (2), its spread √(var_x + var_y), the expected range
+        Σ_k w_k·r_k; with `mode`, the most likely cell's offset minus the UAV's, d = g_k* − p (2),
+        and the heading d / max(‖d‖, half a cell) (2, a unit vector until near the cell's centre;
+        no gradient passes the argmax); and the input x."""
+        logits = self.prior + evidence
+        w = torch.softmax(logits, -1)
         mean = w @ self.grid
         var = (w @ self.grid**2 - mean**2).sum(-1, keepdim=True)
         spread = var.clamp_min(1e-6).sqrt()
         rng = (w * r).sum(-1, keepdim=True)
-        return torch.cat([mean - x[..., -ODOMETRY : -ODOMETRY + 2], spread, rng, x], -1)
+        p = x[..., -ODOMETRY : -ODOMETRY + 2]
+        parts = [mean - p, spread, rng]
+        if self.mode:
+            d = self.grid[logits.detach().argmax(-1)] - p
+            norm = torch.linalg.vector_norm(d, dim=-1, keepdim=True)
+            parts += [d, d / norm.clamp_min(self.half_cell)]
+        return torch.cat([*parts, x], -1)
 
     def replay(self, x: torch.Tensor, state: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
         """The summaries [L, C', 4 + D] of C' sequences of L inputs x [L, C', D] from `state`

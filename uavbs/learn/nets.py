@@ -172,7 +172,11 @@ class HistogramGaussianPolicy(GRUGaussianPolicy):
 
     def __init__(self, obs_dim: int, act_dim: int, cfg: TRPOConfig, input_dim: int | None = None):
         cell = HistogramCell(
-            input_dim or obs_dim, cfg.histogram_cells, cfg.histogram_basis, cfg.hidden_sizes
+            input_dim or obs_dim,
+            cfg.histogram_cells,
+            cfg.histogram_basis,
+            cfg.hidden_sizes,
+            cfg.histogram_mode,
         )
         GaussianPolicy.__init__(self, obs_dim, act_dim, cfg, input_dim, cell.feature_size)
         self.cell = cell

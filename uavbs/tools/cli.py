@@ -223,6 +223,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         args.start,
         args.set,
         args.placements,
+        args.steer,
     )
     print(summary_table(summary))
     print(f"trajectories.parquet and summary.csv in {args.out}", file=sys.stderr)
@@ -424,6 +425,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         metavar="env.FIELD=VALUE",
         help="change the trained trials' env config (repeat), e.g. env.belief_profile=calibrated",
+    )
+    e.add_argument(
+        "--steer",
+        choices=("mode", "mean"),
+        help="a learned histogram filter's posterior flown by the Bayes filter policy's "
+        "controller (to its most likely cell or its mean at h_max), not by its trunk",
     )
     e.set_defaults(func=_cmd_evaluate)
 

@@ -14,14 +14,18 @@ the first slot within it) and `trajectories.png` (the paths, one panel per polic
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
+import torch
 
 from uavbs.config import ConfigError, EnvConfig, TrialConfig, build, parse_override, world_of
-from uavbs.learn.nets import GaussianPolicy, make_policy
+from uavbs.learn.histogram import ODOMETRY
+from uavbs.learn.nets import GaussianPolicy, HistogramGaussianPolicy, make_policy
+from uavbs.sim.actions import toward, velocity_to_action
 from uavbs.sim.env import UAVBSVectorEnv
 from uavbs.sim.policies import REFERENCES
 from uavbs.system.checkpoint import CHECKPOINT_FILE, CheckpointError, load_policy
@@ -171,16 +175,59 @@ def load_trained(
     return cfg.model_copy(update={"env": env_cfg}), env, policy
 
 
+STEER = ("mode", "mean")  # `--steer`: the point of a learned filter's posterior flown towards
+
+
+def posterior_steering(
+    policy: GaussianPolicy, env: UAVBSVectorEnv, point: str
+) -> Callable[[np.ndarray], np.ndarray]:
+    """The Bayes filter policy's controller on a learned histogram filter's posterior, for
+    `run_episodes`: each slot the trained cell takes the policy's input, and the UAV flies at
+    h_max towards the posterior's most likely cell (`mode`) or its mean (`mean`) by `toward`;
+    the trunk and the heads are not used. What the learned memory is worth to the filter's own
+    controller."""
+    if not isinstance(policy, HistogramGaussianPolicy):
+        raise ConfigError(
+            f"--steer: the policy has no posterior to steer by ({type(policy).__name__})"
+        )
+    if point not in STEER:
+        raise ConfigError(f"--steer: one of {', '.join(STEER)} (got {point!r})")
+    cell, state = policy.cell, policy.initial_state(env.num_envs)
+    half_width = env.cfg.area_half_width
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        nonlocal state
+        with torch.no_grad():
+            x = policy.policy_input(torch.from_numpy(obs))
+            state, summary = cell.step(x, state)
+            if point == "mode":
+                best = (cell.prior + state[:, : cell.cells]).argmax(-1)
+                offset = cell.grid[best] - x[:, -ODOMETRY : -ODOMETRY + 2]
+            else:
+                offset = summary[:, :2]  # the posterior mean minus the UAV's odometry
+        h = env.state.uav[:, 2]
+        return velocity_to_action(
+            toward(offset.double().numpy() * half_width, h, env.cfg), env.cfg, h
+        )
+
+    return act
+
+
 def evaluate_checkpoint(
     path: Path,
     episodes: int,
     seed: int,
     start: tuple[float, float, float] | None,
     env_overrides: dict[str, Any] | None = None,
+    steer: str | None = None,
 ) -> tuple[TrialConfig, pd.DataFrame]:
-    """The checkpoint's policy (mean action) on `episodes` episodes: (its config, trajectories)."""
+    """The checkpoint's policy (mean action; with `steer`, its posterior flown by
+    `posterior_steering`) on `episodes` episodes: (its config, trajectories)."""
     cfg, env, policy = load_trained(path, episodes, start, env_overrides)
-    return cfg, run_episodes(env, seed, mean_actions(policy, episodes)).to_pandas()
+    act = (
+        mean_actions(policy, episodes) if steer is None else posterior_steering(policy, env, steer)
+    )
+    return cfg, run_episodes(env, seed, act).to_pandas()
 
 
 def evaluate(
@@ -193,13 +240,15 @@ def evaluate(
     start: str | None = None,
     overrides: list[str] | None = None,
     placements: int = 0,
+    steer: str | None = None,
 ) -> pd.DataFrame:
     """Evaluate every matching trial of the experiments `path` and the references once per world
     (labelled with its radio and reward when there are several); write the parquet, the CSV and
     the figure; return the summary. `placements` > 0: as many cluster centres drawn from `seed`
     (`draw_placements`), `episodes` episodes at each from its own seed, a summary row per policy
     and placement, and one per policy over all (`placement` "all": the mean, and the worst
-    quadrant of the square's mean Δr)."""
+    quadrant of the square's mean Δr). `steer`: each trained policy's learned posterior flown by
+    the filter's controller instead (`posterior_steering`), labelled so."""
     if episodes < 1:
         raise ConfigError(f"--episodes: at least 1 episode per policy (got {episodes})")
     if Path(out).exists() and not Path(out).is_dir():
@@ -207,8 +256,9 @@ def evaluate(
     paths = [path] if isinstance(path, str) else list(path)
     where, env_overrides = parse_start(start), parse_env_overrides(overrides)
     names = result_labels(paths)
+    tag = "" if steer is None else f", steered to its posterior's {steer}"
     files = [
-        (tid if len(paths) == 1 else f"{name}/{tid}", tid, file)
+        ((tid if len(paths) == 1 else f"{name}/{tid}") + tag, tid, file)
         for p, name in zip(paths, names, strict=True)
         for tid, file in find_checkpoints(p, trial, iteration).items()
     ]
@@ -227,7 +277,7 @@ def evaluate(
         passes = [(seed, env_overrides, None, None)]
     frames, rows, first_env = [], [], None
     for pass_seed, pass_overrides, placement, c in passes:
-        f, r, env = _one_pass(files, episodes, pass_seed, where, pass_overrides)
+        f, r, env = _one_pass(files, episodes, pass_seed, where, pass_overrides, steer)
         if placement is None:
             frames, rows = frames + f, rows + r
         else:
@@ -266,12 +316,13 @@ def _one_pass(
     seed: int,
     where: tuple[float, float, float] | None,
     env_overrides: dict[str, Any],
+    steer: str | None = None,
 ) -> tuple[list[pd.DataFrame], list[dict[str, Any]], EnvConfig]:
     """Every trained policy, then every reference once per world, on `episodes` episodes from
     `seed`: (trajectory frames, summary rows, the first trained env config)."""
     trained = []
     for label, tid, file in files:
-        cfg, traj = evaluate_checkpoint(file, episodes, seed, where, env_overrides)
+        cfg, traj = evaluate_checkpoint(file, episodes, seed, where, env_overrides, steer)
         trained.append((label, tid, cfg, traj))
     # what decides a reference's episodes: the world, not the observation and action options
     # (the references fly the same in every parameterisation, tested)
