@@ -34,6 +34,9 @@ histogram=(runs/carried/mse-only/navigator-recurrent-histogram
 uavbs evaluate "${histogram[@]}" --placements 10 --episodes 10 --seed 20000 \
   --out docs/navigator/histogram
 uavbs probe "${histogram[@]}" --out docs/navigator/histogram/probe.csv
+# their learned posteriors flown by the Bayes filter policy's controller, not by their trunks
+uavbs evaluate "${histogram[@]}" --placements 10 --episodes 10 --seed 20000 --steer mode \
+  --out docs/navigator/histogram-steered
 python - <<'PY'
 from pathlib import Path
 
