@@ -496,8 +496,10 @@ def test_a_node_joined_by_the_launchers_command_is_lost_mid_grid_and_the_grid_fi
     # a head and a node started by cluster/local.yaml's own commands, each in its own home, with
     # 1 CPU each; a trial takes 1 CPU (learner 0.5 + worker 0.5), so the grid's two trials run
     # one on each machine. The node is SIGKILLed (a lost machine) once both trials have a
-    # checkpoint in the shared storage: the grid finishes on the head, every row once.
-    iters = 30
+    # checkpoint in the shared storage: the grid finishes on the head, every row once. Enough
+    # iterations that neither trial can finish before both have a checkpoint, even on a loaded
+    # machine (else the kill would lose nothing).
+    iters = 100
     root = Path(tempfile.mkdtemp(prefix="ul", dir="/tmp"))  # short: Ray's unix sockets live here
     token = secrets.token_hex(32)
     head_home, node_home = _machine(root, "h", token), _machine(root, "n", token)
