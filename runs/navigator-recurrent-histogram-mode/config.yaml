@@ -1,0 +1,116 @@
+name: navigator-recurrent-histogram-mode
+seed: 0
+env:
+  area_half_width: 2000.0
+  h_min: 40.0
+  h_max: 150.0
+  v_min: 0.0
+  v_max: 100.0
+  dt: 1.0
+  max_steps: 500
+  cluster_center: random
+  cluster_radius: 100.0
+  num_users: 10
+  user_speed: 1.5
+  start: random
+  radio: high-rise
+  beamwidth: 1.0471975511965976
+  main_lobe_const: 2.6
+  side_lobe_ratio: 100.0
+  carrier_frequency: 2000000000.0
+  noise_dbm: -170.0
+  uav_power: 1.0
+  user_power: 1.0
+  nakagami_m: 10.0
+  reward: r1
+  rss_term: db
+  penalty_coef: 5.0
+  r1_violation_scale: 0.1
+  snr_weight: 0.01
+  history: 1
+  observe_position: false
+  observe_odometry: true
+  observe_belief: false
+  belief_mode: false
+  belief_heading: false
+  belief_heading_scale: velocity
+  belief_cell: 100.0
+  belief_profile: model
+  belief_calibration_steps: 2000000
+  critic_center: true
+  critic_position: true
+  action_map: altitude
+  shaping_weight: 0.0
+  shaping_gamma: 0.99
+  squash: tanh
+  action_offset: none
+trpo:
+  iterations: 1500
+  batch_size: 10000
+  max_kl: 0.02
+  gamma: 0.99
+  gae_lambda: 0.94
+  bootstrap_truncation: true
+  normalize_advantages: true
+  cg_iters: 10
+  cg_damping: 0.1
+  cg_residual_tol: 1.0e-10
+  backtrack_coef: 0.8
+  backtrack_iters: 10
+  fvp: double_backprop
+  fvp_fraction: 0.2
+  fvp_min_states: 1000
+  fvp_matmul: float32
+  policy: histogram
+  recurrent_size: 64
+  histogram_cells: 16
+  histogram_basis: 30
+  histogram_mode: true
+  bptt_length: 0
+  hidden_sizes:
+  - 64
+  - 64
+  activation: tanh
+  log_std: parameter
+  init: orthogonal
+  log_std_min: -20.0
+  log_std_max: 2.0
+  log_std_init: 0.0
+  value_lr: 0.001
+  value_epochs: 5
+  value_minibatch: 256
+  value_matmul: auto
+  concurrent_value_fit: false
+  value_target: returns
+  value_normalization: true
+  value_norm_rate: 0.1
+  value_norm_preserve: false
+  aux_epochs: 4
+  aux_lr: 0.003
+  aux_clone_weight: 1.0
+  aux_owns_cell: true
+  aux_clones_policy: true
+  aux_posterior_weight: 1.0
+  aux_minibatch_chunks: 20
+  max_nonfinite_updates: 3
+rollout:
+  env_id: uavbs/UAVBS-v0
+  num_workers: 1
+  num_envs_per_worker: 20
+  sample_timeout_s: 300.0
+  max_worker_restarts: 3
+  worker_cpus: 0.5
+  learner_cpus: 0.5
+evaluation:
+  eval_every: 100
+  episodes: 4
+  seed: 10000
+checkpoint:
+  checkpoint_every: 25
+grid:
+  seed:
+  - 0
+  env.radio:
+  - high-rise
+max_concurrent_trials: 0
+trial_retries: 2
