@@ -37,6 +37,12 @@ uavbs probe "${histogram[@]}" --out docs/navigator/histogram/probe.csv
 # their learned posteriors flown by the Bayes filter policy's controller, not by their trunks
 uavbs evaluate "${histogram[@]}" --placements 10 --episodes 10 --seed 20000 --steer mode \
   --out docs/navigator/histogram-steered
+# the histogram filter whose trunk also reads its posterior's mode (seeds 0 and 1), both ways
+uavbs evaluate runs/navigator-recurrent-histogram-mode --placements 10 --episodes 10 --seed 20000 \
+  --out docs/navigator/histogram-mode
+uavbs probe runs/navigator-recurrent-histogram-mode --out docs/navigator/histogram-mode/probe.csv
+uavbs evaluate runs/navigator-recurrent-histogram-mode --placements 10 --episodes 10 --seed 20000 \
+  --steer mode --out docs/navigator/histogram-mode-steered
 python - <<'PY'
 from pathlib import Path
 
