@@ -65,6 +65,7 @@ trpo:
   recurrent_size: 64
   histogram_cells: 16
   histogram_basis: 30
+  histogram_mode: false
   bptt_length: 50
   hidden_sizes:
   - 64
