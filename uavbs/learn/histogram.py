@@ -124,10 +124,16 @@ class HistogramCell(nn.Module):
         p = x[..., -ODOMETRY : -ODOMETRY + 2]
         parts = [mean - p, spread, rng]
         if self.mode:
-            d = self.grid[logits.detach().argmax(-1)] - p
+            d = self.mode_offset(logits, p)
             norm = torch.linalg.vector_norm(d, dim=-1, keepdim=True)
             parts += [d, d / norm.clamp_min(self.half_cell)]
         return torch.cat([*parts, x], -1)
+
+    def mode_offset(self, logits: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        """d = g_k* − p [..., 2]: the most likely cell k* = argmax_k logits_k (the log-posterior
+        up to a constant, [..., C]) relative to the UAV's odometry p [..., 2]; no gradient passes
+        the argmax."""
+        return self.grid[logits.detach().argmax(-1)] - p
 
     def replay(self, x: torch.Tensor, state: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
         """The summaries [L, C', 4 + D] of C' sequences of L inputs x [L, C', D] from `state`

@@ -201,8 +201,8 @@ def posterior_steering(
             x = policy.policy_input(torch.from_numpy(obs))
             state, summary = cell.step(x, state)
             if point == "mode":
-                best = (cell.prior + state[:, : cell.cells]).argmax(-1)
-                offset = cell.grid[best] - x[:, -ODOMETRY : -ODOMETRY + 2]
+                logits = cell.prior + state[:, : cell.cells]
+                offset = cell.mode_offset(logits, x[:, -ODOMETRY : -ODOMETRY + 2])
             else:
                 offset = summary[:, :2]  # the posterior mean minus the UAV's odometry
         h = env.state.uav[:, 2]
